@@ -1,0 +1,30 @@
+"""Service settings, from the environment (prefix ``DUALARM_``) or their embedded defaults."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="DUALARM_", extra="ignore")
+
+    data_dir: Path = Field(default=Path("./data"), description="where the database and artifacts live")
+    database_url: str | None = Field(default=None, description="default: SQLite file dualarm.db in data_dir")
+    host: str = "127.0.0.1"
+    port: int = Field(default=8000, ge=1, le=65535)
+    workers: int = Field(default=1, ge=0, description="embedded worker processes started by `dualarm serve`")
+    viser_port: int = Field(default=8080, ge=1, le=65535)
+
+    @property
+    def resolved_database_url(self) -> str:
+        if self.database_url:
+            return self.database_url
+        return f"sqlite:///{(self.data_dir / 'dualarm.db').resolve()}"
+
+
+def get_settings() -> Settings:
+    """Read the settings now (not at import time: tests and subprocesses set the environment first)."""
+    return Settings()

@@ -1,0 +1,219 @@
+"""Single-arm controllers: control laws as pure functions, one small class per action space.
+
+Each arm has its own controller and sees only its own state (decentralised); the only coupling of the
+two arms is that one policy emits one action vector, sliced per arm by the env.
+
+Timing: the policy sets a target once per policy step (``set_action``, 60 Hz); the controller tracks it
+at the physics rate (``torque``, 240 Hz in ``sim``, 1 kHz in ``real_safe``) from the latest measured
+state. Action components are in [-1, 1] and scaled as documented on each class.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from envs.robot import PANDA_TORQUE_LIMITS, PANDA_VELOCITY_LIMITS, ArmDynamics, ArmState
+from envs.rotations import orientation_error, rotvec_to_matrix
+
+# ---------------------------------------------------------------------------------------------------
+# Control laws (pure; arrays in, torques out)
+# ---------------------------------------------------------------------------------------------------
+
+
+def _gain(k: np.ndarray | float, v: np.ndarray) -> np.ndarray:
+    """Apply a gain given as a scalar, a per-axis vector (n,) or a full matrix (n, n)."""
+    k = np.asarray(k, dtype=np.float64)
+    return k @ v if k.ndim == 2 else k * v
+
+
+def critical_damping(kp: np.ndarray | float) -> np.ndarray:
+    """Damping gain that makes ``x'' = kp e - kv x'`` critically damped: ``kv = 2 sqrt(kp)``."""
+    return 2.0 * np.sqrt(np.asarray(kp, dtype=np.float64))
+
+
+def joint_pd_torque(q, qd, q_des, kp, kv, tau_gravity) -> np.ndarray:
+    """Joint position control (7,) N m: ``tau = kp (q_des - q) - kv q_dot + tau_g``.
+
+    kp, kv: scalar, (7,) or (7, 7). ``tau_gravity`` is added as the Panda's torque interface does on
+    the real robot (libfranka commands torques on top of its own gravity compensation); pass zeros for
+    the bare law of the paper's equation.
+    """
+    return _gain(kp, q_des - q) - _gain(kv, qd) + tau_gravity
+
+
+def operational_space_inertia(jacobian: np.ndarray, mass: np.ndarray, damping: float = 1e-3) -> np.ndarray:
+    """Task-space inertia ``Lambda = (J M^-1 J^T + damping I)^-1`` (6, 6); the damping keeps it finite
+    near singularities."""
+    a = jacobian @ np.linalg.solve(mass, jacobian.T)
+    return np.linalg.inv(a + damping * np.eye(a.shape[0]))
+
+
+def nullspace_torque(jacobian, mass, lam, q, qd, q_null, kp_null, kv_null) -> np.ndarray:
+    """Posture torque projected into the task null space (7,) N m.
+
+    ``tau_ns = (I - J^T Jbar^T) M (kp_null (q_null - q) - kv_null q_dot)`` with the dynamically consistent
+    inverse ``Jbar = M^-1 J^T Lambda``: it pulls the elbow toward ``q_null`` without disturbing the
+    end-effector.
+    """
+    jbar = np.linalg.solve(mass, jacobian.T) @ lam
+    projector = np.eye(mass.shape[0]) - jacobian.T @ jbar.T
+    return projector @ (mass @ (_gain(kp_null, q_null - q) - _gain(kv_null, qd)))
+
+
+def cartesian_impedance_torque(jacobian, lam, dx, ee_vel, kp, kv, tau_gravity, tau_null) -> np.ndarray:
+    """Cartesian impedance control (7,) N m.
+
+    ``tau = J^T Lambda (kp dx - kv x_dot) + tau_gc + tau_ns`` (the paper's equation, with the damping
+    sign written explicitly). dx (6,): position error m then rotation-vector error rad, world frame;
+    ee_vel (6,) world frame; kp, kv scalar or (6,) (anisotropic).
+    """
+    # F = Lambda (kp dx - kv x_dot): a unit-mass spring-damper per task axis, scaled by the arm's inertia.
+    wrench = lam @ (_gain(kp, dx) - _gain(kv, ee_vel))
+    return jacobian.T @ wrench + tau_gravity + tau_null
+
+
+def scale_unit_to_range(a: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """Map a in [-1, 1] linearly onto [low, high]."""
+    return low + (np.asarray(a) + 1.0) * 0.5 * (high - low)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Controller profiles: the simulator's controller and a real Panda under safety settings
+# ---------------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class ControllerLimits:
+    """torque_limits (7,) N m; velocity_limits (7,) rad/s or None (no limit beyond the rated ones);
+    stiffness_scale multiplies every stiffness (kp); damping follows it (kv = 2 sqrt(kp))."""
+
+    torque_limits: np.ndarray
+    velocity_limits: np.ndarray | None
+    stiffness_scale: float
+
+
+# The paper names torque, joint-velocity and stiffness limits for its real-robot runs but gives no
+# values; these are ours: half the rated torques, 1 rad/s per joint, half the stiffness.
+CONTROLLER_LIMITS = {
+    "sim": ControllerLimits(PANDA_TORQUE_LIMITS, None, 1.0),
+    "real_safe": ControllerLimits(0.5 * PANDA_TORQUE_LIMITS, np.full(7, 1.0), 0.5),
+}
+assert np.all(CONTROLLER_LIMITS["real_safe"].velocity_limits < PANDA_VELOCITY_LIMITS)
+
+
+# ---------------------------------------------------------------------------------------------------
+# One class per action space
+# ---------------------------------------------------------------------------------------------------
+
+
+class JointPositionController:
+    """Action (7,): a change of the desired joint positions, ``q_des = q + dq_max * a`` (rad), clipped to
+    the joint limits; ``q_des`` is fixed at the policy step and tracked at the physics rate.
+
+    Gains: constant ``kp = w^2``, ``kv = 2 w`` (critically damped, bandwidth ``w``) in joint-acceleration
+    units, weighted by the mass matrix: ``tau = M(q) (kp (q_des - q) - kv q_dot) + tau_g``. Measured with
+    the oracle: per-joint scalar gains chatter at 240 Hz on the light wrist joints, and gains frozen at
+    ``M(q_home)`` oscillate once the arm is far from home (4 of 12 insertions vs 12 of 12 with ``M(q)``).
+    """
+
+    action_dim = 7
+    needs_mass = True
+    needs_jacobian = False
+    dq_max = 0.05  # rad per policy step
+    omega = 25.0  # rad/s, closed-loop bandwidth of each joint
+
+    def __init__(self, q_lower, q_upper, limits: ControllerLimits) -> None:
+        w = self.omega * np.sqrt(limits.stiffness_scale)
+        self.kp = w**2
+        self.kv = 2.0 * w
+        self.q_lower, self.q_upper = q_lower, q_upper
+        self.limits = limits
+        self.q_des = None
+
+    def set_action(self, action: np.ndarray, state: ArmState) -> dict:
+        self.q_des = np.clip(state.q + self.dq_max * action, self.q_lower, self.q_upper)
+        return {"q_des": self.q_des}
+
+    def torque(self, state: ArmState, dyn: ArmDynamics) -> np.ndarray:
+        kp = self.kp * dyn.mass
+        kv = self.kv * dyn.mass
+        tau = joint_pd_torque(state.q, state.qd, self.q_des, kp, kv, dyn.gravity)
+        return np.clip(tau, -self.limits.torque_limits, self.limits.torque_limits)
+
+
+class CartesianImpedanceController:
+    """Action (6,): the pose error ``dx`` passed in directly (the paper's "instead of x_desired, dx"):
+    position ``dp_max * a[:3]`` m and rotation vector ``drot_max * a[3:]`` rad, world frame. The target
+    ``x + dx`` is fixed at the policy step and tracked at the physics rate."""
+
+    action_dim = 6
+    needs_mass = True
+    needs_jacobian = True
+    dp_max = 0.01  # m per policy step (lead); larger leads push the peg into the walls at 0.5 mm
+    drot_max = 0.05  # rad per policy step
+    kp_pos = 600.0  # 1/s^2 (a unit-mass spring; Lambda turns it into N/m)
+    kp_ori = 1500.0  # stiffer than position: keeps the peg from tilting and jamming under contact
+    kp_null = 25.0
+    kv_null = 10.0
+
+    def __init__(self, q_null: np.ndarray, limits: ControllerLimits) -> None:
+        self.q_null = q_null
+        self.limits = limits
+        self.kp = limits.stiffness_scale * np.array([self.kp_pos] * 3 + [self.kp_ori] * 3)
+        self.kv = critical_damping(self.kp)
+        self.p_des = None
+        self.rot_des = None
+
+    def _set_target(self, action: np.ndarray, state: ArmState) -> None:
+        self.p_des = state.ee_pos + self.dp_max * action[:3]
+        self.rot_des = rotvec_to_matrix(self.drot_max * action[3:6]) @ state.ee_rot
+
+    def set_action(self, action: np.ndarray, state: ArmState) -> dict:
+        self._set_target(action, state)
+        return {"kp": self.kp}
+
+    def torque(self, state: ArmState, dyn: ArmDynamics) -> np.ndarray:
+        dx = np.concatenate([self.p_des - state.ee_pos, orientation_error(self.rot_des, state.ee_rot)])
+        lam = operational_space_inertia(dyn.jacobian, dyn.mass)
+        tau_ns = nullspace_torque(
+            dyn.jacobian, dyn.mass, lam, state.q, state.qd, self.q_null, self.kp_null, self.kv_null
+        )
+        tau = cartesian_impedance_torque(dyn.jacobian, lam, dx, state.ee_vel, self.kp, self.kv, dyn.gravity, tau_ns)
+        return np.clip(tau, -self.limits.torque_limits, self.limits.torque_limits)
+
+
+class VariableImpedanceController(CartesianImpedanceController):
+    """Action (12,): ``a[:6]`` as for Cartesian impedance; ``a[6:]`` anisotropic stiffness per axis,
+    mapped linearly from [-1, 1] onto ``kp_pos_range`` (x, y, z) and ``kp_ori_range`` (rx, ry, rz);
+    ``kv = 2 sqrt(kp)`` (critical damping). The ranges are centred on the fixed Cartesian gains, so
+    ``a[6:] = 0`` is the Cartesian impedance controller."""
+
+    action_dim = 12
+    kp_pos_range = (150.0, 1050.0)
+    kp_ori_range = (500.0, 2500.0)
+
+    def set_action(self, action: np.ndarray, state: ArmState) -> dict:
+        self._set_target(action, state)
+        low = np.array([self.kp_pos_range[0]] * 3 + [self.kp_ori_range[0]] * 3)
+        high = np.array([self.kp_pos_range[1]] * 3 + [self.kp_ori_range[1]] * 3)
+        self.kp = self.limits.stiffness_scale * scale_unit_to_range(action[6:12], low, high)
+        self.kv = critical_damping(self.kp)
+        return {"kp": self.kp}
+
+
+CONTROLLERS = {
+    "joint_position": JointPositionController,
+    "cartesian_impedance": CartesianImpedanceController,
+    "variable_impedance": VariableImpedanceController,
+}
+
+
+def make_controller(action_space: str, *, q_home, q_lower, q_upper, limits: ControllerLimits):
+    """Name -> controller instance for one arm."""
+    if action_space not in CONTROLLERS:
+        raise ValueError(f"action_space must be one of {list(CONTROLLERS)} (got {action_space!r})")
+    if action_space == "joint_position":
+        return JointPositionController(q_lower, q_upper, limits)
+    return CONTROLLERS[action_space](q_home, limits)

@@ -1,0 +1,288 @@
+"""``DualArmPegInHole-v0``: two Panda arms, a peg on one, a hole on the other, one policy for both.
+
+The env composes the simulation facade, two ``PandaArm``s with one controller each, and the task.
+It knows nothing of SB3, databases or HTTP. Conventions, units and the reasons behind every number are
+in docs/ENVIRONMENT.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from envs.assets import PegHoleGeometry, hole_urdf, peg_urdf
+from envs.config import EnvConfig
+from envs.controllers import CONTROLLER_LIMITS, CONTROLLERS, make_controller
+from envs.recording import EpisodeRecorder, EpisodeRecording
+from envs.robot import PANDA_TORQUE_LIMITS, SOLVER_SPEED_CAP, PandaArm
+from envs.rotations import canonical_quat
+from envs.sim import PhysicsProfile, Simulation
+from envs.task import PegInHoleTask
+
+# The paper's initial joint positions (rad).
+Q_INIT = np.array([0.0, -0.54, 0.0, -2.0, -0.3, 3.14, 1.0])
+# With both bases facing +y, Q_INIT points both end-effectors along +y, parallel and 1.3 m apart.
+# The smallest change that points them at each other: joint 1 turned by -pi/2 on the left (peg) arm and
+# +pi/2 on the right (hole) arm; then they start ~0.34 m apart, nearly coaxial (6 degrees up each).
+Q_HOME = (
+    np.concatenate([[-np.pi / 2], Q_INIT[1:]]),
+    np.concatenate([[np.pi / 2], Q_INIT[1:]]),
+)
+BASE_SEPARATION_M = 1.3
+BASE_YAW = np.pi / 2  # both bases face +y ("oriented to the same side")
+
+PROFILES = {
+    # 240 Hz control and physics as in the paper; Bullet splits each step in 4 for contacts.
+    "sim": PhysicsProfile(physics_hz=240.0, solver_substeps=4),
+    # the real robot's 1 kHz loop: fine enough for contacts without solver substeps.
+    "real_safe": PhysicsProfile(physics_hz=1000.0, solver_substeps=1),
+}
+
+GOAL_BOUND_M = 5.0  # the peg tip is never farther than ~2.8 m from the hole (two arms' reach + 1.3 m)
+
+PEG_ARM, HOLE_ARM = 0, 1
+ARM_NAMES = ("peg_arm", "hole_arm")
+ARM_OBS_DIM = 7 + 7 + 7 + 3 + 4  # q, q_dot, tau, ee_pos, ee_quat
+
+
+class DualArmPegInHoleEnv(gym.Env):
+    """Observation (Dict): ``observation`` (56,) = for the peg arm then the hole arm
+    ``[q (7) rad, q_dot (7) rad/s, tau (7) N m (applied), ee_pos (3) m, ee_quat (4) xyzw, w >= 0]``;
+    ``achieved_goal`` / ``desired_goal`` (6,) m (see ``envs.task``).
+    Action: ``[peg arm action, hole arm action]`` in [-1, 1] (values outside are clipped), each sized by
+    its controller: 7 (joint_position), 6 (cartesian_impedance), 12 (variable_impedance).
+    Reward: 1.0 on success else 0.0. Terminates on success if ``terminate_on_success``; the 400-step
+    limit is the registered TimeLimit.
+    """
+
+    metadata = {"render_modes": [], "render_fps": 60}
+
+    def __init__(self, **options: Any) -> None:
+        super().__init__()
+        self.config = EnvConfig.from_kwargs(**options)
+        self.episode_config = self.config
+        self.geometry = PegHoleGeometry(clearance_mm=self.config.clearance_mm)
+        self.task = PegInHoleTask(self.geometry)
+        self.compute_reward = self.task.compute_reward
+
+        self.sim = Simulation(PROFILES[self.config.controller_profile])
+        client = self.sim.client
+        base_quat = client.getQuaternionFromEuler([0.0, 0.0, BASE_YAW])
+        self._peg_offset_m = (0.0, 0.0)
+        self.arms = (
+            PandaArm(client, peg_urdf(self.geometry), [-BASE_SEPARATION_M / 2, 0.0, 0.0], base_quat, Q_HOME[PEG_ARM]),
+            PandaArm(client, hole_urdf(self.geometry), [BASE_SEPARATION_M / 2, 0.0, 0.0], base_quat, Q_HOME[HOLE_ARM]),
+        )
+        self._clean_state = self.sim.save_state()
+
+        arm_dim = CONTROLLERS[self.config.action_space].action_dim
+        self._arm_action_dim = arm_dim
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(2 * arm_dim,), dtype=np.float32)
+        goal_box = spaces.Box(-GOAL_BOUND_M, GOAL_BOUND_M, shape=(6,), dtype=np.float32)
+        obs_high = np.concatenate([self._arm_obs_high(arm) for arm in self.arms])
+        self.observation_space = spaces.Dict(
+            {
+                "observation": spaces.Box(-obs_high, obs_high, dtype=np.float32),
+                "achieved_goal": goal_box,
+                "desired_goal": goal_box,
+            }
+        )
+        self._desired_goal = self.task.desired_goal
+        self.controllers: tuple = ()
+        self._states: list = []
+        self._step_count = 0
+        self._disturbance_force = np.zeros(3)
+        self._recorder: EpisodeRecorder | None = None
+        self._last_recording: EpisodeRecording | None = None
+        self._needs_reset = True
+
+    # --- gymnasium API ---------------------------------------------------------------------------
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        cfg = self.config.with_episode_options(options)
+        self.episode_config = cfg
+        rng = self.np_random
+
+        profile = PROFILES[cfg.controller_profile]
+        if profile != self.sim.profile:
+            self.sim.set_profile(profile)
+        offset = self.task.sample_peg_offset(rng, cfg.peg_offset_mm)
+        if offset != self._peg_offset_m:
+            self._reload_peg_arm(offset)
+        # Restoring the state saved right after loading clears Bullet's contact caches (warm starts),
+        # so an episode depends only on the seed and the actions, not on the episode before it.
+        self.sim.restore_state(self._clean_state)
+
+        limits = CONTROLLER_LIMITS[cfg.controller_profile]
+        controllers = []
+        for arm in self.arms:
+            arm.reset(self._sample_start(rng, arm, cfg.initial_offset))
+            arm.set_velocity_limits(limits.velocity_limits)
+            controllers.append(
+                make_controller(
+                    cfg.action_space, q_home=arm.q_home,
+                    q_lower=arm.q_lower, q_upper=arm.q_upper, limits=limits,
+                )
+            )
+        self.controllers = tuple(controllers)
+        self._disturbance_force = self.task.sample_disturbance(rng, cfg.disturbance_n)
+        self._step_count = 0
+        self._needs_reset = False
+
+        self._states = [arm.read_state() for arm in self.arms]
+        obs = self._observation()
+        self._recorder = EpisodeRecorder(self._recording_meta(seed)) if cfg.record else None
+        if self._recorder is not None:
+            self._record_frame()
+        info = self._info(obs["achieved_goal"], penetration_m=0.0, disturbance_active=False)
+        return obs, info
+
+    def step(self, action):
+        if self._needs_reset:
+            raise RuntimeError("call reset() before step()")
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != self.action_space.shape:
+            raise ValueError(f"action must have shape {self.action_space.shape} (got {a.shape})")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be finite (got {a.tolist()})")
+        a = np.clip(a, -1.0, 1.0)
+        d = self._arm_action_dim
+        for arm_index, (ctrl, state) in enumerate(zip(self.controllers, self._states)):
+            ctrl.set_action(a[arm_index * d : (arm_index + 1) * d], state)
+
+        disturbed = bool(self.task.disturbance_active(self._step_count)) and self.episode_config.disturbance_n > 0
+        penetration = self._simulate(self.sim.profile.physics_steps(self._step_count), disturbed)
+        self._step_count += 1
+
+        self._states = [arm.read_state() for arm in self.arms]
+        obs = self._observation()
+        success = bool(self.task.is_success(obs["achieved_goal"], self._desired_goal))
+        reward = float(success)
+        terminated = success and self.episode_config.terminate_on_success
+        info = self._info(obs["achieved_goal"], penetration_m=penetration, disturbance_active=disturbed)
+        if self._recorder is not None:
+            self._record_frame()
+            self._recorder.add_step(
+                action=a, reward=reward, success=success, disturbance_active=disturbed,
+                penetration_mm=penetration * 1000.0,
+            )
+            self._last_recording = None
+        if terminated:
+            self._needs_reset = True
+        return obs, reward, terminated, False, info
+
+    def close(self) -> None:
+        self.sim.close()
+
+    # --- recordings ------------------------------------------------------------------------------
+
+    def recording(self) -> EpisodeRecording | None:
+        """The current (or last) episode's recording, if it was recorded (``record=True``)."""
+        if self._recorder is None:
+            return None
+        if self._last_recording is None:
+            self._last_recording = self._recorder.recording()
+        return self._last_recording
+
+    # --- internals -------------------------------------------------------------------------------
+
+    def _simulate(self, n_physics_steps: int, disturbed: bool) -> float:
+        """Run the controllers and physics for one policy step; returns the deepest penetration (m)."""
+        penetration = 0.0
+        peg_arm, hole_arm = self.arms
+        client = self.sim.client
+        for k in range(n_physics_steps):
+            for i, (arm, ctrl) in enumerate(zip(self.arms, self.controllers)):
+                # The first physics step uses the state read at the end of the last policy step.
+                state = self._states[i] if k == 0 else arm.read_state()
+                dyn = arm.dynamics(state.q, mass=ctrl.needs_mass, jacobian=ctrl.needs_jacobian)
+                arm.apply_torque(ctrl.torque(state, dyn))
+            if disturbed:
+                com = client.getLinkState(peg_arm.body, 12)[0]
+                client.applyExternalForce(peg_arm.body, 12, self._disturbance_force.tolist(), com, client.WORLD_FRAME)
+            self.sim.step()
+            penetration = max(penetration, self.sim.max_penetration_m(peg_arm.body, hole_arm.body))
+        return penetration
+
+    def _observation(self) -> dict[str, np.ndarray]:
+        parts = []
+        for arm, s in zip(self.arms, self._states):
+            parts += [s.q, s.qd, arm.applied_torque, s.ee_pos, canonical_quat(s.ee_quat)]
+        return {
+            "observation": np.concatenate(parts).astype(np.float32),
+            "achieved_goal": self._achieved_goal().astype(np.float32),
+            "desired_goal": self._desired_goal.astype(np.float32),
+        }
+
+    def _achieved_goal(self) -> np.ndarray:
+        peg_pos, peg_rot = self.arms[PEG_ARM].tool_pose()
+        hole_pos, hole_rot = self.arms[HOLE_ARM].tool_pose()
+        return self.task.achieved_goal(peg_pos, peg_rot, hole_pos, hole_rot)
+
+    def _info(self, achieved: np.ndarray, penetration_m: float, disturbance_active: bool) -> dict[str, Any]:
+        distance = float(self.task.goal_distance(achieved, self._desired_goal))
+        return {
+            "is_success": bool(distance < self.task.delta_m),
+            "goal_distance_mm": distance * 1000.0,
+            "penetration_mm": penetration_m * 1000.0,
+            "step": self._step_count,
+            "disturbance_active": disturbance_active,
+            "disturbance_force_n": tuple(float(f) for f in self._disturbance_force),
+            "peg_offset_mm": tuple(1000.0 * o for o in self._peg_offset_m),
+            "controller_profile": self.episode_config.controller_profile,
+        }
+
+    @staticmethod
+    def _arm_obs_high(arm: PandaArm) -> np.ndarray:
+        """Bounds that hold by construction: joint limits, the solver's speed cap (with a margin for the
+        solver's tolerance), clipped torques, the reach of an arm 0.65 m from the centre, unit quaternions."""
+        q_bound = np.maximum(np.abs(arm.q_lower), np.abs(arm.q_upper))
+        return np.concatenate(
+            [q_bound, 1.5 * SOLVER_SPEED_CAP, PANDA_TORQUE_LIMITS, np.full(3, 2.0), np.ones(4)]
+        ).astype(np.float32)
+
+    def _sample_start(self, rng: np.random.Generator, arm: PandaArm, initial_offset: float) -> np.ndarray:
+        """``q = q_home * (1 + u)``, ``u ~ U(-initial_offset, initial_offset)`` per joint: a deviation of a
+        fraction of each joint's initial value (the paper's "+-10% from the initial joint positions"),
+        kept within the joint limits."""
+        u = rng.uniform(-initial_offset, initial_offset, size=7)
+        return np.clip(arm.q_home * (1.0 + u), arm.q_lower, arm.q_upper)
+
+    def _reload_peg_arm(self, offset_m: tuple[float, float]) -> None:
+        self.sim.remove_state(self._clean_state)
+        self.arms[PEG_ARM].load(peg_urdf(self.geometry, offset_m))
+        self._peg_offset_m = offset_m
+        self._clean_state = self.sim.save_state()
+
+    def _record_frame(self) -> None:
+        peg_pos, peg_quat = self.arms[PEG_ARM].tool_pose_quat()
+        hole_pos, hole_quat = self.arms[HOLE_ARM].tool_pose_quat()
+        self._recorder.add_frame(
+            q=np.stack([s.q for s in self._states]),
+            ee_pose=np.stack([np.concatenate([s.ee_pos, s.ee_quat]) for s in self._states]),
+            peg_pose=np.concatenate([peg_pos, peg_quat]),
+            hole_pose=np.concatenate([hole_pos, hole_quat]),
+        )
+
+    def _recording_meta(self, seed: int | None) -> dict[str, Any]:
+        cfg = self.episode_config
+        return {
+            "env_id": "DualArmPegInHole-v0",
+            "config": dataclasses.asdict(cfg),
+            "seed": seed,
+            "action_dim": int(self.action_space.shape[0]),
+            "policy_dt_s": 1.0 / 60.0,
+            "arms": [
+                {"name": name, "base_position": arm.base_position.tolist(), "base_quat": arm.base_quat.tolist(),
+                 "tool": "peg" if i == PEG_ARM else "hole"}
+                for i, (name, arm) in enumerate(zip(ARM_NAMES, self.arms))
+            ],
+            "geometry": dataclasses.asdict(self.geometry),
+            "disturbance_force_n": self._disturbance_force.tolist(),
+            "peg_offset_m": list(self._peg_offset_m),
+        }

@@ -1,0 +1,126 @@
+"""A scripted (not learned) controller that inserts the peg: proof that the task is feasible.
+
+It uses privileged state (the true peg and hole poses) and drives any of the three action spaces:
+1. approach: the hole arm carries the hole to a meeting pose halfway between the two start poses, its
+   axis horizontal and pointing at the peg arm; the peg arm puts the peg on the hole axis, tip
+   ``standoff_m`` in front of the opening, following the hole wherever it is;
+2. insert: once the peg is coaxial within a fraction of the clearance, the peg target slides down the
+   axis ``insert_step_m`` per step toward the bottom.
+Pose errors become actions through each action space's own scaling: Cartesian errors directly,
+joint-space changes through damped least squares on the arm's Jacobian.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from envs.controllers import CartesianImpedanceController, JointPositionController
+from envs.dual_arm_env import HOLE_ARM, PEG_ARM, DualArmPegInHoleEnv
+from envs.rotations import orientation_error, quat_to_matrix
+
+
+def _rotation_aligning(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Smallest rotation matrix taking unit vector a onto unit vector b."""
+    v = np.cross(a, b)
+    c = float(np.dot(a, b))
+    if np.linalg.norm(v) < 1e-9:
+        if c > 0:
+            return np.eye(3)
+        axis = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+        axis /= np.linalg.norm(axis)
+        return 2.0 * np.outer(axis, axis) - np.eye(3)
+    k = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + k + k @ k / (1.0 + c)
+
+
+class InsertionOracle:
+    standoff_m = 0.015
+    insert_step_m = 0.01
+
+    def __init__(self, env) -> None:
+        self.env: DualArmPegInHoleEnv = env.unwrapped
+        self.phase = "approach"
+        self._meeting = None
+
+    def reset(self) -> None:
+        """Call after ``env.reset()``: fixes the meeting pose for this episode."""
+        env = self.env
+        s_peg, s_hole = env._states
+        hole_pos, hole_rot = env.arms[HOLE_ARM].tool_pose()
+        # Meet halfway between the end-effectors; the hole axis points from the hole arm to the peg arm.
+        towards_peg = s_peg.ee_pos - s_hole.ee_pos
+        towards_peg[2] = 0.0
+        towards_peg /= np.linalg.norm(towards_peg)
+        self._meeting_rot = _rotation_aligning(hole_rot[:, 2], towards_peg) @ hole_rot
+        self._meeting_pos = 0.5 * (s_peg.ee_pos + s_hole.ee_pos)
+        self.phase = "approach"
+
+    def act(self) -> np.ndarray:
+        env = self.env
+        g = env.geometry
+        peg_pos, peg_rot = env.arms[PEG_ARM].tool_pose()
+        hole_pos, hole_rot = env.arms[HOLE_ARM].tool_pose()
+
+        # Hole arm: hold the hole at the meeting pose.
+        hole_target = (self._meeting_pos, self._meeting_rot)
+
+        # Peg arm: peg tip on the hole axis, peg axis = -hole axis (pointing into the hole).
+        axis = hole_rot[:, 2]
+        bottom = hole_pos + axis * g.bottom_thickness_m
+        tip = peg_pos + peg_rot[:, 2] * g.peg_length_m
+        depth_coord = float(np.dot(tip - bottom, axis))  # tip height above the bottom along the axis
+        lateral = (tip - bottom) - depth_coord * axis
+        tilt = np.arccos(np.clip(-np.dot(peg_rot[:, 2], axis), -1.0, 1.0))
+        clearance_m = g.clearance_mm / 1000.0
+        mouth = g.hole_depth_m + self.standoff_m
+        if self.phase == "approach" and depth_coord > g.hole_depth_m:
+            if np.linalg.norm(lateral) < 0.2 * clearance_m and tilt < 0.2 * clearance_m / g.hole_depth_m:
+                self.phase = "insert"
+        if self.phase == "insert":
+            s_target = max(0.0, depth_coord - self.insert_step_m)
+        else:
+            s_target = mouth
+        peg_rot_target = _rotation_aligning(peg_rot[:, 2], -axis) @ peg_rot
+        tip_target = bottom + axis * s_target
+        peg_origin_target = tip_target - peg_rot_target[:, 2] * g.peg_length_m
+
+        # Tool targets -> end-effector targets through the (constant) tool-in-end-effector transforms.
+        targets = [(peg_origin_target, peg_rot_target), hole_target]
+        tools = [(peg_pos, peg_rot), (hole_pos, hole_rot)]
+        actions = []
+        for arm_index, (target, tool, state, ctrl) in enumerate(zip(targets, tools, env._states, env.controllers)):
+            ee_rot = state.ee_rot
+            tool_in_ee_rot = ee_rot.T @ tool[1]
+            tool_in_ee_pos = ee_rot.T @ (tool[0] - state.ee_pos)
+            ee_rot_target = target[1] @ tool_in_ee_rot.T
+            ee_pos_target = target[0] - ee_rot_target @ tool_in_ee_pos
+            dx = np.concatenate([ee_pos_target - state.ee_pos, orientation_error(ee_rot_target, ee_rot)])
+            actions.append(self._to_action(ctrl, env.arms[arm_index], state, dx, compliant=self.phase == "insert"))
+        return np.concatenate(actions).astype(np.float32)
+
+    @staticmethod
+    def _to_action(ctrl, arm, state, dx: np.ndarray, compliant: bool) -> np.ndarray:
+        if isinstance(ctrl, JointPositionController):
+            jac = arm.dynamics(state.q).jacobian
+            # Damped least squares, dq = J^+ dx with J^+ = J^T (J J^T + lambda^2 I)^-1, plus a pull toward
+            # the home posture in the null space, so the redundant elbow does not drift to a joint limit.
+            pinv = jac.T @ np.linalg.inv(jac @ jac.T + 1e-4 * np.eye(6))
+            dq = pinv @ dx + (np.eye(7) - pinv @ jac) @ (0.1 * (arm.q_home - state.q))
+            return _scale_into_unit(dq / ctrl.dq_max)
+        assert isinstance(ctrl, CartesianImpedanceController)
+        a = np.concatenate([
+            _scale_into_unit(dx[:3] / ctrl.dp_max),
+            _scale_into_unit(dx[3:] / ctrl.drot_max),
+        ])
+        if ctrl.action_dim == 12:
+            # Variable impedance: nominal stiffness while approaching; softer in translation while
+            # inserting, so the peg complies with the walls instead of pressing into them.
+            stiffness = np.array([-0.5] * 3 + [0.0] * 3) if compliant else np.zeros(6)
+            a = np.concatenate([a, stiffness])
+        return a
+
+
+def _scale_into_unit(v: np.ndarray) -> np.ndarray:
+    """Shrink v uniformly (keeping its direction) so that every component is within [-1, 1]."""
+    m = float(np.max(np.abs(v)))
+    return v / m if m > 1.0 else v

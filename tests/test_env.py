@@ -1,0 +1,225 @@
+"""The environment through its gymnasium interface, with real PyBullet physics."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import envs
+from envs.assets import EE_LINK, TOOL_LINK
+from envs.controllers import CONTROLLER_LIMITS
+from envs.dual_arm_env import PROFILES, Q_HOME
+
+
+@pytest.mark.parametrize("action_space", envs.ACTION_SPACES)
+def test_check_env_passes(make_env, action_space):
+    env = make_env(action_space=action_space)
+    check_env(env.unwrapped, skip_render_check=True)
+    dims = {"joint_position": 14, "cartesian_impedance": 12, "variable_impedance": 24}
+    assert env.action_space.shape == (dims[action_space],)
+    assert env.observation_space["observation"].shape == (56,)
+    assert env.spec.max_episode_steps == 400
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"action_space": "torque"}, "action_space must be one of ['joint_position', 'cartesian_impedance', 'variable_impedance'] (got 'torque')"),
+        ({"clearance_mm": 0}, "clearance_mm must be a number > 0 and <= 10 (got 0)"),
+        ({"clearance_mm": -1}, "clearance_mm must be a number > 0 and <= 10 (got -1)"),
+        ({"clearance_mm": 10.5}, "clearance_mm must be a number > 0 and <= 10 (got 10.5)"),
+        ({"clearance_mm": float("nan")}, "clearance_mm must be a number > 0 and <= 10 (got nan)"),
+        ({"clearance_mm": "2"}, "clearance_mm must be a number > 0 and <= 10 (got '2')"),
+        ({"initial_offset": -0.1}, "initial_offset must be a number >= 0 and <= 1 (got -0.1)"),
+        ({"disturbance_n": -5}, "disturbance_n must be a number >= 0 and <= 1000 (got -5)"),
+        ({"peg_offset_mm": -2}, "peg_offset_mm must be a number >= 0 and <= 50 (got -2)"),
+        ({"controller_profile": "real"}, "controller_profile must be one of ['sim', 'real_safe'] (got 'real')"),
+        ({"record": 1}, "record must be true or false (got 1)"),
+        ({"clearence_mm": 2}, "unknown option(s) ['clearence_mm']"),
+    ],
+)
+def test_bad_options_raise_value_error_naming_option_value_and_rule(options, message):
+    with pytest.raises(ValueError) as err:
+        gym.make(envs.ENV_ID, **options)
+    assert message in str(err.value)
+
+
+def test_bad_reset_options_raise_and_the_env_stays_usable(make_env):
+    env = make_env()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"disturbance_n must be a number >= 0 and <= 1000 \(got -1\)"):
+        env.reset(options={"disturbance_n": -1})
+    with pytest.raises(ValueError, match=r"reset option\(s\) \['clearance_mm'\] not allowed"):
+        env.reset(options={"clearance_mm": 1.0})
+    obs, info = env.reset(seed=0)
+    assert env.observation_space.contains(obs)
+
+
+def test_bad_actions_are_rejected(make_env):
+    env = make_env(action_space="cartesian_impedance")
+    with pytest.raises(RuntimeError, match="reset"):
+        env.unwrapped.step(np.zeros(12))
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"action must have shape \(12,\)"):
+        env.step(np.zeros(14))
+    with pytest.raises(ValueError, match="action must be finite"):
+        env.step(np.full(12, np.nan))
+
+
+def _rollout(env, seed, actions, options=None):
+    obs, _ = env.reset(seed=seed, options=options)
+    out = [obs["observation"].copy()]
+    for a in actions:
+        obs, *_ = env.step(a)
+        out.append(obs["observation"].copy())
+    return np.array(out)
+
+
+@pytest.mark.parametrize("action_space", ["joint_position", "cartesian_impedance"])
+def test_same_seed_and_actions_give_identical_observations(make_env, action_space):
+    env_a = make_env(action_space=action_space)
+    env_b = make_env(action_space=action_space)
+    actions = np.random.default_rng(0).uniform(-1, 1, size=(60, env_a.action_space.shape[0]))
+    first = _rollout(env_a, 7, actions)
+    # A second env instance, and the first one again after an unrelated episode.
+    second = _rollout(env_b, 7, actions)
+    _rollout(env_a, 99, actions[::-1])
+    third = _rollout(env_a, 7, actions)
+    assert np.array_equal(first, second)
+    assert np.array_equal(first, third)
+    # And the seed matters.
+    assert not np.array_equal(first, _rollout(env_b, 8, actions))
+
+
+def test_home_pose_points_the_end_effectors_at_each_other(make_env):
+    env = make_env(initial_offset=0.0)
+    env.reset(seed=0)
+    u = env.unwrapped
+    (s_peg, s_hole) = u._states
+    assert np.allclose(s_peg.q, Q_HOME[0]) and np.allclose(s_hole.q, Q_HOME[1])
+    gap = s_hole.ee_pos - s_peg.ee_pos
+    distance = np.linalg.norm(gap)
+    assert 0.3 < distance < 0.4
+    # Approach axes (end-effector z) point at each other within 12 degrees (measured: 10.9; each is
+    # tilted 6 degrees up, and the end-effectors sit 5 cm apart sideways).
+    assert np.dot(s_peg.ee_rot[:, 2], gap / distance) > np.cos(np.radians(12))
+    assert np.dot(s_hole.ee_rot[:, 2], -gap / distance) > np.cos(np.radians(12))
+    assert np.dot(s_peg.ee_rot[:, 2], s_hole.ee_rot[:, 2]) < -0.97
+
+
+def test_initial_offset_is_a_fraction_of_each_joints_initial_value(make_env):
+    env = make_env(initial_offset=0.1)
+    u = env.unwrapped
+    deviations = []
+    for seed in range(20):
+        env.reset(seed=seed)
+        for arm, state in zip(u.arms, u._states):
+            dev = state.q - arm.q_home
+            assert np.all(np.abs(dev) <= 0.1 * np.abs(arm.q_home) + 1e-9)
+            deviations.append(dev / np.where(arm.q_home == 0, 1, arm.q_home))
+    deviations = np.array(deviations)
+    # Joints with a non-zero initial value spread over most of +-10%; joint 3 (q_init = 0) never moves.
+    assert deviations[:, [0, 1, 3, 4, 5, 6]].max() > 0.08 and deviations[:, [0, 1, 3, 4, 5, 6]].min() < -0.08
+    assert np.all(deviations[:, 2] == 0)
+
+
+def test_jacobian_matches_finite_differences_in_the_world_frame(make_env):
+    env = make_env()
+    env.reset(seed=3)
+    u = env.unwrapped
+    client = u.sim.client
+    for arm in u.arms:
+        q0 = u._states[u.arms.index(arm)].q.copy()
+        jac = arm.dynamics(q0).jacobian
+        eps = 1e-3  # pybullet's link positions carry float32 precision: a smaller step is noise
+        numeric = np.zeros((3, 7))
+        for j in range(7):
+            pos = []
+            for sign in (1, -1):
+                q = q0.copy()
+                q[j] += sign * eps
+                arm.reset(q)
+                pos.append(np.array(client.getLinkState(arm.body, EE_LINK, computeForwardKinematics=1)[4]))
+            numeric[:, j] = (pos[0] - pos[1]) / (2 * eps)
+        arm.reset(q0)
+        assert np.allclose(jac[:3], numeric, atol=1e-4)
+        # The unrotated (base-frame) Jacobian would not match: the bases are turned 90 degrees.
+        assert not np.allclose(arm.base_rot.T @ jac[:3], numeric, atol=1e-2)
+
+
+def test_compute_reward_is_vectorised_and_stateless(make_env):
+    env = make_env()
+    obs, _ = env.reset(seed=0)
+    compute_reward = env.unwrapped.compute_reward
+    desired = np.tile(obs["desired_goal"], (5, 1))
+    achieved = desired.copy()
+    achieved[1, [2, 5]] += 0.004  # 4 mm short of the bottom, 8 mm in all: still a success
+    achieved[2, [2, 5]] += 0.006  # 6 mm short, 12 mm in all: not
+    achieved[3] = obs["achieved_goal"]
+    achieved[4, 0] += 0.011
+    rewards = compute_reward(achieved, desired, [{}] * 5)
+    assert rewards.shape == (5,)
+    assert rewards.tolist() == [1.0, 1.0, 0.0, 0.0, 0.0]
+    assert [compute_reward(a, d, {}) for a, d in zip(achieved, desired)] == rewards.tolist()
+    for _ in range(5):
+        env.step(env.action_space.sample())
+    assert np.array_equal(compute_reward(achieved, desired, None), rewards)
+
+
+def test_disturbance_pushes_the_peg_from_step_10_to_40(make_env):
+    env = make_env(action_space="cartesian_impedance")
+    zero = np.zeros(env.action_space.shape)
+    tips = {}
+    for force in (0.0, 60.0):
+        obs, info = env.reset(seed=5, options={"disturbance_n": force})
+        active, goals = [], [obs["achieved_goal"]]
+        for _ in range(60):
+            obs, _, _, _, info = env.step(zero)
+            active.append(info["disturbance_active"])
+            goals.append(obs["achieved_goal"])
+        tips[force] = np.array(goals)
+        if force:
+            assert np.isclose(np.linalg.norm(info["disturbance_force_n"]), force)
+            assert active == [10 <= t < 40 for t in range(60)]
+        else:
+            assert not any(active) and info["disturbance_force_n"] == (0.0, 0.0, 0.0)
+    shift = np.linalg.norm(tips[60.0][:, :3] - tips[0.0][:, :3], axis=1)
+    assert np.allclose(shift[:11], 0.0, atol=1e-9)  # nothing before the window
+    assert shift[40] > 0.01  # a 60 N push moves the peg by centimetres
+
+
+def test_peg_offset_moves_the_peg_off_the_end_effector_axis(make_env):
+    env = make_env()
+    u = env.unwrapped
+    for offset_mm in (5.0, 0.0, 10.0):
+        _, info = env.reset(seed=1, options={"peg_offset_mm": offset_mm})
+        arm = u.arms[0]
+        client = u.sim.client
+        ee = client.getLinkState(arm.body, EE_LINK, computeForwardKinematics=1)
+        peg = client.getLinkState(arm.body, TOOL_LINK, computeForwardKinematics=1)
+        rot = np.array(client.getMatrixFromQuaternion(ee[5])).reshape(3, 3)
+        local = rot.T @ (np.array(peg[4]) - np.array(ee[4]))
+        assert np.isclose(np.linalg.norm(local[:2]) * 1000, offset_mm, atol=1e-3)  # float32 link poses
+        assert abs(local[2]) < 1e-6
+        assert np.isclose(np.linalg.norm(info["peg_offset_mm"]), offset_mm, atol=1e-9)
+
+
+def test_real_safe_profile_runs_at_1khz_within_its_limits(make_env):
+    env = make_env(action_space="joint_position")
+    u = env.unwrapped
+    assert [PROFILES["real_safe"].physics_steps(k) for k in range(6)] == [16, 17, 17, 16, 17, 17]
+    assert [PROFILES["sim"].physics_steps(k) for k in range(3)] == [4, 4, 4]
+    _, info = env.reset(seed=0, options={"controller_profile": "real_safe"})
+    assert info["controller_profile"] == "real_safe"
+    assert np.isclose(u.sim.client.getPhysicsEngineParameters()["fixedTimeStep"], 0.001)
+    limits = CONTROLLER_LIMITS["real_safe"]
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        env.step(np.sign(rng.uniform(-1, 1, size=14)))  # full-scale commands
+        for arm, state in zip(u.arms, u._states):
+            assert np.all(np.abs(arm.applied_torque) <= limits.torque_limits + 1e-9)
+            assert np.all(np.abs(state.qd) <= limits.velocity_limits * 1.05)
+    # Back to the simulator's profile on the next reset.
+    _, info = env.reset(seed=0)
+    assert info["controller_profile"] == "sim"
+    assert np.isclose(u.sim.client.getPhysicsEngineParameters()["fixedTimeStep"], 1 / 240)
