@@ -9,7 +9,7 @@ matrix the arm's own.
 Shapes: a round peg (a true cylinder collision primitive) and a hole whose wall is a ring of
 ``n_wall_segments`` boxes with their inner faces tangent to the circle of radius
 ``peg_radius + clearance / 2``: the clearance is the diameter difference measured across the flats
-(the polygon's corners add ``r_in * (1 / cos(pi / n) - 1)``, 0.24 mm at 16 segments, in the corners only).
+(the polygon's corners add ``r_in * (1 / cos(pi / n) - 1)``, 0.06 mm at 32 segments, in the corners only).
 Round because the task is then symmetric about the peg axis: no roll alignment is needed, and the goal
 (two points on the peg axis) is exactly what success depends on.
 """
@@ -46,7 +46,7 @@ class PegHoleGeometry:
     hole_depth_m: float = 0.04
     wall_thickness_m: float = 0.008
     bottom_thickness_m: float = 0.01
-    n_wall_segments: int = 16
+    n_wall_segments: int = 32
     peg_mass_kg: float = 0.1
     hole_mass_kg: float = 0.2
 

@@ -37,8 +37,10 @@ class InsertionOracle:
     standoff_m = 0.015
     insert_step_m = 0.01
 
-    def __init__(self, env) -> None:
+    def __init__(self, env, insert: bool = True) -> None:
+        """``insert=False`` stops after the approach: the peg is held coaxial in front of the hole."""
         self.env: DualArmPegInHoleEnv = env.unwrapped
+        self.insert = insert
         self.phase = "approach"
         self._meeting = None
 
@@ -73,7 +75,7 @@ class InsertionOracle:
         tilt = np.arccos(np.clip(-np.dot(peg_rot[:, 2], axis), -1.0, 1.0))
         clearance_m = g.clearance_mm / 1000.0
         mouth = g.hole_depth_m + self.standoff_m
-        if self.phase == "approach" and depth_coord > g.hole_depth_m:
+        if self.insert and self.phase == "approach" and depth_coord > g.hole_depth_m:
             if np.linalg.norm(lateral) < 0.2 * clearance_m and tilt < 0.2 * clearance_m / g.hole_depth_m:
                 self.phase = "insert"
         if self.phase == "insert":

@@ -1,0 +1,78 @@
+"""The task is feasible: a scripted oracle inserts the peg with every action space, in real physics."""
+
+import numpy as np
+import pytest
+
+import envs
+from envs.oracle import InsertionOracle
+
+# The hole is a 32-gon: its corners lie this much outside the circle its flats touch (0.06 mm).
+POLYGON_CORNER_M = (0.012 + 0.25e-3) * (1 / np.cos(np.pi / 32) - 1)
+
+
+def run_oracle(env, seed, steps=400):
+    obs, info = env.reset(seed=seed)
+    oracle = InsertionOracle(env)
+    oracle.reset()
+    deepest = 0.0
+    for _ in range(steps):
+        obs, reward, terminated, truncated, info = env.step(oracle.act())
+        deepest = max(deepest, info["penetration_mm"])
+        if terminated or truncated:
+            break
+    return obs, reward, info, deepest, oracle
+
+
+@pytest.mark.parametrize("clearance_mm", [2.0, 0.5])
+@pytest.mark.parametrize("action_space", envs.ACTION_SPACES)
+@pytest.mark.parametrize("seed", [0, 1])
+def test_oracle_inserts_the_peg(make_env, action_space, clearance_mm, seed):
+    env = make_env(action_space=action_space, clearance_mm=clearance_mm)
+    obs, reward, info, deepest_mm, _ = run_oracle(env, seed)
+    assert info["is_success"] and reward == 1.0
+    # Contacts stay honest: the peg never sinks into the walls by half the clearance or more.
+    assert deepest_mm < clearance_mm / 2
+    # And the success is a real insertion: the tip is >= 35 mm down the hole and inside its wall.
+    tip = obs["achieved_goal"][:3].astype(float)
+    assert -deepest_mm / 1000 - 1e-4 <= tip[2] < 0.005
+    assert np.hypot(tip[0], tip[1]) <= clearance_mm / 2000 + POLYGON_CORNER_M + deepest_mm / 1000 + 1e-5
+
+
+def test_inserted_peg_rests_without_jitter_at_half_a_millimetre(make_env):
+    env = make_env(action_space="cartesian_impedance", clearance_mm=0.5, terminate_on_success=False)
+    obs, info = env.reset(seed=0)
+    oracle = InsertionOracle(env)
+    oracle.reset()
+    history = []
+    for _ in range(400):
+        obs, reward, terminated, truncated, info = env.step(oracle.act())
+        history.append((info["is_success"], info["penetration_mm"], obs["achieved_goal"].copy()))
+    first = next(i for i, h in enumerate(history) if h[0])
+    settled = history[first + 60 :]
+    assert len(settled) > 100
+    assert all(s for s, _, _ in settled)  # stays inserted
+    assert max(p for _, p, _ in settled) < 0.125
+    tips = np.array([g[:3] for _, _, g in settled])
+    assert np.ptp(tips, axis=0).max() < 2e-4  # at rest: the tip moves less than 0.2 mm over 2+ s
+    speeds = np.abs(env.unwrapped._states[0].qd)
+    assert speeds.max() < 0.05
+
+
+def test_peg_held_in_front_of_the_hole_never_succeeds(make_env):
+    env = make_env(action_space="cartesian_impedance", clearance_mm=2.0)
+    env.reset(seed=1)
+    oracle = InsertionOracle(env, insert=False)  # hold the peg coaxial, 15 mm in front of the opening
+    oracle.reset()
+    for _ in range(200):
+        obs, reward, terminated, truncated, info = env.step(oracle.act())
+        assert not info["is_success"] and reward == 0.0
+    assert abs(obs["achieved_goal"][2] - 0.055) < 0.002  # it did get there, and it is aligned
+    assert np.hypot(*obs["achieved_goal"][:2]) < 0.001
+
+
+@pytest.mark.parametrize("action_space", ["joint_position", "cartesian_impedance"])
+def test_oracle_inserts_under_the_real_safe_profile(make_env, action_space):
+    env = make_env(action_space=action_space, clearance_mm=2.0, controller_profile="real_safe")
+    _, _, info, deepest_mm, _ = run_oracle(env, seed=0)
+    assert info["is_success"]
+    assert deepest_mm < 1.0

@@ -1,0 +1,74 @@
+import io
+import json
+
+import numpy as np
+import pytest
+
+from envs.oracle import InsertionOracle
+from envs.recording import EpisodeRecording
+
+
+@pytest.fixture
+def recorded(make_env):
+    env = make_env(action_space="joint_position", clearance_mm=2.0)
+    env.reset(seed=1, options={"record": True, "disturbance_n": 5.0})
+    oracle = InsertionOracle(env)
+    oracle.reset()
+    steps = 0
+    while True:
+        steps += 1
+        _, _, terminated, truncated, info = env.step(oracle.act())
+        if terminated or truncated:
+            break
+    return env, env.unwrapped.recording(), steps, info
+
+
+def test_recording_holds_every_step(recorded):
+    env, rec, steps, info = recorded
+    assert rec.n_steps == steps
+    assert rec.q.shape == (steps + 1, 2, 7) and rec.ee_pose.shape == (steps + 1, 2, 7)
+    assert rec.peg_pose.shape == rec.hole_pose.shape == (steps + 1, 7)
+    assert rec.action.shape == (steps, 14)
+    assert rec.success[-1] and not rec.success[:-1].any()  # the episode ended at its first success
+    assert rec.disturbance_active.tolist() == [10 <= t < 40 for t in range(steps)]
+    assert np.allclose(rec.q[-1], np.stack([s.q for s in env.unwrapped._states]), atol=1e-6)
+    assert rec.meta["config"]["action_space"] == "joint_position"
+    assert np.isclose(np.linalg.norm(rec.meta["disturbance_force_n"]), 5.0)
+    assert rec.meta["seed"] == 1 and rec.meta["arms"][0]["tool"] == "peg"
+
+
+def test_bytes_round_trip_is_exact_and_compact(recorded):
+    _, rec, steps, _ = recorded
+    data = rec.to_bytes()
+    back = EpisodeRecording.from_bytes(data)
+    assert back.meta == rec.meta and back.version == 1
+    for name in ("q", "ee_pose", "peg_pose", "hole_pose", "action", "reward", "success", "disturbance_active", "penetration_mm"):
+        assert np.array_equal(getattr(back, name), getattr(rec, name)), name
+    assert len(data) < 400 * steps  # float32, compressed: a few hundred bytes per step at most
+
+
+def test_dict_form_is_json(recorded):
+    _, rec, steps, _ = recorded
+    d = json.loads(json.dumps(rec.to_dict()))
+    assert d["format"] == "dualarm.episode" and d["version"] == 1
+    assert len(d["q"]) == steps + 1 and d["success"][-1] is True
+
+
+def test_unknown_versions_and_formats_are_refused(recorded):
+    _, rec, _, _ = recorded
+    rec_v2 = EpisodeRecording(**{**rec.__dict__, "version": 2})
+    with pytest.raises(ValueError, match="version 2 not supported"):
+        EpisodeRecording.from_bytes(rec_v2.to_bytes())
+    buf = io.BytesIO()
+    np.savez(buf, header=np.frombuffer(json.dumps({"format": "other"}).encode(), dtype=np.uint8))
+    with pytest.raises(ValueError, match="not a dualarm episode recording"):
+        EpisodeRecording.from_bytes(buf.getvalue())
+
+
+def test_a_recording_stops_when_the_next_episode_is_not_recorded(make_env):
+    env = make_env()
+    env.reset(seed=0, options={"record": True})
+    env.step(env.action_space.sample())
+    assert env.unwrapped.recording().n_steps == 1
+    env.reset(seed=0)
+    assert env.unwrapped.recording() is None
