@@ -17,6 +17,9 @@ def _env_demo(args: argparse.Namespace) -> int:
     import envs
     from envs.oracle import InsertionOracle
 
+    if args.episodes < 1:
+        print(f"error: --episodes must be >= 1 (got {args.episodes})", file=sys.stderr)
+        return 2
     settings = get_settings()
     out_dir = settings.data_dir / "episodes"
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -70,9 +73,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if getattr(args, "episodes", 1) < 1:
-        print(f"error: --episodes must be >= 1 (got {args.episodes})", file=sys.stderr)
-        return 2
     return args.func(args)
 
 

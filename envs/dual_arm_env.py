@@ -14,7 +14,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from envs.assets import PegHoleGeometry, hole_urdf, peg_urdf
+from envs.assets import TOOL_LINK, PegHoleGeometry, hole_urdf, peg_urdf
 from envs.config import EnvConfig
 from envs.controllers import CONTROLLER_LIMITS, CONTROLLERS, make_controller
 from envs.recording import EpisodeRecorder, EpisodeRecording
@@ -203,8 +203,8 @@ class DualArmPegInHoleEnv(gym.Env):
                 dyn = arm.dynamics(state.q, mass=ctrl.needs_mass, jacobian=ctrl.needs_jacobian)
                 arm.apply_torque(ctrl.torque(state, dyn))
             if disturbed:
-                com = client.getLinkState(peg_arm.body, 12)[0]
-                client.applyExternalForce(peg_arm.body, 12, self._disturbance_force.tolist(), com, client.WORLD_FRAME)
+                com = client.getLinkState(peg_arm.body, TOOL_LINK)[0]
+                client.applyExternalForce(peg_arm.body, TOOL_LINK, self._disturbance_force.tolist(), com, client.WORLD_FRAME)
             self.sim.step()
             penetration = max(penetration, self.sim.max_penetration_m(peg_arm.body, hole_arm.body))
         return penetration

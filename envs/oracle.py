@@ -42,7 +42,8 @@ class InsertionOracle:
         self.env: DualArmPegInHoleEnv = env.unwrapped
         self.insert = insert
         self.phase = "approach"
-        self._meeting = None
+        self._meeting_pos: np.ndarray | None = None
+        self._meeting_rot: np.ndarray | None = None
 
     def reset(self) -> None:
         """Call after ``env.reset()``: fixes the meeting pose for this episode."""

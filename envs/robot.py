@@ -113,14 +113,15 @@ class PandaArm:
         self.applied_torque = tau
         self.client.setJointMotorControlArray(self.body, self.joints, self.client.TORQUE_CONTROL, forces=tau.tolist())
 
-    def tool_pose(self) -> tuple[np.ndarray, np.ndarray]:
-        """World pose (position (3,), rotation (3, 3)) of the tool link frame (peg or hole)."""
-        ls = self.client.getLinkState(self.body, TOOL_LINK, computeForwardKinematics=1)
-        return np.array(ls[4]), quat_to_matrix(ls[5])
-
     def tool_pose_quat(self) -> tuple[np.ndarray, np.ndarray]:
+        """World pose (position (3,), quaternion (4,) xyzw) of the tool link frame (peg or hole)."""
         ls = self.client.getLinkState(self.body, TOOL_LINK, computeForwardKinematics=1)
         return np.array(ls[4]), np.array(ls[5])
+
+    def tool_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """World pose (position (3,), rotation (3, 3)) of the tool link frame (peg or hole)."""
+        pos, quat = self.tool_pose_quat()
+        return pos, quat_to_matrix(quat)
 
     def set_velocity_limits(self, limits: np.ndarray | None) -> None:
         """Joint speed limits enforced by the solver (``None``: ``SOLVER_SPEED_CAP``, i.e. in effect none)."""

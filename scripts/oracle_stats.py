@@ -1,0 +1,46 @@
+"""Insertions of the scripted oracle over seeds, per action space and clearance: success, steps, penetration.
+
+    .venv/bin/python scripts/oracle_stats.py [--seeds 10] [--clearances 2 0.5] [--profile sim]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import gymnasium as gym
+
+import envs
+from envs.oracle import InsertionOracle
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument("--clearances", type=float, nargs="+", default=[2.0, 0.5])
+    parser.add_argument("--profile", default="sim", choices=envs.CONTROLLER_PROFILES)
+    args = parser.parse_args()
+    print(f"{'action_space':<22}{'clearance mm':>13}{'inserted':>10}{'steps min/median/max':>22}{'deepest penetration mm':>24}{'wall s':>8}")
+    for action_space in envs.ACTION_SPACES:
+        for clearance in args.clearances:
+            env = gym.make(envs.ENV_ID, action_space=action_space, clearance_mm=clearance, controller_profile=args.profile)
+            oracle = InsertionOracle(env)
+            steps, deepest, inserted = [], 0.0, 0
+            start = time.perf_counter()
+            for seed in range(args.seeds):
+                env.reset(seed=seed)
+                oracle.reset()
+                terminated = truncated = False
+                while not (terminated or truncated):
+                    _, _, terminated, truncated, info = env.step(oracle.act())
+                    deepest = max(deepest, info["penetration_mm"])
+                inserted += info["is_success"]
+                steps.append(info["step"])
+            env.close()
+            steps.sort()
+            span = f"{steps[0]}/{steps[len(steps) // 2]}/{steps[-1]}"
+            print(f"{action_space:<22}{clearance:>13g}{f'{inserted}/{args.seeds}':>10}{span:>22}{deepest:>24.3f}{time.perf_counter() - start:>8.1f}")
+
+
+if __name__ == "__main__":
+    main()
