@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 
 from app.settings import get_settings
 
@@ -59,6 +60,101 @@ def _env_demo(args: argparse.Namespace) -> int:
     return 0 if failures == 0 else 1
 
 
+def _parse_overrides(pairs: list[str]) -> dict:
+    """``--set key=value`` pairs -> a dict for ``SacOverrides`` (which validates names, types and ranges)."""
+    import json
+
+    out = {}
+    for pair in pairs:
+        key, sep, raw = pair.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--set expects key=value (got {pair!r})")
+        try:
+            out[key] = json.loads(raw)  # numbers, lists ([256, 256]), true/false
+        except json.JSONDecodeError:
+            out[key] = raw  # a bare word such as auto or episode
+    return out
+
+
+def _train(args: argparse.Namespace) -> int:
+    from pydantic import ValidationError
+
+    from worker.training import TrainConfig
+
+    try:
+        config = TrainConfig(
+            action_space=args.action_space,
+            clearance_mm=args.clearance_mm,
+            seed=args.seed,
+            preset=args.preset,
+            total_timesteps=args.total_timesteps,
+            epochs=args.epochs,
+            initial_offset=args.initial_offset,
+            disturbance_n=args.disturbance_n,
+            peg_offset_mm=args.peg_offset_mm,
+            overrides=_parse_overrides(args.set or []),
+        )
+    except (ValidationError, ValueError) as exc:
+        print(f"error: invalid training config:\n{exc}", file=sys.stderr)
+        return 2
+    from worker.training.train import train  # imports torch and SB3: only now
+
+    settings = get_settings()
+    name = f"{config.action_space}_{config.clearance_mm:g}mm_{config.preset}_seed{config.seed}"
+    run_dir = args.run_dir or settings.data_dir / "runs" / name
+    preset = config.resolved_preset()
+    budget = preset.budget
+    print(f"train: {name} -> {run_dir}")
+    print(f"  budget: {budget.total_timesteps} env steps" if budget.total_timesteps else f"  budget: {budget.epochs} epochs")
+
+    def on_progress(env_steps, total, epoch):
+        pass
+
+    class PrintingSink:
+        """Writes to the run's metrics file and prints every evaluation (logs of background runs)."""
+
+        def __init__(self, inner):
+            self.inner = inner
+
+        def write(self, points):
+            self.inner.write(points)
+            evals = {p.name: p for p in points if p.name.startswith("eval/") or p.name == "train/gradient_steps"}
+            if "eval/success_rate" in evals:
+                p = evals["eval/success_rate"]
+                print(
+                    f"  epoch {p.epoch:>6}  env steps {p.env_steps:>8}  gradient steps {int(evals['train/gradient_steps'].value):>8}  "
+                    f"wall {p.wall_time_s / 60:7.1f} min  eval success {p.value:.2f}  "
+                    f"mean length {evals['eval/mean_episode_length'].value:.0f}",
+                    flush=True,
+                )
+
+        def flush(self):
+            self.inner.flush()
+
+    from worker.training.sinks import JsonlFileSink
+
+    try:
+        result = train(
+            config,
+            Path(run_dir),
+            sink=PrintingSink(JsonlFileSink(Path(run_dir) / "metrics.jsonl")),
+            resume=args.resume,
+            progress_bar=not args.no_progress,
+            device=args.device,
+            torch_threads=args.torch_threads,
+            on_progress=on_progress,
+        )
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(
+        f"done: {result.env_steps} env steps, {result.epochs} epochs, {result.gradient_steps} gradient steps, "
+        f"{result.wall_time_s / 60:.1f} min; best eval success {result.best_success_rate:.2f}, "
+        f"final {result.final_success_rate}; model: {result.model_path}"
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="dualarm", description="Dual-arm peg-in-hole with SAC + HER: an experiment service.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -68,6 +164,25 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--episodes", type=int, default=2, help="episodes per action space")
     demo.set_defaults(func=_env_demo)
+
+    tr = sub.add_parser("train", help="train one SAC + HER run locally (metrics, checkpoints, model under a run directory)")
+    tr.add_argument("--action-space", required=True, help="joint_position | cartesian_impedance | variable_impedance")
+    tr.add_argument("--clearance-mm", type=float, required=True)
+    tr.add_argument("--seed", type=int, required=True)
+    tr.add_argument("--preset", default="fast", help="paper | fast | smoke (worker/training/presets/*.toml)")
+    budget = tr.add_mutually_exclusive_group()
+    budget.add_argument("--total-timesteps", type=int, help="env steps (default: the preset's budget)")
+    budget.add_argument("--epochs", type=int, help="episodes (default: the preset's budget)")
+    tr.add_argument("--initial-offset", type=float, default=0.10)
+    tr.add_argument("--disturbance-n", type=float, default=0.0, help="training-time disturbance force, N")
+    tr.add_argument("--peg-offset-mm", type=float, default=0.0, help="training-time peg offset, mm")
+    tr.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a preset value, e.g. --set learning_rate=3e-4")
+    tr.add_argument("--run-dir", type=Path, help="default: $DUALARM_DATA_DIR/runs/<action>_<clearance>_<preset>_seed<seed>")
+    tr.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its latest checkpoint")
+    tr.add_argument("--device", default="auto", help="auto | cpu | cuda")
+    tr.add_argument("--torch-threads", type=int, default=1, help="torch threads (1 was fastest per process on 2 cores)")
+    tr.add_argument("--no-progress", action="store_true", help="no progress bar (for logs)")
+    tr.set_defaults(func=_train)
     return parser
 
 

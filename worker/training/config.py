@@ -1,0 +1,207 @@
+"""One validated config per training run, and presets as data files (``presets/<name>.toml``).
+
+Everything that reaches SB3 is a typed field here: a preset file or an override with an unknown key, a
+wrong type or a value out of range is a ``ValueError`` (pydantic's ``ValidationError``) naming the field,
+the value and what is allowed.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from functools import lru_cache
+from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from envs import ACTION_SPACES, EnvConfig
+
+PRESET_DIR = Path(__file__).with_name("presets")
+PRESET_NAMES = ("paper", "fast", "smoke")
+
+PositiveInt = Annotated[int, Field(ge=1)]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class SacSettings(_Strict):
+    """SAC and HER hyperparameters (SB3 names; units noted where they are not obvious)."""
+
+    learning_rate: float = Field(gt=0.0, le=1.0)
+    batch_size: int = Field(ge=1, le=65536)
+    buffer_size: int = Field(ge=100, le=10_000_000, description="transitions")
+    learning_starts: int = Field(ge=1, description="env steps before the first gradient step")
+    tau: float = Field(gt=0.0, le=1.0)
+    gamma: float = Field(gt=0.0, lt=1.0)
+    train_freq: PositiveInt = Field(description="collect this many steps or episodes between training phases")
+    train_freq_unit: Literal["step", "episode"]
+    gradient_steps: PositiveInt = Field(description="gradient steps per training phase")
+    ent_coef: float | Literal["auto"] = "auto"
+    net_arch_pi: list[Annotated[int, Field(ge=1, le=4096)]] = Field(min_length=1, max_length=8, description="hidden layer sizes")
+    net_arch_qf: list[Annotated[int, Field(ge=1, le=4096)]] = Field(min_length=1, max_length=8, description="hidden layer sizes")
+    n_sampled_goal: int = Field(ge=1, le=16)
+    goal_selection_strategy: Literal["future", "final", "episode"] = "future"
+
+    @field_validator("ent_coef")
+    @classmethod
+    def _positive_ent_coef(cls, v):
+        if isinstance(v, float) and v <= 0:
+            raise ValueError(f"must be 'auto' or a number > 0 (got {v})")
+        return v
+
+
+class EnvSettings(_Strict):
+    max_episode_steps: int = Field(ge=1, le=400, description="policy steps per episode (the paper: 400)")
+    terminate_on_success: bool
+
+
+class EvalSettings(_Strict):
+    every_epochs: PositiveInt
+    episodes: PositiveInt
+
+
+class Budget(_Strict):
+    total_timesteps: PositiveInt | None = None
+    epochs: PositiveInt | None = None
+
+    @model_validator(mode="after")
+    def _exactly_one(self):
+        if (self.total_timesteps is None) == (self.epochs is None):
+            raise ValueError("give exactly one of total_timesteps or epochs")
+        return self
+
+
+class Preset(_Strict):
+    name: str
+    description: str
+    env: EnvSettings
+    sac: SacSettings
+    eval: EvalSettings
+    budget: Budget
+    checkpoint_every_epochs: PositiveInt
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        _check_learning_starts(self.sac.learning_starts, self.env.max_episode_steps)
+        return self
+
+
+def _check_learning_starts(learning_starts: int, max_episode_steps: int) -> None:
+    # SB3's HerReplayBuffer samples only finished episodes: before the first one ends it has nothing.
+    if learning_starts <= max_episode_steps:
+        raise ValueError(
+            f"learning_starts must be > max_episode_steps ({max_episode_steps}) (got {learning_starts}): "
+            "HER can sample only finished episodes"
+        )
+
+
+class SacOverrides(_Strict):
+    """Optional per-run changes to the preset's SAC/HER settings; same fields and rules as ``SacSettings``."""
+
+    learning_rate: float | None = None
+    batch_size: int | None = None
+    buffer_size: int | None = None
+    learning_starts: int | None = None
+    tau: float | None = None
+    gamma: float | None = None
+    train_freq: int | None = None
+    train_freq_unit: Literal["step", "episode"] | None = None
+    gradient_steps: int | None = None
+    ent_coef: float | Literal["auto"] | None = None
+    net_arch_pi: list[int] | None = None
+    net_arch_qf: list[int] | None = None
+    n_sampled_goal: int | None = None
+    goal_selection_strategy: Literal["future", "final", "episode"] | None = None
+    max_episode_steps: int | None = Field(default=None, ge=1, le=400)
+    eval_every_epochs: int | None = Field(default=None, ge=1)
+    eval_episodes: int | None = Field(default=None, ge=1)
+    checkpoint_every_epochs: int | None = Field(default=None, ge=1)
+
+    def set_fields(self) -> dict:
+        return self.model_dump(exclude_none=True)
+
+
+class TrainConfig(_Strict):
+    """A training run: what the CLI takes, the worker queues and the API echoes."""
+
+    action_space: Literal["joint_position", "cartesian_impedance", "variable_impedance"]
+    clearance_mm: float
+    seed: int = Field(ge=0, le=2**31 - 1)
+    preset: Literal["paper", "fast", "smoke"] = "fast"
+    total_timesteps: PositiveInt | None = None
+    epochs: PositiveInt | None = None
+    initial_offset: float = 0.10
+    disturbance_n: float = 0.0
+    peg_offset_mm: float = 0.0
+    overrides: SacOverrides = SacOverrides()
+
+    @model_validator(mode="after")
+    def _validate(self):
+        if self.total_timesteps is not None and self.epochs is not None:
+            raise ValueError("give at most one of total_timesteps or epochs (the preset's budget applies otherwise)")
+        # The env's own rules and messages (clearance range, offsets, forces).
+        EnvConfig(
+            action_space=self.action_space,
+            clearance_mm=self.clearance_mm,
+            initial_offset=self.initial_offset,
+            disturbance_n=self.disturbance_n,
+            peg_offset_mm=self.peg_offset_mm,
+        )
+        self.resolved_preset()  # the overrides must make a valid preset
+        return self
+
+    def resolved_preset(self) -> Preset:
+        """The preset with this run's budget and overrides applied, validated as a whole."""
+        base = load_preset(self.preset)
+        data = base.model_dump()
+        ov = self.overrides.set_fields()
+        env_keys = {"max_episode_steps"}
+        for key, value in ov.items():
+            if key in env_keys:
+                data["env"][key] = value
+            elif key == "eval_every_epochs":
+                data["eval"]["every_epochs"] = value
+            elif key == "eval_episodes":
+                data["eval"]["episodes"] = value
+            elif key == "checkpoint_every_epochs":
+                data["checkpoint_every_epochs"] = value
+            else:
+                data["sac"][key] = value
+        if self.total_timesteps is not None:
+            data["budget"] = {"total_timesteps": self.total_timesteps}
+        elif self.epochs is not None:
+            data["budget"] = {"epochs": self.epochs}
+        return Preset.model_validate(data)
+
+    def env_options(self) -> dict:
+        preset = self.resolved_preset()
+        return {
+            "action_space": self.action_space,
+            "clearance_mm": self.clearance_mm,
+            "initial_offset": self.initial_offset,
+            "disturbance_n": self.disturbance_n,
+            "peg_offset_mm": self.peg_offset_mm,
+            "terminate_on_success": preset.env.terminate_on_success,
+        }
+
+
+@lru_cache(maxsize=None)
+def load_preset(name: str) -> Preset:
+    """Load and validate ``presets/<name>.toml``; unknown keys are errors."""
+    if name not in PRESET_NAMES:
+        raise ValueError(f"preset must be one of {list(PRESET_NAMES)} (got {name!r})")
+    return load_preset_file(PRESET_DIR / f"{name}.toml")
+
+
+def load_preset_file(path: Path) -> Preset:
+    with open(path, "rb") as f:
+        data = tomllib.load(f)
+    try:
+        return Preset.model_validate({"name": path.stem, **data})
+    except ValueError as exc:
+        raise ValueError(f"invalid preset file {path}: {exc}") from exc
+
+
+assert set(ACTION_SPACES) == {"joint_position", "cartesian_impedance", "variable_impedance"}

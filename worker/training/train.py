@@ -1,0 +1,236 @@
+"""The training function: SB3 SAC + HerReplayBuffer on DualArmPegInHole-v0, from one validated config.
+
+Run directory layout::
+
+    config.json                 the validated config and the resolved preset
+    metrics.jsonl               metric points (with the file sink)
+    checkpoints/latest/         model.zip, replay_buffer.pkl, counters.json: enough to resume
+    checkpoints/best/model.zip  the model at its best evaluation
+    model.zip                   the final model: plain ``stable_baselines3.SAC.load(path)`` loads it
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import shutil
+from pathlib import Path
+from typing import Callable
+
+import gymnasium as gym
+import torch
+from stable_baselines3 import SAC, HerReplayBuffer
+
+import envs
+from worker.training.callbacks import Counters, TrainingHooks, evaluate_policy_success
+from worker.training.config import Preset, TrainConfig
+from worker.training.sinks import JsonlFileSink, MetricSink
+
+EVAL_SEED_OFFSET = 1_000_000  # evaluation starts never coincide with training starts
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainResult:
+    run_dir: Path
+    env_steps: int
+    epochs: int
+    gradient_steps: int
+    wall_time_s: float
+    best_success_rate: float
+    final_success_rate: float | None
+    model_path: Path | None
+    stopped: bool  # True if a stop request ended it early (a checkpoint was written; resume continues)
+
+
+def make_env(config: TrainConfig, preset: Preset) -> gym.Env:
+    return gym.make(envs.ENV_ID, max_episode_steps=preset.env.max_episode_steps, **config.env_options())
+
+
+def build_model(config: TrainConfig, preset: Preset, env: gym.Env, device: str) -> SAC:
+    s = preset.sac
+    return SAC(
+        "MultiInputPolicy",
+        env,
+        learning_rate=s.learning_rate,
+        buffer_size=s.buffer_size,
+        learning_starts=s.learning_starts,
+        batch_size=s.batch_size,
+        tau=s.tau,
+        gamma=s.gamma,
+        train_freq=(s.train_freq, s.train_freq_unit),
+        gradient_steps=s.gradient_steps,
+        ent_coef=s.ent_coef,
+        replay_buffer_class=HerReplayBuffer,
+        replay_buffer_kwargs={"n_sampled_goal": s.n_sampled_goal, "goal_selection_strategy": s.goal_selection_strategy},
+        policy_kwargs={"net_arch": {"pi": list(s.net_arch_pi), "qf": list(s.net_arch_qf)}, "activation_fn": torch.nn.ReLU},
+        seed=config.seed,
+        device=device,
+        verbose=0,
+    )
+
+
+def resolve_device(device: str) -> str:
+    if device == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if device not in ("cpu", "cuda"):
+        raise ValueError(f"device must be one of ['auto', 'cpu', 'cuda'] (got {device!r})")
+    return device
+
+
+def train(
+    config: TrainConfig,
+    run_dir: Path,
+    *,
+    sink: MetricSink | None = None,
+    stop_requested: Callable[[], bool] = lambda: False,
+    resume: bool = False,
+    progress_bar: bool = False,
+    device: str = "auto",
+    torch_threads: int | None = 1,
+    on_progress: Callable[[int, int | None, int], None] | None = None,
+) -> TrainResult:
+    """Train one run into ``run_dir``; with ``resume=True`` continue from its latest checkpoint (if any).
+
+    ``stop_requested`` is checked every env step; a stop writes a checkpoint and returns early.
+    ``torch_threads``: one per process was fastest on a 2-core CPU (``None`` leaves torch's default).
+    """
+    preset = config.resolved_preset()
+    device = resolve_device(device)
+    if torch_threads is not None:
+        torch.set_num_threads(torch_threads)
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    _write_or_check_config(run_dir, config, preset, resume)
+    latest = run_dir / "checkpoints" / "latest"
+    file_sink = JsonlFileSink(run_dir / "metrics.jsonl")
+    sink = sink if sink is not None else file_sink
+
+    env = make_env(config, preset)
+    eval_env = make_env(config, preset)
+    try:
+        if resume and (latest / "model.zip").exists():
+            model = SAC.load(latest / "model.zip", env=env, device=device)
+            model.load_replay_buffer(latest / "replay_buffer.pkl")
+            # The saved last observation belongs to the old process's env: start a fresh episode.
+            model._last_obs = None
+            counters = Counters.load(latest / "counters.json")
+            if sink is file_sink:
+                file_sink.truncate_after(counters.env_steps)  # points after the checkpoint come again
+            resumed = True
+        else:
+            model = build_model(config, preset, env, device)
+            counters = Counters()
+            resumed = False
+
+        budget = preset.budget
+        if budget.total_timesteps is not None:
+            remaining = max(0, budget.total_timesteps - model.num_timesteps)
+        else:
+            # An epoch budget: the hooks stop at the epoch; this bound is never reached first.
+            remaining = (budget.epochs - counters.epoch) * preset.env.max_episode_steps + 1
+
+        eval_seed = EVAL_SEED_OFFSET + 1000 * config.seed
+
+        def evaluate(m):
+            return evaluate_policy_success(m, eval_env, preset.eval.episodes, eval_seed)
+
+        def save_checkpoint(m, c, best):
+            _save_checkpoint(run_dir, m, c, best)
+
+        hooks = TrainingHooks(
+            sink=sink,
+            counters=counters,
+            total_timesteps=budget.total_timesteps,
+            total_epochs=budget.epochs,
+            eval_every_epochs=preset.eval.every_epochs,
+            checkpoint_every_epochs=preset.checkpoint_every_epochs,
+            evaluate=evaluate,
+            save_checkpoint=save_checkpoint,
+            stop_requested=stop_requested,
+            on_progress=on_progress,
+        )
+        if remaining > 0 and not _budget_done(counters, budget):
+            model.learn(total_timesteps=remaining, callback=hooks, reset_num_timesteps=not resumed, progress_bar=progress_bar)
+
+        final_rate = None
+        if not hooks.stopped_by_request and counters.epoch > counters.last_eval_epoch:
+            hooks.run_evaluation()
+        if not hooks.stopped_by_request:
+            final_rate = hooks.last_success_rate
+        hooks.checkpoint()  # the end (or the stop) is a checkpoint too: resume continues from here
+        model_path = None
+        if not hooks.stopped_by_request:
+            model_path = run_dir / "model.zip"
+            export_plain_model(model, model_path)
+        return TrainResult(
+            run_dir=run_dir,
+            env_steps=model.num_timesteps,
+            epochs=counters.epoch,
+            gradient_steps=int(model._n_updates),
+            wall_time_s=counters.wall_time_s,
+            best_success_rate=counters.best_success_rate,
+            final_success_rate=final_rate,
+            model_path=model_path,
+            stopped=hooks.stopped_by_request,
+        )
+    finally:
+        env.close()
+        eval_env.close()
+
+
+def _budget_done(counters: Counters, budget) -> bool:
+    return budget.epochs is not None and counters.epoch >= budget.epochs
+
+
+def export_plain_model(model: SAC, path: Path) -> None:
+    """Save ``model`` so that plain ``SAC.load(path)`` works without an env or this project.
+
+    A HER model refuses to load without an env (its buffer needs one), so the export names no replay
+    buffer class and a one-transition buffer; the networks and every other setting are the trained ones.
+    """
+    saved = (model.replay_buffer_class, model.replay_buffer_kwargs, model.buffer_size)
+    try:
+        model.replay_buffer_class, model.replay_buffer_kwargs, model.buffer_size = None, {}, 1
+        tmp = path.with_name(path.name + ".tmp.zip")
+        model.save(tmp)
+        os.replace(tmp, path)
+    finally:
+        model.replay_buffer_class, model.replay_buffer_kwargs, model.buffer_size = saved
+
+
+def _save_checkpoint(run_dir: Path, model: SAC, counters: Counters, best: bool) -> None:
+    """Write a checkpoint to a new folder, then swap it in: a crash mid-write leaves the old one whole."""
+    root = run_dir / "checkpoints"
+    root.mkdir(parents=True, exist_ok=True)
+    if best:
+        (root / "best").mkdir(exist_ok=True)
+        model.save(root / "best" / "model.zip.tmp.zip")
+        os.replace(root / "best" / "model.zip.tmp.zip", root / "best" / "model.zip")
+        (root / "best" / "counters.json").write_text(json.dumps(dataclasses.asdict(counters), indent=1))
+        return
+    tmp = root / "latest.tmp"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    model.save(tmp / "model.zip")
+    model.save_replay_buffer(tmp / "replay_buffer.pkl")
+    counters.save(tmp / "counters.json")
+    latest, old = root / "latest", root / "latest.old"
+    shutil.rmtree(old, ignore_errors=True)
+    if latest.exists():
+        os.replace(latest, old)
+    os.replace(tmp, latest)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def _write_or_check_config(run_dir: Path, config: TrainConfig, preset: Preset, resume: bool) -> None:
+    path = run_dir / "config.json"
+    record = {"config": config.model_dump(), "preset": preset.model_dump()}
+    if path.exists():
+        existing = json.loads(path.read_text())
+        if existing["config"] != record["config"] or existing["preset"] != record["preset"]:
+            raise ValueError(f"run directory {run_dir} holds a run with another config; use a new directory")
+        if not resume:
+            raise ValueError(f"run directory {run_dir} already holds a run; resume it or use a new directory")
+        return
+    path.write_text(json.dumps(record, indent=1))
