@@ -96,12 +96,13 @@ class TrainingHooks(BaseCallback):
         if done:
             info = self.locals["infos"][0]
             self.counters.epoch += 1
-            self.sink.write(
-                [
-                    self._point("train/episode_success", float(info.get("is_success", False))),
-                    self._point("train/episode_length", self._episode_length),
-                ]
-            )
+            points = [
+                self._point("train/episode_success", float(info.get("is_success", False))),
+                self._point("train/episode_length", self._episode_length),
+            ]
+            if "goal_distance_mm" in info:  # how close the episode ended: progress before the first success
+                points.append(self._point("train/final_goal_distance_mm", info["goal_distance_mm"]))
+            self.sink.write(points)
             self._episode_length = 0
             if self.on_progress is not None:
                 self.on_progress(self.num_timesteps, self.total_timesteps, self.counters.epoch)

@@ -15,6 +15,7 @@ import dataclasses
 import json
 import os
 import shutil
+import warnings
 from pathlib import Path
 from typing import Callable
 
@@ -111,7 +112,11 @@ def train(
     try:
         if resume and (latest / "model.zip").exists():
             model = SAC.load(latest / "model.zip", env=env, device=device)
-            model.load_replay_buffer(latest / "replay_buffer.pkl")
+            with warnings.catch_warnings():
+                # A stop mid-episode leaves a partial episode in the buffer; HER closes it on load, which is
+                # right here: the resumed run starts a new episode.
+                warnings.filterwarnings("ignore", message="The last trajectory in the replay buffer will be truncated")
+                model.load_replay_buffer(latest / "replay_buffer.pkl", truncate_last_traj=True)
             # The saved last observation belongs to the old process's env: start a fresh episode.
             model._last_obs = None
             counters = Counters.load(latest / "counters.json")

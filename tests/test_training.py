@@ -1,0 +1,181 @@
+"""Training end to end on the smoke preset: real SB3 SAC + HER on the real env."""
+
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+from pydantic import ValidationError
+
+from worker.training import TrainConfig, load_preset
+from worker.training.callbacks import Counters
+from worker.training.config import load_preset_file
+from worker.training.sinks import ListSink, read_points
+from worker.training.train import build_model, make_env, train
+
+SMOKE = dict(action_space="cartesian_impedance", clearance_mm=2.0, seed=0, preset="smoke")
+
+
+def test_smoke_run_writes_metrics_checkpoints_and_a_plain_loadable_model(tmp_path):
+    result = train(TrainConfig(**SMOKE), tmp_path / "run")
+    run = tmp_path / "run"
+    assert result.env_steps == 300 and result.epochs == 10 and not result.stopped
+    assert result.gradient_steps == 300 - 60  # one per step after learning_starts
+    points = read_points(run / "metrics.jsonl")
+    names = {p.name for p in points}
+    assert {"train/episode_success", "train/episode_length", "eval/success_rate", "eval/mean_episode_length"} <= names
+    evals = [p for p in points if p.name == "eval/success_rate"]
+    assert [p.epoch for p in evals] == [2, 4, 6, 8, 10]  # every 2nd epoch (the smoke preset)
+    assert all(p.env_steps == 30 * p.epoch for p in evals)
+    assert all(b.wall_time_s >= a.wall_time_s for a, b in zip(points, points[1:]))
+    for name in ("model.zip", "replay_buffer.pkl", "counters.json"):
+        assert (run / "checkpoints" / "latest" / name).stat().st_size > 0
+    assert Counters.load(run / "checkpoints" / "latest" / "counters.json").env_steps == 300
+    assert (run / "checkpoints" / "best" / "model.zip").exists()
+    assert json.loads((run / "config.json").read_text())["config"]["action_space"] == "cartesian_impedance"
+    # Plain SB3, in a fresh interpreter that never imports this project.
+    script = textwrap.dedent(
+        f"""
+        import sys
+        from stable_baselines3 import SAC
+        model = SAC.load({str(result.model_path)!r})
+        action, _ = model.predict(model.observation_space.sample(), deterministic=True)
+        assert action.shape == (12,), action.shape
+        assert "envs" not in sys.modules and "worker" not in sys.modules
+        print("loaded", model.num_timesteps)
+        """
+    )
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "loaded 300" in out.stdout
+
+
+def test_stop_then_resume_continues_counters_and_restores_the_replay_buffer(tmp_path):
+    from stable_baselines3 import SAC
+
+    config = TrainConfig(**SMOKE)
+    run = tmp_path / "run"
+    calls = {"n": 0}
+
+    def stop_after_130_steps():
+        calls["n"] += 1
+        return calls["n"] >= 130
+
+    first = train(config, run, stop_requested=stop_after_130_steps)
+    assert first.stopped and first.model_path is None
+    assert first.env_steps == 130
+    saved = Counters.load(run / "checkpoints" / "latest" / "counters.json")
+    assert saved.env_steps == 130 and saved.epoch == 4
+
+    # The checkpoint's replay buffer holds every stored transition of the first part.
+    env = make_env(config, config.resolved_preset())
+    model = SAC.load(run / "checkpoints" / "latest" / "model.zip", env=env)
+    with pytest.warns(UserWarning, match="last trajectory in the replay buffer will be truncated"):
+        model.load_replay_buffer(run / "checkpoints" / "latest" / "replay_buffer.pkl")  # stopped mid-episode
+    assert model.num_timesteps == 130
+    assert model.replay_buffer.size() == 129  # the step that saw the stop request is not stored by SB3
+    env.close()
+
+    with pytest.raises(ValueError, match="already holds a run"):
+        train(config, run)
+    second = train(config, run, resume=True)
+    assert second.env_steps == 300 and not second.stopped
+    assert second.epochs > saved.epoch
+    assert second.gradient_steps > first.gradient_steps
+    points = read_points(run / "metrics.jsonl")
+    keys = [(p.name, p.env_steps) for p in points]
+    assert len(keys) == len(set(keys))  # no point twice
+    assert max(p.env_steps for p in points if p.name == "eval/success_rate") > 130
+
+
+def test_epoch_budget_and_a_custom_sink(tmp_path):
+    sink = ListSink()
+    result = train(TrainConfig(**SMOKE, epochs=3), tmp_path / "run", sink=sink)
+    assert result.epochs == 3 and result.env_steps == 90
+    assert [p.epoch for p in sink.points if p.name == "train/episode_length"] == [1, 2, 3]
+    assert not (tmp_path / "run" / "metrics.jsonl").exists()
+
+
+@pytest.mark.parametrize(
+    ("changes", "field", "message"),
+    [
+        ({"clearance_mm": 0}, "", "clearance_mm must be a number > 0 and <= 10 (got 0.0)"),
+        ({"initial_offset": -1}, "", "initial_offset must be a number >= 0 and <= 1 (got -1.0)"),
+        ({"action_space": "torque"}, "action_space", "Input should be 'joint_position', 'cartesian_impedance' or 'variable_impedance'"),
+        ({"preset": "huge"}, "preset", "Input should be 'paper', 'fast' or 'smoke'"),
+        ({"seed": -1}, "seed", "greater than or equal to 0"),
+        ({"total_timesteps": 10, "epochs": 2}, "", "at most one of total_timesteps or epochs"),
+        ({"overrides": {"lr": 0.1}}, "overrides.lr", "Extra inputs are not permitted"),
+        ({"overrides": {"batch_size": 0}}, "batch_size", "greater than or equal to 1"),
+        ({"overrides": {"learning_rate": "fast"}}, "overrides.learning_rate", "valid number"),
+        ({"overrides": {"learning_starts": 10}}, "", "learning_starts must be > max_episode_steps (30) (got 10)"),
+        ({"overrides": {"goal_selection_strategy": "random"}}, "goal_selection_strategy", "'future', 'final' or 'episode'"),
+    ],
+)
+def test_invalid_configs_name_the_field_and_what_is_allowed(changes, field, message):
+    with pytest.raises(ValidationError) as err:
+        TrainConfig(**{**SMOKE, **changes})
+    text = str(err.value)
+    assert message in text
+    assert field in text
+
+
+def test_presets_load_and_the_paper_preset_is_the_paper():
+    for name in ("paper", "fast", "smoke"):
+        assert load_preset(name).name == name
+    p = load_preset("paper")
+    s = p.sac
+    assert (s.learning_rate, s.batch_size, s.buffer_size, s.learning_starts, s.tau) == (1e-5, 256, 800_000, 10_000, 0.005)
+    assert (s.train_freq, s.train_freq_unit, s.gradient_steps) == (1, "episode", 1000)
+    assert (s.n_sampled_goal, s.goal_selection_strategy) == (6, "future")
+    assert (p.eval.every_epochs, p.eval.episodes, p.env.max_episode_steps) == (5, 10, 400)
+
+
+def test_paper_networks_have_4_and_3_linear_layers():
+    import torch
+
+    config = TrainConfig(**{**SMOKE, "preset": "paper"}, overrides={"buffer_size": 1000, "learning_starts": 401})
+    preset = config.resolved_preset()
+    env = make_env(config, preset)
+    model = build_model(config, preset, env, "cpu")
+    q_net = model.critic.q_networks[0]
+    linear_q = [m for m in q_net.modules() if isinstance(m, torch.nn.Linear)]
+    assert [m.out_features for m in linear_q] == [256, 256, 256, 1]
+    actor = model.actor
+    linear_pi = [m for m in actor.latent_pi.modules() if isinstance(m, torch.nn.Linear)] + [actor.mu]
+    assert [m.out_features for m in linear_pi] == [256, 256, 12]
+    assert all(isinstance(m, torch.nn.ReLU) for m in q_net.modules() if isinstance(m, torch.nn.ReLU | torch.nn.Tanh))
+    env.close()
+
+
+def test_a_preset_file_with_an_unknown_key_is_an_error(tmp_path):
+    text = (Path(__file__).parents[1] / "worker" / "training" / "presets" / "smoke.toml").read_text()
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace("[sac]", "[sac]\nlearning_rat = 0.1"))
+    with pytest.raises(ValueError, match="learning_rat") as err:
+        load_preset_file(bad)
+    assert "Extra inputs are not permitted" in str(err.value)
+    missing = tmp_path / "missing.toml"
+    missing.write_text(text.replace("gamma = 0.95\n", ""))
+    with pytest.raises(ValueError, match="gamma"):
+        load_preset_file(missing)
+
+
+def test_cli_train_runs_the_smoke_preset_and_rejects_bad_input(tmp_path):
+    dualarm = str(Path(sys.executable).with_name("dualarm"))
+    env = {"DUALARM_DATA_DIR": str(tmp_path), "PATH": "/usr/bin:/bin"}
+    ok = subprocess.run(
+        [dualarm, "train", "--action-space", "joint_position", "--clearance-mm", "2", "--seed", "3", "--preset", "smoke", "--no-progress"],
+        capture_output=True, text=True, env=env, timeout=300,
+    )
+    assert ok.returncode == 0, ok.stderr
+    assert "eval success" in ok.stdout and "done: 300 env steps" in ok.stdout
+    assert (tmp_path / "runs" / "joint_position_2mm_smoke_seed3" / "model.zip").exists()
+    bad = subprocess.run(
+        [dualarm, "train", "--action-space", "joint_position", "--clearance-mm", "2", "--seed", "3", "--set", "batch_size=-4"],
+        capture_output=True, text=True, env=env, timeout=120,
+    )
+    assert bad.returncode == 2
+    assert "batch_size" in bad.stderr and "greater than or equal to 1" in bad.stderr
