@@ -76,6 +76,32 @@ def _parse_overrides(pairs: list[str]) -> dict:
     return out
 
 
+class _EvalPrinter:
+    """A metric sink that passes points on and prints every evaluation (readable logs of background runs)."""
+
+    def __init__(self, inner) -> None:
+        self.inner = inner
+
+    def write(self, points) -> None:
+        self.inner.write(points)
+        by_name = {p.name: p for p in points}
+        p = by_name.get("eval/success_rate")
+        if p is not None:
+            grads = int(by_name["train/gradient_steps"].value) if "train/gradient_steps" in by_name else 0
+            length = by_name["eval/mean_episode_length"].value if "eval/mean_episode_length" in by_name else float("nan")
+            print(
+                f"  epoch {p.epoch:>6}  env steps {p.env_steps:>8}  gradient steps {grads:>8}  "
+                f"wall {p.wall_time_s / 60:7.1f} min  eval success {p.value:.2f}  mean length {length:.0f}",
+                flush=True,
+            )
+
+    def flush(self) -> None:
+        self.inner.flush()
+
+    def discard_after(self, env_steps: int) -> None:
+        self.inner.discard_after(env_steps)
+
+
 def _train(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
@@ -92,6 +118,7 @@ def _train(args: argparse.Namespace) -> int:
             initial_offset=args.initial_offset,
             disturbance_n=args.disturbance_n,
             peg_offset_mm=args.peg_offset_mm,
+            cartesian_orientation=args.cartesian_orientation,
             overrides=_parse_overrides(args.set or []),
         )
     except (ValidationError, ValueError) as exc:
@@ -101,35 +128,13 @@ def _train(args: argparse.Namespace) -> int:
 
     settings = get_settings()
     name = f"{config.action_space}_{config.clearance_mm:g}mm_{config.preset}_seed{config.seed}"
+    if config.cartesian_orientation == "fixed" or config.initial_offset != 0.10:
+        name += f"_{config.cartesian_orientation}-orientation_offset{config.initial_offset:g}"
     run_dir = args.run_dir or settings.data_dir / "runs" / name
     preset = config.resolved_preset()
     budget = preset.budget
     print(f"train: {name} -> {run_dir}")
     print(f"  budget: {budget.total_timesteps} env steps" if budget.total_timesteps else f"  budget: {budget.epochs} epochs")
-
-    def on_progress(env_steps, total, epoch):
-        pass
-
-    class PrintingSink:
-        """Writes to the run's metrics file and prints every evaluation (logs of background runs)."""
-
-        def __init__(self, inner):
-            self.inner = inner
-
-        def write(self, points):
-            self.inner.write(points)
-            evals = {p.name: p for p in points if p.name.startswith("eval/") or p.name == "train/gradient_steps"}
-            if "eval/success_rate" in evals:
-                p = evals["eval/success_rate"]
-                print(
-                    f"  epoch {p.epoch:>6}  env steps {p.env_steps:>8}  gradient steps {int(evals['train/gradient_steps'].value):>8}  "
-                    f"wall {p.wall_time_s / 60:7.1f} min  eval success {p.value:.2f}  "
-                    f"mean length {evals['eval/mean_episode_length'].value:.0f}",
-                    flush=True,
-                )
-
-        def flush(self):
-            self.inner.flush()
 
     from worker.training.sinks import JsonlFileSink
 
@@ -137,12 +142,11 @@ def _train(args: argparse.Namespace) -> int:
         result = train(
             config,
             Path(run_dir),
-            sink=PrintingSink(JsonlFileSink(Path(run_dir) / "metrics.jsonl")),
+            sink=_EvalPrinter(JsonlFileSink(Path(run_dir) / "metrics.jsonl")),
             resume=args.resume,
             progress_bar=not args.no_progress,
             device=args.device,
             torch_threads=args.torch_threads,
-            on_progress=on_progress,
         )
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -176,6 +180,10 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--initial-offset", type=float, default=0.10)
     tr.add_argument("--disturbance-n", type=float, default=0.0, help="training-time disturbance force, N")
     tr.add_argument("--peg-offset-mm", type=float, default=0.0, help="training-time peg offset, mm")
+    tr.add_argument(
+        "--cartesian-orientation", default="action", choices=["action", "fixed"],
+        help="fixed: the controller holds the approach axis and the policy commands position only (easier; not the paper)",
+    )
     tr.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a preset value, e.g. --set learning_rate=3e-4")
     tr.add_argument("--run-dir", type=Path, help="default: $DUALARM_DATA_DIR/runs/<action>_<clearance>_<preset>_seed<seed>")
     tr.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its latest checkpoint")

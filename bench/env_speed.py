@@ -33,7 +33,7 @@ EPISODE = 400  # both loops start over from the home pose every 400 steps, as th
 
 def random_actions(action_space: str, steps: int, seed: int) -> np.ndarray:
     """The one action sequence both loops replay, (steps, 2, arm_dim) in [-1, 1]."""
-    arm_dim = ctl.CONTROLLERS[action_space].action_dim
+    arm_dim = ctl.arm_action_dim(action_space, fixed_orientation=False)
     return np.random.default_rng(seed).uniform(-1, 1, size=(steps, 2, arm_dim))
 
 

@@ -13,6 +13,7 @@ from typing import Any
 
 ACTION_SPACES = ("joint_position", "cartesian_impedance", "variable_impedance")
 CONTROLLER_PROFILES = ("sim", "real_safe")
+CARTESIAN_ORIENTATIONS = ("action", "fixed")
 
 CLEARANCE_MM_MAX = 10.0
 INITIAL_OFFSET_MAX = 1.0
@@ -35,6 +36,9 @@ class EnvConfig:
     controller_profile: ``sim`` (240 Hz physics) | ``real_safe`` (1 kHz physics, Panda safety limits).
     terminate_on_success: end the episode at the first success (episode length = time to insert).
     record: record the episode (``env.unwrapped.recording()`` after it).
+    cartesian_orientation: ``action`` (the paper: the policy commands the end-effector rotation too) |
+        ``fixed`` (an easier, non-paper setting for Cartesian spaces: each arm's controller holds its
+        end-effector pointing at the other arm's base, and the policy commands position only).
     """
 
     action_space: str = "joint_position"
@@ -45,6 +49,7 @@ class EnvConfig:
     controller_profile: str = "sim"
     terminate_on_success: bool = True
     record: bool = False
+    cartesian_orientation: str = "action"
 
     def __post_init__(self) -> None:
         _check_choice("action_space", self.action_space, ACTION_SPACES)
@@ -55,6 +60,12 @@ class EnvConfig:
         _check_range("peg_offset_mm", self.peg_offset_mm, 0.0, PEG_OFFSET_MM_MAX)
         _check_bool("terminate_on_success", self.terminate_on_success)
         _check_bool("record", self.record)
+        _check_choice("cartesian_orientation", self.cartesian_orientation, CARTESIAN_ORIENTATIONS)
+        if self.cartesian_orientation == "fixed" and self.action_space == "joint_position":
+            raise ValueError(
+                "cartesian_orientation='fixed' needs action_space 'cartesian_impedance' or 'variable_impedance' "
+                "(got action_space 'joint_position')"
+            )
         # Store plain floats so that configs compare and serialise the same whatever number type came in.
         for name in ("clearance_mm", "initial_offset", "disturbance_n", "peg_offset_mm"):
             object.__setattr__(self, name, float(getattr(self, name)))

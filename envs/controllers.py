@@ -146,7 +146,11 @@ class JointPositionController:
 class CartesianImpedanceController:
     """Action (6,): the pose error ``dx`` passed in directly (the paper's "instead of x_desired, dx"):
     position ``dp_max * a[:3]`` m and rotation vector ``drot_max * a[3:]`` rad, world frame. The target
-    ``x + dx`` is fixed at the policy step and tracked at the physics rate."""
+    ``x + dx`` is fixed at the policy step and tracked at the physics rate.
+
+    With ``fixed_rot`` (3, 3) the controller holds that world orientation itself and the action is the
+    position part only (3,): the env's ``cartesian_orientation="fixed"``, an easier, non-paper setting.
+    """
 
     action_dim = 6
     needs_mass = True
@@ -158,17 +162,21 @@ class CartesianImpedanceController:
     kp_null = 25.0
     kv_null = 10.0
 
-    def __init__(self, q_null: np.ndarray, limits: ControllerLimits) -> None:
+    def __init__(self, q_null: np.ndarray, limits: ControllerLimits, fixed_rot: np.ndarray | None = None) -> None:
         self.q_null = q_null
         self.limits = limits
+        self.fixed_rot = fixed_rot
+        self.pose_dim = 3 if fixed_rot is not None else 6
+        self.action_dim = self.pose_dim
         self.kp = limits.stiffness_scale * np.array([self.kp_pos] * 3 + [self.kp_ori] * 3)
         self.kv = critical_damping(self.kp)
         self.p_des = None
-        self.rot_des = None
+        self.rot_des = fixed_rot
 
     def _set_target(self, action: np.ndarray, state: ArmState) -> None:
         self.p_des = state.ee_pos + self.dp_max * action[:3]
-        self.rot_des = rotvec_to_matrix(self.drot_max * action[3:6]) @ state.ee_rot
+        if self.fixed_rot is None:
+            self.rot_des = rotvec_to_matrix(self.drot_max * action[3:6]) @ state.ee_rot
 
     def set_action(self, action: np.ndarray, state: ArmState) -> dict:
         self._set_target(action, state)
@@ -188,17 +196,24 @@ class VariableImpedanceController(CartesianImpedanceController):
     """Action (12,): ``a[:6]`` as for Cartesian impedance; ``a[6:]`` anisotropic stiffness per axis,
     mapped linearly from [-1, 1] onto ``kp_pos_range`` (x, y, z) and ``kp_ori_range`` (rx, ry, rz);
     ``kv = 2 sqrt(kp)`` (critical damping). The ranges are centred on the fixed Cartesian gains, so
-    ``a[6:] = 0`` is the Cartesian impedance controller."""
+    ``a[6:] = 0`` is the Cartesian impedance controller. With ``fixed_rot``: (6,), position then the
+    three translational stiffnesses (the rotational ones stay nominal)."""
 
     action_dim = 12
     kp_pos_range = (150.0, 1050.0)
     kp_ori_range = (500.0, 2500.0)
 
+    def __init__(self, q_null: np.ndarray, limits: ControllerLimits, fixed_rot: np.ndarray | None = None) -> None:
+        super().__init__(q_null, limits, fixed_rot)
+        self.action_dim = 2 * self.pose_dim
+
     def set_action(self, action: np.ndarray, state: ArmState) -> dict:
         self._set_target(action, state)
         low = np.array([self.kp_pos_range[0]] * 3 + [self.kp_ori_range[0]] * 3)
         high = np.array([self.kp_pos_range[1]] * 3 + [self.kp_ori_range[1]] * 3)
-        self.kp = self.limits.stiffness_scale * scale_unit_to_range(action[6:12], low, high)
+        a_kp = np.zeros(6)  # the centre of each range: nominal
+        a_kp[: self.pose_dim] = action[self.pose_dim : 2 * self.pose_dim]
+        self.kp = self.limits.stiffness_scale * scale_unit_to_range(a_kp, low, high)
         self.kv = critical_damping(self.kp)
         return {"kp": self.kp}
 
@@ -210,10 +225,18 @@ CONTROLLERS = {
 }
 
 
-def make_controller(action_space: str, *, q_home, q_lower, q_upper, limits: ControllerLimits):
-    """Name -> controller instance for one arm."""
+def make_controller(action_space: str, *, q_home, q_lower, q_upper, limits: ControllerLimits, fixed_rot=None):
+    """Name -> controller instance for one arm (``fixed_rot``: Cartesian spaces only, see above)."""
     if action_space not in CONTROLLERS:
         raise ValueError(f"action_space must be one of {list(CONTROLLERS)} (got {action_space!r})")
     if action_space == "joint_position":
+        if fixed_rot is not None:
+            raise ValueError("a fixed orientation needs a Cartesian action space")
         return JointPositionController(q_lower, q_upper, limits)
-    return CONTROLLERS[action_space](q_home, limits)
+    return CONTROLLERS[action_space](q_home, limits, fixed_rot)
+
+
+def arm_action_dim(action_space: str, fixed_orientation: bool) -> int:
+    """Length of one arm's slice of the action vector."""
+    dims = {"joint_position": 7, "cartesian_impedance": 6, "variable_impedance": 12}
+    return dims[action_space] // 2 if fixed_orientation and action_space != "joint_position" else dims[action_space]

@@ -16,10 +16,10 @@ from gymnasium import spaces
 
 from envs.assets import TOOL_LINK, PegHoleGeometry, hole_urdf, peg_urdf
 from envs.config import EnvConfig
-from envs.controllers import CONTROLLER_LIMITS, CONTROLLERS, make_controller
+from envs.controllers import CONTROLLER_LIMITS, arm_action_dim, make_controller
 from envs.recording import EpisodeRecorder, EpisodeRecording
 from envs.robot import PANDA_TORQUE_LIMITS, SOLVER_SPEED_CAP, PandaArm
-from envs.rotations import canonical_quat
+from envs.rotations import canonical_quat, rotation_aligning
 from envs.sim import PhysicsProfile, Simulation
 from envs.task import PegInHoleTask
 
@@ -79,7 +79,8 @@ class DualArmPegInHoleEnv(gym.Env):
         )
         self._clean_state = self.sim.save_state()
 
-        arm_dim = CONTROLLERS[self.config.action_space].action_dim
+        self._fixed_rots = self._fixed_orientations() if self.config.cartesian_orientation == "fixed" else (None, None)
+        arm_dim = arm_action_dim(self.config.action_space, self.config.cartesian_orientation == "fixed")
         self._arm_action_dim = arm_dim
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2 * arm_dim,), dtype=np.float32)
         goal_box = spaces.Box(-GOAL_BOUND_M, GOAL_BOUND_M, shape=(6,), dtype=np.float32)
@@ -120,13 +121,13 @@ class DualArmPegInHoleEnv(gym.Env):
 
         limits = CONTROLLER_LIMITS[cfg.controller_profile]
         controllers = []
-        for arm in self.arms:
+        for arm, fixed_rot in zip(self.arms, self._fixed_rots):
             arm.reset(self._sample_start(rng, arm, cfg.initial_offset))
             arm.set_velocity_limits(limits.velocity_limits)
             controllers.append(
                 make_controller(
                     cfg.action_space, q_home=arm.q_home,
-                    q_lower=arm.q_lower, q_upper=arm.q_upper, limits=limits,
+                    q_lower=arm.q_lower, q_upper=arm.q_upper, limits=limits, fixed_rot=fixed_rot,
                 )
             )
         self.controllers = tuple(controllers)
@@ -252,6 +253,16 @@ class DualArmPegInHoleEnv(gym.Env):
         kept within the joint limits."""
         u = rng.uniform(-initial_offset, initial_offset, size=7)
         return np.clip(arm.q_home * (1.0 + u), arm.q_lower, arm.q_upper)
+
+    def _fixed_orientations(self) -> tuple[np.ndarray, np.ndarray]:
+        """For ``cartesian_orientation="fixed"``: each arm's home orientation turned (by the smallest
+        rotation) so that its approach axis points along the line between the bases at the other arm."""
+        rots = []
+        for arm, direction in zip(self.arms, (np.array([1.0, 0.0, 0.0]), np.array([-1.0, 0.0, 0.0]))):
+            arm.reset(arm.q_home)
+            home = arm.read_state().ee_rot
+            rots.append(rotation_aligning(home[:, 2], direction) @ home)
+        return tuple(rots)
 
     def _reload_peg_arm(self, offset_m: tuple[float, float]) -> None:
         self.sim.remove_state(self._clean_state)

@@ -14,23 +14,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from envs.controllers import CartesianImpedanceController, JointPositionController
+from envs.controllers import CartesianImpedanceController, JointPositionController, VariableImpedanceController
 from envs.dual_arm_env import HOLE_ARM, PEG_ARM, DualArmPegInHoleEnv
-from envs.rotations import orientation_error, quat_to_matrix
-
-
-def _rotation_aligning(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Smallest rotation matrix taking unit vector a onto unit vector b."""
-    v = np.cross(a, b)
-    c = float(np.dot(a, b))
-    if np.linalg.norm(v) < 1e-9:
-        if c > 0:
-            return np.eye(3)
-        axis = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
-        axis /= np.linalg.norm(axis)
-        return 2.0 * np.outer(axis, axis) - np.eye(3)
-    k = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-    return np.eye(3) + k + k @ k / (1.0 + c)
+from envs.rotations import orientation_error, rotation_aligning
 
 
 class InsertionOracle:
@@ -54,7 +40,7 @@ class InsertionOracle:
         towards_peg = s_peg.ee_pos - s_hole.ee_pos
         towards_peg[2] = 0.0
         towards_peg /= np.linalg.norm(towards_peg)
-        self._meeting_rot = _rotation_aligning(hole_rot[:, 2], towards_peg) @ hole_rot
+        self._meeting_rot = rotation_aligning(hole_rot[:, 2], towards_peg) @ hole_rot
         self._meeting_pos = 0.5 * (s_peg.ee_pos + s_hole.ee_pos)
         self.phase = "approach"
 
@@ -83,7 +69,7 @@ class InsertionOracle:
             s_target = max(0.0, depth_coord - self.insert_step_m)
         else:
             s_target = mouth
-        peg_rot_target = _rotation_aligning(peg_rot[:, 2], -axis) @ peg_rot
+        peg_rot_target = rotation_aligning(peg_rot[:, 2], -axis) @ peg_rot
         tip_target = bottom + axis * s_target
         peg_origin_target = tip_target - peg_rot_target[:, 2] * g.peg_length_m
 
@@ -111,14 +97,13 @@ class InsertionOracle:
             dq = pinv @ dx + (np.eye(7) - pinv @ jac) @ (0.1 * (arm.q_home - state.q))
             return _scale_into_unit(dq / ctrl.dq_max)
         assert isinstance(ctrl, CartesianImpedanceController)
-        a = np.concatenate([
-            _scale_into_unit(dx[:3] / ctrl.dp_max),
-            _scale_into_unit(dx[3:] / ctrl.drot_max),
-        ])
-        if ctrl.action_dim == 12:
-            # Variable impedance: nominal stiffness while approaching; softer in translation while
-            # inserting, so the peg complies with the walls instead of pressing into them.
-            stiffness = np.array([-0.5] * 3 + [0.0] * 3) if compliant else np.zeros(6)
+        a = _scale_into_unit(dx[:3] / ctrl.dp_max)
+        if ctrl.pose_dim == 6:  # the rotation too (with a fixed orientation the controller holds it)
+            a = np.concatenate([a, _scale_into_unit(dx[3:] / ctrl.drot_max)])
+        if isinstance(ctrl, VariableImpedanceController):
+            # Nominal stiffness while approaching; softer in translation while inserting, so the peg
+            # complies with the walls instead of pressing into them.
+            stiffness = np.array([-0.5] * 3 + [0.0] * 3)[: ctrl.pose_dim] if compliant else np.zeros(ctrl.pose_dim)
             a = np.concatenate([a, stiffness])
         return a
 

@@ -223,3 +223,17 @@ def test_real_safe_profile_runs_at_1khz_within_its_limits(make_env):
     _, info = env.reset(seed=0)
     assert info["controller_profile"] == "sim"
     assert np.isclose(u.sim.client.getPhysicsEngineParameters()["fixedTimeStep"], 1 / 240)
+
+
+def test_fixed_cartesian_orientation_is_position_only_and_holds_the_approach_axes(make_env):
+    env = make_env(action_space="cartesian_impedance", cartesian_orientation="fixed", initial_offset=0.05)
+    assert env.action_space.shape == (6,)
+    assert make_env(action_space="variable_impedance", cartesian_orientation="fixed").action_space.shape == (12,)
+    env.reset(seed=2)
+    for _ in range(90):
+        env.step(np.zeros(6))
+    peg, hole = env.unwrapped._states
+    assert np.dot(peg.ee_rot[:, 2], [1.0, 0.0, 0.0]) > np.cos(np.radians(1))
+    assert np.dot(hole.ee_rot[:, 2], [-1.0, 0.0, 0.0]) > np.cos(np.radians(1))
+    with pytest.raises(ValueError, match="cartesian_orientation='fixed' needs action_space"):
+        gym.make(envs.ENV_ID, action_space="joint_position", cartesian_orientation="fixed")

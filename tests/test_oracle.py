@@ -76,3 +76,11 @@ def test_oracle_inserts_under_the_real_safe_profile(make_env, action_space):
     _, _, info, deepest_mm, _ = run_oracle(env, seed=0)
     assert info["is_success"]
     assert deepest_mm < 1.0
+
+
+@pytest.mark.parametrize("action_space", ["cartesian_impedance", "variable_impedance"])
+def test_oracle_inserts_with_a_fixed_orientation_at_half_a_millimetre(make_env, action_space):
+    env = make_env(action_space=action_space, clearance_mm=0.5, cartesian_orientation="fixed")
+    _, _, info, deepest_mm, _ = run_oracle(env, seed=2)
+    assert info["is_success"]
+    assert deepest_mm < 0.25

@@ -179,3 +179,23 @@ def test_cli_train_runs_the_smoke_preset_and_rejects_bad_input(tmp_path):
     )
     assert bad.returncode == 2
     assert "batch_size" in bad.stderr and "greater than or equal to 1" in bad.stderr
+
+
+def test_resume_through_a_custom_sink_discards_the_points_after_the_checkpoint(tmp_path):
+    config = TrainConfig(**SMOKE)
+    sink = ListSink()
+    steps = {"n": 0}
+
+    def stop_at_75():
+        steps["n"] += 1
+        return steps["n"] >= 75
+
+    train(config, tmp_path / "run", sink=sink, stop_requested=stop_at_75)
+    # A crash after the checkpoint would leave points the checkpoint does not cover: fake one.
+    from worker.training.sinks import MetricPoint
+
+    sink.write([MetricPoint("train/episode_length", 30.0, 90, 3, 9.9)])
+    train(config, tmp_path / "run", sink=sink, resume=True)
+    keys = [(p.name, p.env_steps) for p in sink.points]
+    assert len(keys) == len(set(keys))
+    assert sink.points[-1].env_steps == 300

@@ -135,6 +135,7 @@ class TrainConfig(_Strict):
     initial_offset: float = 0.10
     disturbance_n: float = 0.0
     peg_offset_mm: float = 0.0
+    cartesian_orientation: Literal["action", "fixed"] = "action"
     overrides: SacOverrides = SacOverrides()
 
     @model_validator(mode="after")
@@ -148,6 +149,7 @@ class TrainConfig(_Strict):
             initial_offset=self.initial_offset,
             disturbance_n=self.disturbance_n,
             peg_offset_mm=self.peg_offset_mm,
+            cartesian_orientation=self.cartesian_orientation,
         )
         self.resolved_preset()  # the overrides must make a valid preset
         return self
@@ -183,6 +185,7 @@ class TrainConfig(_Strict):
             "initial_offset": self.initial_offset,
             "disturbance_n": self.disturbance_n,
             "peg_offset_mm": self.peg_offset_mm,
+            "cartesian_orientation": self.cartesian_orientation,
             "terminate_on_success": preset.env.terminate_on_success,
         }
 

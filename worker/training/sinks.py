@@ -25,9 +25,15 @@ class MetricPoint:
 
 
 class MetricSink(Protocol):
+    """``write`` takes points as they happen; ``flush`` at the end of training; ``discard_after(env_steps)``
+    is called when a run resumes from a checkpoint taken at ``env_steps``: the sink drops later points, which
+    the resumed run produces again (at-least-once work, no point stored twice)."""
+
     def write(self, points: list[MetricPoint]) -> None: ...
 
     def flush(self) -> None: ...
+
+    def discard_after(self, env_steps: int) -> None: ...
 
 
 class JsonlFileSink:
@@ -46,7 +52,7 @@ class JsonlFileSink:
     def flush(self) -> None:
         pass
 
-    def truncate_after(self, env_steps: int) -> None:
+    def discard_after(self, env_steps: int) -> None:
         """Drop points newer than ``env_steps`` (a resumed run replays from its checkpoint: no point twice)."""
         if not self.path.exists():
             return
@@ -69,3 +75,6 @@ class ListSink:
 
     def flush(self) -> None:
         pass
+
+    def discard_after(self, env_steps: int) -> None:
+        self.points = [p for p in self.points if p.env_steps <= env_steps]

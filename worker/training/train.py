@@ -104,8 +104,7 @@ def train(
     run_dir.mkdir(parents=True, exist_ok=True)
     _write_or_check_config(run_dir, config, preset, resume)
     latest = run_dir / "checkpoints" / "latest"
-    file_sink = JsonlFileSink(run_dir / "metrics.jsonl")
-    sink = sink if sink is not None else file_sink
+    sink = sink if sink is not None else JsonlFileSink(run_dir / "metrics.jsonl")
 
     env = make_env(config, preset)
     eval_env = make_env(config, preset)
@@ -120,8 +119,7 @@ def train(
             # The saved last observation belongs to the old process's env: start a fresh episode.
             model._last_obs = None
             counters = Counters.load(latest / "counters.json")
-            if sink is file_sink:
-                file_sink.truncate_after(counters.env_steps)  # points after the checkpoint come again
+            sink.discard_after(counters.env_steps)  # points after the checkpoint come again
             resumed = True
         else:
             model = build_model(config, preset, env, device)
