@@ -18,7 +18,7 @@ from envs.assets import TOOL_LINK, PegHoleGeometry, hole_urdf, peg_urdf
 from envs.config import EnvConfig
 from envs.controllers import CONTROLLER_LIMITS, arm_action_dim, make_controller
 from envs.recording import EpisodeRecorder, EpisodeRecording
-from envs.robot import PANDA_TORQUE_LIMITS, SOLVER_SPEED_CAP, PandaArm
+from envs.robot import PANDA_TORQUE_LIMITS, PANDA_VELOCITY_LIMITS, SOLVER_SPEED_CAP, PandaArm
 from envs.rotations import canonical_quat, rotation_aligning
 from envs.sim import PhysicsProfile, Simulation
 from envs.task import PegInHoleTask
@@ -42,6 +42,7 @@ PROFILES = {
     "real_safe": PhysicsProfile(physics_hz=1000.0, solver_substeps=1),
 }
 
+Q_SCALE = np.pi  # observation: q / pi, q_dot / rated speed, tau / rated torque (see _observation)
 GOAL_BOUND_M = 5.0  # the peg tip is never farther than ~2.8 m from the hole (two arms' reach + 1.3 m)
 
 PEG_ARM, HOLE_ARM = 0, 1
@@ -51,7 +52,8 @@ ARM_OBS_DIM = 7 + 7 + 7 + 3 + 4  # q, q_dot, tau, ee_pos, ee_quat
 
 class DualArmPegInHoleEnv(gym.Env):
     """Observation (Dict): ``observation`` (56,) = for the peg arm then the hole arm
-    ``[q (7) rad, q_dot (7) rad/s, tau (7) N m (applied), ee_pos (3) m, ee_quat (4) xyzw, w >= 0]``;
+    ``[q / pi (7), q_dot / rated speed (7), tau / rated torque (7) (applied), ee_pos (3) m, ee_quat (4) xyzw,
+    w >= 0]``;
     ``achieved_goal`` / ``desired_goal`` (6,) m (see ``envs.task``).
     Action: ``[peg arm action, hole arm action]`` in [-1, 1] (values outside are clipped), each sized by
     its controller: 7 (joint_position), 6 (cartesian_impedance), 12 (variable_impedance).
@@ -213,7 +215,10 @@ class DualArmPegInHoleEnv(gym.Env):
     def _observation(self) -> dict[str, np.ndarray]:
         parts = []
         for arm, s in zip(self.arms, self._states):
-            parts += [s.q, s.qd, arm.applied_torque, s.ee_pos, canonical_quat(s.ee_quat)]
+            # Scaled by the arm's limits, so every entry is O(1): raw torques (tens of N m) would swamp
+            # the millimetre differences of the goal in the networks' inputs.
+            parts += [s.q / Q_SCALE, s.qd / PANDA_VELOCITY_LIMITS, arm.applied_torque / PANDA_TORQUE_LIMITS,
+                      s.ee_pos, canonical_quat(s.ee_quat)]
         return {
             "observation": np.concatenate(parts).astype(np.float32),
             "achieved_goal": self._achieved_goal().astype(np.float32),
@@ -240,11 +245,12 @@ class DualArmPegInHoleEnv(gym.Env):
 
     @staticmethod
     def _arm_obs_high(arm: PandaArm) -> np.ndarray:
-        """Bounds that hold by construction: joint limits, the solver's speed cap (with a margin for the
-        solver's tolerance), clipped torques, the reach of an arm 0.65 m from the centre, unit quaternions."""
-        q_bound = np.maximum(np.abs(arm.q_lower), np.abs(arm.q_upper))
+        """Bounds that hold by construction (in the scaled units of the observation): joint limits, the
+        solver's speed cap (with a margin for the solver's tolerance), clipped torques, the reach of an arm
+        0.65 m from the centre, unit quaternions."""
+        q_bound = np.maximum(np.abs(arm.q_lower), np.abs(arm.q_upper)) / Q_SCALE
         return np.concatenate(
-            [q_bound, 1.5 * SOLVER_SPEED_CAP, PANDA_TORQUE_LIMITS, np.full(3, 2.0), np.ones(4)]
+            [q_bound, 1.5 * SOLVER_SPEED_CAP / PANDA_VELOCITY_LIMITS, np.ones(7), np.full(3, 2.0), np.ones(4)]
         ).astype(np.float32)
 
     def _sample_start(self, rng: np.random.Generator, arm: PandaArm, initial_offset: float) -> np.ndarray:
