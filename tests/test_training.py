@@ -199,3 +199,11 @@ def test_resume_through_a_custom_sink_discards_the_points_after_the_checkpoint(t
     keys = [(p.name, p.env_steps) for p in sink.points]
     assert len(keys) == len(set(keys))
     assert sink.points[-1].env_steps == 300
+
+
+def test_resuming_a_finished_run_changes_nothing(tmp_path):
+    config = TrainConfig(**SMOKE, epochs=2)
+    first = train(config, tmp_path / "run")
+    again = train(config, tmp_path / "run", resume=True)
+    assert (again.env_steps, again.epochs, again.gradient_steps) == (first.env_steps, first.epochs, first.gradient_steps)
+    assert again.model_path.exists()

@@ -82,11 +82,11 @@ class TrainingHooks(BaseCallback):
         return self._wall_offset + time.monotonic() - self._start
 
     def _point(self, name: str, value: float) -> MetricPoint:
-        return MetricPoint(name, float(value), self.num_timesteps, self.counters.epoch, round(self.wall_time(), 3))
+        return MetricPoint(name, float(value), self.model.num_timesteps, self.counters.epoch, round(self.wall_time(), 3))
 
     def _sync_counters(self) -> None:
         c = self.counters
-        c.env_steps = self.num_timesteps
+        c.env_steps = self.model.num_timesteps
         c.gradient_steps = int(self.model._n_updates)
         c.wall_time_s = self.wall_time()
 

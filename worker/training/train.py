@@ -153,6 +153,7 @@ def train(
             stop_requested=stop_requested,
             on_progress=on_progress,
         )
+        hooks.init_callback(model)  # also when nothing is left to learn (a finished run resumed)
         if remaining > 0 and not _budget_done(counters, budget):
             model.learn(total_timesteps=remaining, callback=hooks, reset_num_timesteps=not resumed, progress_bar=progress_bar)
 
