@@ -60,14 +60,7 @@ def peg_urdf(geometry: PegHoleGeometry, offset_xy_m: tuple[float, float] = (0.0,
     ox, oy = offset_xy_m
     g = geometry
     link = f"""
-  <link name="peg">
-    <inertial>
-      <origin xyz="0 0 {g.peg_length_m / 2:.6f}"/>
-      <mass value="{g.peg_mass_kg}"/>
-      <inertia ixx="{_cyl_ixx(g.peg_mass_kg, g.peg_radius_m, g.peg_length_m):.3e}" ixy="0" ixz="0"
-               iyy="{_cyl_ixx(g.peg_mass_kg, g.peg_radius_m, g.peg_length_m):.3e}" iyz="0"
-               izz="{0.5 * g.peg_mass_kg * g.peg_radius_m**2:.3e}"/>
-    </inertial>
+  <link name="peg">{_cylinder_inertial(g.peg_mass_kg, g.peg_radius_m, g.peg_length_m)}
     <visual>
       <origin xyz="0 0 {g.peg_length_m / 2:.6f}"/>
       <geometry><cylinder radius="{g.peg_radius_m:.6f}" length="{g.peg_length_m:.6f}"/></geometry>
@@ -120,14 +113,7 @@ def hole_urdf(geometry: PegHoleGeometry) -> Path:
     )
     height = g.bottom_thickness_m + g.hole_depth_m
     link = f"""
-  <link name="hole">
-    <inertial>
-      <origin xyz="0 0 {height / 2:.6f}"/>
-      <mass value="{g.hole_mass_kg}"/>
-      <inertia ixx="{_cyl_ixx(g.hole_mass_kg, r_out, height):.3e}" ixy="0" ixz="0"
-               iyy="{_cyl_ixx(g.hole_mass_kg, r_out, height):.3e}" iyz="0"
-               izz="{0.5 * g.hole_mass_kg * r_out**2:.3e}"/>
-    </inertial>{body}
+  <link name="hole">{_cylinder_inertial(g.hole_mass_kg, r_out, height)}{body}
   </link>
   <joint name="hole_joint" type="fixed">
     <parent link="panda_grasptarget"/>
@@ -138,8 +124,16 @@ def hole_urdf(geometry: PegHoleGeometry) -> Path:
     return _write_urdf("hole", link)
 
 
-def _cyl_ixx(mass: float, radius: float, length: float) -> float:
-    return mass * (3 * radius**2 + length**2) / 12.0
+def _cylinder_inertial(mass: float, radius: float, length: float) -> str:
+    """URDF inertial block of a solid cylinder along z from 0 to ``length``."""
+    ixx = mass * (3 * radius**2 + length**2) / 12.0
+    izz = 0.5 * mass * radius**2
+    return f"""
+    <inertial>
+      <origin xyz="0 0 {length / 2:.6f}"/>
+      <mass value="{mass}"/>
+      <inertia ixx="{ixx:.3e}" ixy="0" ixz="0" iyy="{ixx:.3e}" iyz="0" izz="{izz:.3e}"/>
+    </inertial>"""
 
 
 def _panda_base_text() -> str:
