@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import time
 from pathlib import Path
@@ -138,11 +139,24 @@ def _train(args: argparse.Namespace) -> int:
 
     from worker.training.sinks import JsonlFileSink
 
+    # Ctrl-C or SIGTERM: stop at the next env step with a checkpoint (resume with --resume); a second one
+    # interrupts at once.
+    stop = {"requested": False}
+
+    def request_stop(signum, frame):
+        if stop["requested"]:
+            raise KeyboardInterrupt
+        stop["requested"] = True
+        print(f"\n{signal.Signals(signum).name}: stopping at the next step with a checkpoint (again to abort)", flush=True)
+
+    signal.signal(signal.SIGINT, request_stop)
+    signal.signal(signal.SIGTERM, request_stop)
     try:
         result = train(
             config,
             Path(run_dir),
             sink=_EvalPrinter(JsonlFileSink(Path(run_dir) / "metrics.jsonl")),
+            stop_requested=lambda: stop["requested"],
             resume=args.resume,
             progress_bar=not args.no_progress,
             device=args.device,
@@ -151,6 +165,9 @@ def _train(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    if result.stopped:
+        print(f"stopped at {result.env_steps} env steps with a checkpoint; continue with: --run-dir {run_dir} --resume")
+        return 0
     print(
         f"done: {result.env_steps} env steps, {result.epochs} epochs, {result.gradient_steps} gradient steps, "
         f"{result.wall_time_s / 60:.1f} min; best eval success {result.best_success_rate:.2f}, "

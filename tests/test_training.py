@@ -207,3 +207,31 @@ def test_resuming_a_finished_run_changes_nothing(tmp_path):
     again = train(config, tmp_path / "run", resume=True)
     assert (again.env_steps, again.epochs, again.gradient_steps) == (first.env_steps, first.epochs, first.gradient_steps)
     assert again.model_path.exists()
+
+
+def test_cli_train_stops_on_sigterm_with_a_checkpoint_and_resumes(tmp_path):
+    import signal
+    import time
+
+    dualarm = str(Path(sys.executable).with_name("dualarm"))
+    env = {"DUALARM_DATA_DIR": str(tmp_path), "PATH": "/usr/bin:/bin"}
+    cmd = [dualarm, "train", "--action-space", "cartesian_impedance", "--clearance-mm", "2", "--seed", "0",
+           "--preset", "smoke", "--total-timesteps", "3000", "--no-progress"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    run = tmp_path / "runs" / "cartesian_impedance_2mm_smoke_seed0"
+    deadline = time.monotonic() + 120
+    while not (run / "metrics.jsonl").exists() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    assert "stopping at the next step" in out and "--resume" in out
+    saved = Counters.load(run / "checkpoints" / "latest" / "counters.json")
+    assert 0 < saved.env_steps < 3000
+    # A different budget is a different config: refused, with the reason.
+    other = subprocess.run(cmd[:-2] + ["4000", "--resume", "--no-progress"], capture_output=True, text=True, env=env, timeout=300)
+    assert other.returncode == 2 and "another config" in other.stderr
+    resumed = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, env=env, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr
+    assert "done: 3000 env steps" in resumed.stdout

@@ -1,0 +1,69 @@
+"""Evaluate a saved model on fresh episodes: success at the end (held), first success, final distance.
+
+    .venv/bin/python scripts/evaluate_model.py RUN_DIR [--checkpoint best|latest|final] [--episodes 50]
+        [--seed 5000000] [--set option=value ...]   (env options, e.g. --set controller_profile=real_safe)
+
+The env options come from the run's config.json; ``--set`` changes any of them for this evaluation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+from stable_baselines3 import SAC
+
+import envs
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("run", type=Path)
+    parser.add_argument("--checkpoint", default="best", choices=["best", "latest", "final"])
+    parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("--seed", type=int, default=5_000_000, help="first episode seed (training and eval seeds differ)")
+    parser.add_argument("--set", action="append", default=[], metavar="OPTION=VALUE")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    record = json.loads((args.run / "config.json").read_text())
+    cfg, preset = record["config"], record["preset"]
+    options = {
+        k: cfg[k] for k in ("action_space", "clearance_mm", "initial_offset", "disturbance_n", "peg_offset_mm", "cartesian_orientation") if k in cfg
+    }
+    options["terminate_on_success"] = preset["env"]["terminate_on_success"]
+    for pair in args.set:
+        key, _, raw = pair.partition("=")
+        options[key] = json.loads(raw) if raw[:1].isdigit() or raw in ("true", "false") else raw
+    path = {"best": args.run / "checkpoints/best/model.zip", "latest": args.run / "checkpoints/latest/model.zip", "final": args.run / "model.zip"}[args.checkpoint]
+    # Checkpoints name a HER buffer and would need an env to load; the policy alone is what is evaluated.
+    model = SAC.load(path, device="cpu", custom_objects={"replay_buffer_class": None, "replay_buffer_kwargs": {}, "buffer_size": 1})
+    env = gym.make(envs.ENV_ID, max_episode_steps=preset["env"]["max_episode_steps"], **options)
+    held, first, final = [], [], []
+    for i in range(args.episodes):
+        obs, info = env.reset(seed=args.seed + i)
+        first_success = None
+        terminated = truncated = False
+        while not (terminated or truncated):
+            action, _ = model.predict(obs, deterministic=True)
+            obs, _, terminated, truncated, info = env.step(action)
+            if info["is_success"] and first_success is None:
+                first_success = info["step"]
+        held.append(info["is_success"])
+        first.append(first_success)
+        final.append(info["goal_distance_mm"])
+    reached = [f for f in first if f is not None]
+    print(f"model {path} ({model.num_timesteps} env steps), env {options}")
+    print(
+        f"{args.episodes} episodes: inserted at the end {np.mean(held):.0%}, inserted at some step {len(reached) / args.episodes:.0%}, "
+        f"first insertion at step median {np.median(reached) if reached else float('nan'):.0f} "
+        f"(min {min(reached) if reached else '-'}, max {max(reached) if reached else '-'}), "
+        f"final goal distance median {np.median(final):.1f} mm"
+    )
+
+
+if __name__ == "__main__":
+    main()
