@@ -33,6 +33,7 @@ def main() -> None:
     series = {}
     for run in args.runs:
         config = json.loads((run / "config.json").read_text())["config"]
+        config["overrides"] = {k: v for k, v in config.get("overrides", {}).items() if v is not None}
         rows = evaluations(run)
         series[run.name] = rows
         print(f"\n### {run.name}\n")
