@@ -26,7 +26,7 @@ from worker.training import TrainConfig
 from worker.training.train import build_model, make_env, train
 
 
-def bare(config: TrainConfig) -> tuple[float, int, int]:
+def bare(config: TrainConfig) -> tuple[float, float, int, int]:
     preset = config.resolved_preset()
     env = make_env(config, preset)
     model = build_model(config, preset, env, "cpu")
@@ -34,15 +34,17 @@ def bare(config: TrainConfig) -> tuple[float, int, int]:
     model.learn(total_timesteps=preset.budget.total_timesteps)
     elapsed = time.perf_counter() - start
     env.close()
-    return elapsed, model.num_timesteps, int(model._n_updates)
+    return elapsed, elapsed, model.num_timesteps, int(model._n_updates)
 
 
-def project(config: TrainConfig) -> tuple[float, int, int]:
+def project(config: TrainConfig) -> tuple[float, float, int, int]:
+    """(whole call, inside learn() with the hooks, env steps, gradient steps). The whole call adds the
+    once-per-run work at the end: a final evaluation, a final checkpoint and the plain-model export."""
     with tempfile.TemporaryDirectory() as tmp:
         start = time.perf_counter()
         result = train(config, Path(tmp) / "run", device="cpu", torch_threads=1)
         elapsed = time.perf_counter() - start
-    return elapsed, result.env_steps, result.gradient_steps
+    return elapsed, result.learn_wall_time_s, result.env_steps, result.gradient_steps
 
 
 def main() -> None:
@@ -64,14 +66,20 @@ def main() -> None:
         f"eval every {preset.eval.every_epochs} epochs x {preset.eval.episodes} episodes, "
         f"checkpoint every {preset.checkpoint_every_epochs} epochs"
     )
-    print(f"{'loop':<20}{'wall s':>9}{'env steps/s':>13}{'grad steps/s':>14}{'vs bare':>9}")
-    rows = {}
+    print(f"{'loop':<20}{'learn s':>9}{'env steps/s':>13}{'grad steps/s':>14}{'vs bare':>9}{'whole call s':>14}{'vs bare':>9}")
+    rows, whole = {}, {}
     for name, fn, cfg in (("bare", bare, no_eval), ("project, no eval", project, no_eval), ("project", project, with_eval)):
-        elapsed, steps, grads = fn(cfg)
-        rows[name] = steps / elapsed
-        print(f"{name:<20}{elapsed:>9.1f}{steps / elapsed:>13.1f}{grads / elapsed:>14.1f}{rows[name] / rows['bare']:>9.3f}")
+        total, learn, steps, grads = fn(cfg)
+        rows[name], whole[name] = steps / learn, steps / total
+        print(
+            f"{name:<20}{learn:>9.1f}{steps / learn:>13.1f}{grads / learn:>14.1f}{rows[name] / rows['bare']:>9.3f}"
+            f"{total:>14.1f}{whole[name] / whole['bare']:>9.3f}"
+        )
     ratio = rows["project, no eval"] / rows["bare"]
-    print(f"hooks ratio {ratio:.3f} (goal >= 0.95): {'met' if ratio >= 0.95 else 'NOT met'}; with evaluation {rows['project'] / rows['bare']:.3f}")
+    print(
+        f"hooks ratio (inside learn) {ratio:.3f} (goal >= 0.95): {'met' if ratio >= 0.95 else 'NOT met'}; "
+        f"with evaluation {rows['project'] / rows['bare']:.3f}; whole calls {whole['project, no eval'] / whole['bare']:.3f}"
+    )
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ import dataclasses
 import json
 import os
 import shutil
+import time
 import warnings
 from pathlib import Path
 from typing import Callable
@@ -42,6 +43,7 @@ class TrainResult:
     final_success_rate: float | None
     model_path: Path | None
     stopped: bool  # True if a stop request ended it early (a checkpoint was written; resume continues)
+    learn_wall_time_s: float = 0.0  # inside SB3's learn() (with the hooks), this call only
 
 
 def make_env(config: TrainConfig, preset: Preset) -> gym.Env:
@@ -154,8 +156,10 @@ def train(
             on_progress=on_progress,
         )
         hooks.init_callback(model)  # also when nothing is left to learn (a finished run resumed)
+        learn_start = time.perf_counter()
         if remaining > 0 and not _budget_done(counters, budget):
             model.learn(total_timesteps=remaining, callback=hooks, reset_num_timesteps=not resumed, progress_bar=progress_bar)
+        learn_wall = time.perf_counter() - learn_start
 
         final_rate = None
         if not hooks.stopped_by_request and counters.epoch > counters.last_eval_epoch:
@@ -177,6 +181,7 @@ def train(
             final_success_rate=final_rate,
             model_path=model_path,
             stopped=hooks.stopped_by_request,
+            learn_wall_time_s=learn_wall,
         )
     finally:
         env.close()
