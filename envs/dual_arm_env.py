@@ -164,10 +164,10 @@ class DualArmPegInHoleEnv(gym.Env):
 
         self._states = [arm.read_state() for arm in self.arms]
         obs = self._observation()
-        success = bool(self.task.is_success(obs["achieved_goal"], self._desired_goal))
+        info = self._info(obs["achieved_goal"], penetration_m=penetration, disturbance_active=disturbed)
+        success = info["is_success"]
         reward = float(success)
         terminated = success and self.episode_config.terminate_on_success
-        info = self._info(obs["achieved_goal"], penetration_m=penetration, disturbance_active=disturbed)
         if self._recorder is not None:
             self._record_frame()
             self._recorder.add_step(
@@ -233,7 +233,7 @@ class DualArmPegInHoleEnv(gym.Env):
     def _info(self, achieved: np.ndarray, penetration_m: float, disturbance_active: bool) -> dict[str, Any]:
         distance = float(self.task.goal_distance(achieved, self._desired_goal))
         return {
-            "is_success": bool(distance < self.task.delta_m),
+            "is_success": bool(self.task.is_success(achieved, self._desired_goal)),  # the task's one definition
             "goal_distance_mm": distance * 1000.0,
             "penetration_mm": penetration_m * 1000.0,
             "step": self._step_count,
