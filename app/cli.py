@@ -176,6 +176,36 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _worker(args: argparse.Namespace) -> int:
+    import logging
+
+    from worker.loop import Worker, WorkerOptions
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.getLogger("alembic").setLevel(logging.WARNING)
+    settings = get_settings()
+    try:
+        options = WorkerOptions(
+            database_url=settings.resolved_database_url,
+            artifacts_dir=settings.resolved_artifacts_dir,
+            lease_s=settings.lease_s,
+            heartbeat_s=settings.heartbeat_s,
+            poll_s=settings.poll_s,
+            retry_backoff_s=settings.retry_backoff_s,
+            device=settings.device,
+            torch_threads=settings.torch_threads,
+            kinds=tuple(args.kind) if args.kind else None,
+            max_jobs=args.max_jobs,
+            exit_when_idle=args.exit_when_idle,
+        )
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    worker = Worker(options)
+    worker.install_signal_handlers()
+    return worker.run()
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="dualarm", description="Dual-arm peg-in-hole with SAC + HER: an experiment service.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -208,6 +238,17 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--torch-threads", type=int, default=1, help="torch threads (1 was fastest per process on 2 cores)")
     tr.add_argument("--no-progress", action="store_true", help="no progress bar (for logs)")
     tr.set_defaults(func=_train)
+
+    wk = sub.add_parser(
+        "worker",
+        help="consume the job queue (settings from DUALARM_*: database, artifacts, lease, device, torch threads)",
+        description="Claims queued jobs and runs each in a child process. SIGTERM/Ctrl-C once: the current job "
+        "checkpoints and goes back to the queue; twice: it is killed (and resumes from its last checkpoint).",
+    )
+    wk.add_argument("--kind", action="append", choices=["train", "evaluate"], help="take only these job kinds (repeatable)")
+    wk.add_argument("--max-jobs", type=int, help="exit after this many jobs")
+    wk.add_argument("--exit-when-idle", action="store_true", help="exit when nothing is claimable (drain the queue)")
+    wk.set_defaults(func=_worker)
     return parser
 
 

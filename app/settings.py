@@ -17,12 +17,23 @@ class Settings(BaseSettings):
     port: int = Field(default=8000, ge=1, le=65535)
     workers: int = Field(default=1, ge=0, description="embedded worker processes started by `dualarm serve`")
     viser_port: int = Field(default=8080, ge=1, le=65535)
+    artifacts_dir: Path | None = Field(default=None, description="default: artifacts/ in data_dir")
+    lease_s: float = Field(default=60.0, gt=0, description="a running job's lease; a worker renews it every heartbeat_s")
+    heartbeat_s: float = Field(default=5.0, gt=0)
+    poll_s: float = Field(default=2.0, gt=0, description="an idle worker's wait between claims")
+    retry_backoff_s: float = Field(default=30.0, ge=0, description="wait before a failed job's retry, doubled per attempt")
+    torch_threads: int = Field(default=1, ge=1, description="torch threads per job process")
+    device: str = Field(default="auto", pattern="^(auto|cpu|cuda)$")
 
     @property
     def resolved_database_url(self) -> str:
         if self.database_url:
             return self.database_url
         return f"sqlite:///{(self.data_dir / 'dualarm.db').resolve()}"
+
+    @property
+    def resolved_artifacts_dir(self) -> Path:
+        return (self.artifacts_dir or self.data_dir / "artifacts").resolve()
 
 
 def get_settings() -> Settings:

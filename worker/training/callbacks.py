@@ -140,6 +140,9 @@ class TrainingHooks(BaseCallback):
             self.save_checkpoint(self.model, c, best=True)
 
     def checkpoint(self) -> None:
+        # Points up to the checkpoint must be stored before it is: a resumed run drops the points after its
+        # checkpoint and makes them again, so a point still buffered in the sink at a crash would be lost.
+        self.sink.flush()
         self.counters.last_checkpoint_epoch = self.counters.epoch
         self._sync_counters()
         self.save_checkpoint(self.model, self.counters, best=False)

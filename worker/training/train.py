@@ -112,18 +112,14 @@ def train(
     eval_env = make_env(config, preset)
     try:
         if resume and (latest / "model.zip").exists():
-            model = SAC.load(latest / "model.zip", env=env, device=device)
-            with warnings.catch_warnings():
-                # A stop mid-episode leaves a partial episode in the buffer; HER closes it on load, which is
-                # right here: the resumed run starts a new episode.
-                warnings.filterwarnings("ignore", message="The last trajectory in the replay buffer will be truncated")
-                model.load_replay_buffer(latest / "replay_buffer.pkl", truncate_last_traj=True)
-            # The saved last observation belongs to the old process's env: start a fresh episode.
-            model._last_obs = None
-            counters = Counters.load(latest / "counters.json")
+            model, counters = _load_checkpoint(latest, env, device)
             sink.discard_after(counters.env_steps)  # points after the checkpoint come again
             resumed = True
         else:
+            # No checkpoint yet (a first attempt that died before its first one): start from scratch,
+            # and drop whatever points that attempt wrote.
+            if resume:
+                sink.discard_after(0)
             model = build_model(config, preset, env, device)
             counters = Counters()
             resumed = False
@@ -186,6 +182,29 @@ def train(
     finally:
         env.close()
         eval_env.close()
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint that exists but cannot be loaded. Retrying cannot help: the run fails with this message."""
+
+
+def _load_checkpoint(latest: Path, env: gym.Env, device: str) -> tuple[SAC, Counters]:
+    try:
+        model = SAC.load(latest / "model.zip", env=env, device=device)
+        with warnings.catch_warnings():
+            # A stop mid-episode leaves a partial episode in the buffer; HER closes it on load, which is
+            # right here: the resumed run starts a new episode.
+            warnings.filterwarnings("ignore", message="The last trajectory in the replay buffer will be truncated")
+            model.load_replay_buffer(latest / "replay_buffer.pkl", truncate_last_traj=True)
+        counters = Counters.load(latest / "counters.json")
+    except Exception as exc:  # zip, pickle, JSON and shape errors all mean the same thing here
+        raise CheckpointError(
+            f"checkpoint {latest} cannot be loaded ({type(exc).__name__}: {exc}); "
+            f"delete {latest} to restart the run from scratch"
+        ) from exc
+    # The saved last observation belongs to the old process's env: start a fresh episode.
+    model._last_obs = None
+    return model, counters
 
 
 def _budget_done(counters: Counters, budget) -> bool:

@@ -1,0 +1,87 @@
+"""The artifact store: files of jobs (models, checkpoints, replay buffers, recordings) under string keys.
+
+One small interface; the local backend keeps them in a directory (``$DUALARM_DATA_DIR/artifacts`` by default).
+Several machines share it by mounting that directory on all of them. Keys are relative POSIX paths such as
+``runs/12/model.zip``; a key that would leave the store (``..``, absolute) is refused.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path, PurePosixPath
+from typing import BinaryIO, Protocol
+
+
+class ArtifactStore(Protocol):
+    def put_bytes(self, key: str, data: bytes) -> int: ...
+
+    def get_bytes(self, key: str) -> bytes: ...
+
+    def open(self, key: str) -> BinaryIO: ...
+
+    def exists(self, key: str) -> bool: ...
+
+    def size(self, key: str) -> int: ...
+
+    def delete_prefix(self, prefix: str) -> None: ...
+
+    def workdir(self, prefix: str) -> Path:
+        """A local directory whose files are the artifacts under ``prefix`` (a job writes into it)."""
+        ...
+
+
+class LocalArtifactStore:
+    def __init__(self, root: Path) -> None:
+        self.root = Path(root).resolve()
+        self.root.mkdir(parents=True, exist_ok=True)
+
+    def _path(self, key: str) -> Path:
+        pure = PurePosixPath(key)
+        if not key or pure.is_absolute() or ".." in pure.parts:
+            raise ValueError(f"artifact key must be a relative path inside the store (got {key!r})")
+        return self.root.joinpath(*pure.parts)
+
+    def put_bytes(self, key: str, data: bytes) -> int:
+        path = self._path(key)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".part")
+        tmp.write_bytes(data)
+        os.replace(tmp, path)  # readers never see half a file
+        return len(data)
+
+    def get_bytes(self, key: str) -> bytes:
+        return self._path(key).read_bytes()
+
+    def open(self, key: str) -> BinaryIO:
+        return open(self._path(key), "rb")
+
+    def exists(self, key: str) -> bool:
+        return self._path(key).is_file()
+
+    def size(self, key: str) -> int:
+        return self._path(key).stat().st_size
+
+    def delete_prefix(self, prefix: str) -> None:
+        path = self._path(prefix)
+        if path.is_dir():
+            shutil.rmtree(path)
+        elif path.exists():
+            path.unlink()
+
+    def workdir(self, prefix: str) -> Path:
+        path = self._path(prefix)
+        path.mkdir(parents=True, exist_ok=True)
+        return path
+
+    def key_of(self, path: Path) -> str:
+        """The key of a file inside the store (e.g. one a job wrote into its ``workdir``)."""
+        return Path(path).resolve().relative_to(self.root).as_posix()
+
+
+def run_prefix(job_id: int) -> str:
+    return f"runs/{job_id}"
+
+
+def evaluation_prefix(job_id: int) -> str:
+    return f"evaluations/{job_id}"

@@ -1,0 +1,113 @@
+"""Engines, sessions and migrations. The SQLite specifics (WAL, busy_timeout, BEGIN IMMEDIATE) live here.
+
+Never share an engine across ``fork()``: each process makes its own (workers spawn their job processes).
+"""
+
+from __future__ import annotations
+
+import contextlib
+from pathlib import Path
+from typing import Iterator
+
+from sqlalchemy import Engine, create_engine, event
+from sqlalchemy.engine import make_url
+from sqlalchemy.orm import Session, sessionmaker
+
+SQLITE_BUSY_TIMEOUT_MS = 30_000
+READ_ONLY = "dualarm_read_only"  # an execution option: this transaction only reads
+MIGRATIONS_DIR = Path(__file__).resolve().parent.parent / "migrations"  # the migrations package
+
+
+def is_sqlite(engine_or_url) -> bool:
+    url = engine_or_url.url if isinstance(engine_or_url, Engine) else make_url(engine_or_url)
+    return url.get_backend_name() == "sqlite"
+
+
+def make_engine(url: str, **kwargs) -> Engine:
+    """An engine for ``url``. SQLite: WAL, ``busy_timeout``, foreign keys, and every transaction started with
+    ``BEGIN IMMEDIATE`` (a deferred read-then-write transaction gets SQLITE_BUSY at once, ignoring the timeout)."""
+    if is_sqlite(url):
+        database = make_url(url).database
+        if database and database != ":memory:":
+            Path(database).parent.mkdir(parents=True, exist_ok=True)
+        engine = create_engine(url, connect_args={"timeout": SQLITE_BUSY_TIMEOUT_MS / 1000}, **kwargs)
+
+        @event.listens_for(engine, "connect")
+        def _sqlite_connect(dbapi_connection, _record):
+            dbapi_connection.isolation_level = None  # we emit BEGIN ourselves
+            cursor = dbapi_connection.cursor()
+            cursor.execute("PRAGMA journal_mode=WAL")
+            cursor.execute(f"PRAGMA busy_timeout={SQLITE_BUSY_TIMEOUT_MS}")
+            cursor.execute("PRAGMA foreign_keys=ON")
+            cursor.execute("PRAGMA synchronous=NORMAL")
+            cursor.close()
+
+        @event.listens_for(engine, "begin")
+        def _sqlite_begin(conn):
+            # Reads (``Database.read``) begin deferred: under WAL they never wait for a writer.
+            conn.exec_driver_sql("BEGIN" if conn.get_execution_options().get(READ_ONLY) else "BEGIN IMMEDIATE")
+
+        return engine
+    return create_engine(url, pool_pre_ping=True, **kwargs)
+
+
+def make_sessionmaker(engine: Engine) -> sessionmaker[Session]:
+    return sessionmaker(engine, expire_on_commit=False)
+
+
+@contextlib.contextmanager
+def transaction(sessions: sessionmaker[Session]) -> Iterator[Session]:
+    """One unit of work: commit on success, roll back on error."""
+    with sessions() as session, session.begin():
+        yield session
+
+
+def alembic_config(url: str):
+    from alembic.config import Config
+
+    cfg = Config()
+    cfg.set_main_option("script_location", str(MIGRATIONS_DIR))
+    cfg.set_main_option("sqlalchemy.url", url.replace("%", "%%"))
+    return cfg
+
+
+def upgrade(url: str, revision: str = "head") -> None:
+    """Apply migrations up to ``revision`` (what ``dualarm serve`` / ``dualarm worker`` do on start)."""
+    from alembic import command
+
+    if is_sqlite(url):
+        make_engine(url).dispose()  # creates the file's folder; WAL is set on the first connection
+    command.upgrade(alembic_config(url), revision)
+
+
+def downgrade(url: str, revision: str = "base") -> None:
+    from alembic import command
+
+    command.downgrade(alembic_config(url), revision)
+
+
+class Database:
+    """An engine and its session factory for one URL (one per process)."""
+
+    def __init__(self, url: str, *, migrate: bool = True) -> None:
+        self.url = url
+        if migrate:
+            upgrade(url)
+        self.engine = make_engine(url)
+        self.sessions = make_sessionmaker(self.engine)  # write transactions (BEGIN IMMEDIATE on SQLite)
+        self.read_sessions = make_sessionmaker(self.engine.execution_options(**{READ_ONLY: True}))
+
+    def transaction(self):
+        """A write transaction: commits at the end, rolls back on error."""
+        return transaction(self.sessions)
+
+    def read(self) -> Session:
+        """A session for reads only (deferred transaction on SQLite: it never waits for a writer)."""
+        return self.read_sessions()
+
+    @property
+    def backend(self) -> str:
+        return self.engine.url.get_backend_name()
+
+    def dispose(self) -> None:
+        self.engine.dispose()

@@ -1,0 +1,251 @@
+"""Queue operations on the ``jobs`` table: enqueue, claim, heartbeat, complete, fail, cancel, requeue.
+
+Semantics (``../shared/notes/queue.md``): queued -> running -> succeeded | failed | cancelled, and back to
+queued when a lease is lost. At-least-once: a job whose worker stops renewing its lease is claimed again
+(its work must be idempotent: training resumes from its checkpoint). Every state change that a worker
+makes names the worker, and only applies while that worker still holds the job, so a worker that lost its
+lease can never overwrite what the job's next owner does.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as dt
+from typing import Any, Iterable
+
+from sqlalchemy import case, delete, select, update
+from sqlalchemy.orm import Session
+
+from storage.db import Database
+from storage.models import FINISHED_STATUSES, JOB_KINDS, Job, Worker, utcnow
+
+DEFAULT_MAX_ATTEMPTS = 3
+BACKOFF_CAP_S = 3600.0
+
+
+class JobNotFound(LookupError):
+    pass
+
+
+class JobFinished(RuntimeError):
+    """A change that only applies to unfinished jobs (cancel) asked of a finished one."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Lease:
+    """What a heartbeat learns: whether this worker still holds the job, and whether cancel was asked."""
+
+    held: bool
+    cancel_requested: bool
+
+
+def enqueue(
+    db: Database,
+    kind: str,
+    config: dict[str, Any],
+    *,
+    priority: int = 0,
+    max_attempts: int = DEFAULT_MAX_ATTEMPTS,
+    run_id: int | None = None,
+    sweep_id: str | None = None,
+    total_timesteps: int | None = None,
+) -> Job:
+    """Queue one job. ``config`` must already be validated by its job kind (see ``worker.jobs``)."""
+    if kind not in JOB_KINDS:
+        raise ValueError(f"kind must be one of {list(JOB_KINDS)} (got {kind!r})")
+    if max_attempts < 1:
+        raise ValueError(f"max_attempts must be >= 1 (got {max_attempts})")
+    with db.transaction() as s:
+        job = Job(
+            kind=kind, config=config, priority=priority, max_attempts=max_attempts, run_id=run_id,
+            sweep_id=sweep_id, total_timesteps=total_timesteps,
+        )
+        s.add(job)
+        s.flush()
+        s.refresh(job)
+        return job
+
+
+def get_job(db: Database, job_id: int) -> Job:
+    with db.read() as s:
+        job = s.get(Job, job_id)
+        if job is None:
+            raise JobNotFound(f"no job with id {job_id}")
+        return job
+
+
+def _expire_leases(s: Session, now: dt.datetime) -> None:
+    """Running jobs whose lease ran out: back to queued (or failed when out of attempts, or cancelled
+    when cancel was asked). Runs inside the claim's transaction, so a lost job is claimable at once."""
+    expired = (Job.status == "running") & (Job.lease_expires_at < now)
+    s.execute(
+        update(Job)
+        .where(expired)
+        .values(
+            status=case(
+                (Job.cancel_requested, "cancelled"),
+                (Job.attempts >= Job.max_attempts, "failed"),
+                else_="queued",
+            ),
+            error=case(
+                (Job.cancel_requested, Job.error),
+                else_="lease expired: worker " + Job.worker_id + " stopped renewing it (killed or lost)",
+            ),
+            finished_at=case((Job.cancel_requested | (Job.attempts >= Job.max_attempts), now), else_=None),
+            worker_id=None,
+            lease_expires_at=None,
+            available_at=now,
+            updated_at=now,
+        )
+        .execution_options(synchronize_session=False)
+    )
+
+
+def claim(db: Database, worker_id: str, lease_s: float, kinds: Iterable[str] | None = None) -> Job | None:
+    """Atomically take the next queued job (highest priority, then oldest) for ``worker_id``, or None.
+
+    One ``UPDATE ... WHERE id IN (SELECT ... LIMIT 1) RETURNING``: on SQLite inside ``BEGIN IMMEDIATE``
+    (one writer at a time, so no two workers can pick the same row); on PostgreSQL the subquery takes the row
+    ``FOR UPDATE SKIP LOCKED`` so concurrent claimers skip each other's rows instead of waiting.
+    """
+    now = utcnow()
+    with db.transaction() as s:
+        _expire_leases(s, now)
+        pick = select(Job.id).where(Job.status == "queued", Job.available_at <= now)
+        if kinds is not None:
+            pick = pick.where(Job.kind.in_(list(kinds)))
+        pick = pick.order_by(Job.priority.desc(), Job.id).limit(1)
+        if db.backend == "postgresql":
+            pick = pick.with_for_update(skip_locked=True)
+        row = s.execute(
+            update(Job)
+            .where(Job.id.in_(pick.scalar_subquery()))
+            .values(
+                status="running",
+                worker_id=worker_id,
+                attempts=Job.attempts + 1,
+                lease_expires_at=now + dt.timedelta(seconds=lease_s),
+                started_at=case((Job.started_at.is_(None), now), else_=Job.started_at),
+                updated_at=now,
+            )
+            .returning(Job.id)
+            .execution_options(synchronize_session=False)
+        ).first()
+        if row is None:
+            return None
+        return s.get(Job, row[0])
+
+
+def _owned(job_id: int, owner: str):
+    return (Job.id == job_id) & (Job.worker_id == owner) & (Job.status == "running")
+
+
+def heartbeat(db: Database, job_id: int, worker_id: str, lease_s: float) -> Lease:
+    """Renew the lease; tells whether the worker still holds the job and whether cancel was asked."""
+    now = utcnow()
+    with db.transaction() as s:
+        row = s.execute(
+            update(Job)
+            .where(_owned(job_id, worker_id))
+            .values(lease_expires_at=now + dt.timedelta(seconds=lease_s), updated_at=now)
+            .returning(Job.cancel_requested)
+            .execution_options(synchronize_session=False)
+        ).first()
+    return Lease(held=row is not None, cancel_requested=bool(row[0]) if row is not None else False)
+
+
+def _finish(db: Database, job_id: int, owner: str, **values) -> bool:
+    """Apply ``values`` to a job that ``owner`` still holds; False (nothing changed) otherwise."""
+    now = utcnow()
+    with db.transaction() as s:
+        row = s.execute(
+            update(Job)
+            .where(_owned(job_id, owner))
+            .values(lease_expires_at=None, updated_at=now, **values)
+            .returning(Job.id)
+            .execution_options(synchronize_session=False)
+        ).first()
+    return row is not None
+
+
+def complete(db: Database, job_id: int, worker_id: str, result: dict[str, Any] | None = None) -> bool:
+    """``running -> succeeded``. False if this worker no longer holds the job (nothing changed)."""
+    return _finish(db, job_id, worker_id, status="succeeded", result=result, error=None, finished_at=utcnow())
+
+
+def mark_cancelled(db: Database, job_id: int, worker_id: str, result: dict[str, Any] | None = None) -> bool:
+    """``running -> cancelled`` after the job stopped at a cancel request (what it wrote is kept)."""
+    return _finish(db, job_id, worker_id, status="cancelled", result=result, finished_at=utcnow())
+
+
+def requeue(db: Database, job_id: int, worker_id: str) -> bool:
+    """Give a running job back (a worker's warm or cold stop): queued, claimable at once, and the attempt
+    not counted against its retries (the job did not fail)."""
+    return _finish(db, job_id, worker_id, status="queued", worker_id=None, attempts=Job.attempts - 1, available_at=utcnow())
+
+
+def fail(db: Database, job_id: int, worker_id: str, error: str, *, retry: bool = True, backoff_s: float = 30.0) -> str | None:
+    """A failed attempt: back to ``queued`` after a backoff (``backoff_s * 2**(attempts-1)``, capped at an hour)
+    while attempts remain and ``retry``, else ``failed``. The error is kept either way. Returns the new status,
+    or None if this worker no longer holds the job."""
+    with db.read() as s:
+        job = s.get(Job, job_id)
+        if job is None:
+            raise JobNotFound(f"no job with id {job_id}")
+        attempts, max_attempts = job.attempts, job.max_attempts
+    now = utcnow()
+    if retry and attempts < max_attempts:
+        delay = min(BACKOFF_CAP_S, backoff_s * 2 ** max(0, attempts - 1))
+        ok = _finish(db, job_id, worker_id, status="queued", worker_id=None, error=error,
+                     available_at=now + dt.timedelta(seconds=delay))
+        return "queued" if ok else None
+    ok = _finish(db, job_id, worker_id, status="failed", error=error, finished_at=now)
+    return "failed" if ok else None
+
+
+def cancel(db: Database, job_id: int) -> str:
+    """Cancel a job: a queued one ends ``cancelled`` now; a running one is asked to stop (its worker sees it
+    at the next heartbeat, the job stops at its next check and ends ``cancelled``). Returns the status after.
+    Raises ``JobFinished`` for a finished job and ``JobNotFound`` for an unknown id."""
+    now = utcnow()
+    with db.transaction() as s:
+        job = s.get(Job, job_id)
+        if job is None:
+            raise JobNotFound(f"no job with id {job_id}")
+        if job.status in FINISHED_STATUSES:
+            raise JobFinished(f"job {job_id} is already {job.status}")
+        if job.status == "queued":
+            job.status, job.finished_at = "cancelled", now
+        else:
+            job.cancel_requested = True
+        job.updated_at = now
+        return job.status
+
+
+def set_progress(s: Session, job_id: int, timesteps_done: int | None = None, latest_success_rate: float | None = None) -> None:
+    values: dict[str, Any] = {"updated_at": utcnow()}
+    if timesteps_done is not None:
+        values["timesteps_done"] = timesteps_done
+    if latest_success_rate is not None:
+        values["latest_success_rate"] = latest_success_rate
+    s.execute(update(Job).where(Job.id == job_id).values(**values).execution_options(synchronize_session=False))
+
+
+# --- workers -----------------------------------------------------------------------------------------
+
+
+def register_worker(db: Database, worker_id: str, hostname: str, pid: int, device: str) -> None:
+    now = utcnow()
+    with db.transaction() as s:
+        s.execute(delete(Worker).where(Worker.id == worker_id))
+        s.add(Worker(id=worker_id, hostname=hostname, pid=pid, device=device, status="idle", started_at=now, heartbeat_at=now))
+
+
+def worker_heartbeat(db: Database, worker_id: str, status: str, current_job_id: int | None) -> None:
+    with db.transaction() as s:
+        s.execute(
+            update(Worker)
+            .where(Worker.id == worker_id)
+            .values(status=status, current_job_id=current_job_id, heartbeat_at=utcnow())
+            .execution_options(synchronize_session=False)
+        )

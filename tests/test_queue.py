@@ -1,0 +1,235 @@
+"""The queue on a real SQLite database: migrations, claim order, concurrency, leases, retries, cancellation,
+validation before enqueue, and the batched metric sink."""
+
+import datetime as dt
+import json
+import multiprocessing as mp
+import time
+
+import pytest
+from sqlalchemy import func, select, update
+from sqlalchemy.exc import IntegrityError
+
+from storage import queue
+from storage.db import Database, downgrade, upgrade
+from storage.models import Job, MetricPoint, utcnow
+from worker.db_sink import DatabaseMetricSink
+from worker.jobs import InvalidJobConfig, enqueue_evaluation, enqueue_training
+from worker.training.sinks import MetricPoint as Point
+
+SMOKE = {"action_space": "cartesian_impedance", "clearance_mm": 2.0, "seed": 0, "preset": "smoke"}
+
+
+@pytest.fixture
+def db(tmp_path):
+    database = Database(f"sqlite:///{tmp_path / 'q.db'}")
+    yield database
+    database.dispose()
+
+
+def _jobs(db, n, **kw):
+    return [queue.enqueue(db, "train", {"n": i}, **kw).id for i in range(n)]
+
+
+def test_migrations_upgrade_downgrade_upgrade(tmp_path):
+    url = f"sqlite:///{tmp_path / 'm.db'}"
+    upgrade(url)
+    d = Database(url, migrate=False)
+    with d.engine.connect() as c:
+        tables = {r[0] for r in c.exec_driver_sql("SELECT name FROM sqlite_master WHERE type='table'")}
+        assert c.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
+        assert c.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
+    assert {"jobs", "metric_points", "evaluation_episodes", "recorded_episodes", "artifacts", "workers"} <= tables
+    d.dispose()
+    downgrade(url)
+    with Database(url, migrate=False).engine.connect() as c:
+        left = {r[0] for r in c.exec_driver_sql("SELECT name FROM sqlite_master WHERE type='table'")}
+    assert left == {"alembic_version"}
+    upgrade(url)
+    d = Database(url, migrate=False)
+    assert queue.enqueue(d, "train", {}).status == "queued"
+    d.dispose()
+
+
+def test_claim_takes_highest_priority_then_oldest(db):
+    low = _jobs(db, 2)
+    high = queue.enqueue(db, "train", {}, priority=5).id
+    assert queue.claim(db, "w", 60).id == high
+    assert queue.claim(db, "w", 60).id == low[0]
+    job = queue.claim(db, "w", 60)
+    assert job.id == low[1] and job.status == "running" and job.attempts == 1 and job.worker_id == "w"
+    assert job.lease_expires_at > utcnow() and job.started_at is not None
+    assert queue.claim(db, "w", 60) is None
+
+
+def test_claim_filters_by_kind(db):
+    train = queue.enqueue(db, "train", {}).id
+    evaluation = queue.enqueue(db, "evaluate", {}).id
+    assert queue.claim(db, "w", 60, kinds=["evaluate"]).id == evaluation
+    assert queue.claim(db, "w", 60, kinds=["evaluate"]) is None
+    assert queue.claim(db, "w", 60, kinds=["train"]).id == train
+
+
+def _drain(url, name, out_path, barrier):
+    """A consumer process: claim and complete until the queue is empty; record every claim and every error."""
+    d = Database(url, migrate=False)
+    claimed, errors = [], []
+    barrier.wait()
+    while True:
+        try:
+            job = queue.claim(d, name, 30)
+            if job is None:
+                break
+            claimed.append(job.id)
+            if not queue.complete(d, job.id, name, {"by": name}):
+                errors.append(f"complete refused for {job.id}")
+        except Exception as exc:  # "database is locked" would land here
+            errors.append(f"{type(exc).__name__}: {exc}")
+    out_path.write_text(json.dumps({"claimed": claimed, "errors": errors}))
+    d.dispose()
+
+
+def test_four_processes_claim_every_job_exactly_once(db, tmp_path):
+    ids = _jobs(db, 120)
+    ctx = mp.get_context("spawn")
+    barrier = ctx.Barrier(4)
+    outs = [tmp_path / f"w{i}.json" for i in range(4)]
+    procs = [ctx.Process(target=_drain, args=(db.url, f"w{i}", outs[i], barrier)) for i in range(4)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(120)
+        assert p.exitcode == 0
+    reports = [json.loads(o.read_text()) for o in outs]
+    assert [r["errors"] for r in reports] == [[], [], [], []]
+    claimed = [i for r in reports for i in r["claimed"]]
+    assert sorted(claimed) == ids  # every job, none twice
+    assert sum(1 for r in reports if r["claimed"]) >= 2  # they really ran side by side
+    with db.read() as s:
+        rows = s.scalars(select(Job)).all()
+    assert {(j.status, j.attempts) for j in rows} == {("succeeded", 1)}
+    by_worker = {i: f"w{k}" for k, r in enumerate(reports) for i in r["claimed"]}
+    assert all(j.result["by"] == by_worker[j.id] for j in rows)
+
+
+def test_expired_lease_is_reclaimed_and_the_old_owner_is_shut_out(db):
+    (job_id,) = _jobs(db, 1)
+    first = queue.claim(db, "w1", lease_s=0.2)
+    assert queue.claim(db, "w2", lease_s=60) is None  # leased
+    time.sleep(0.3)
+    second = queue.claim(db, "w2", lease_s=60)
+    assert second.id == first.id == job_id and second.attempts == 2 and second.worker_id == "w2"
+    assert queue.heartbeat(db, job_id, "w1", 60) == queue.Lease(held=False, cancel_requested=False)
+    assert not queue.complete(db, job_id, "w1", {})  # the old owner cannot finish it
+    assert queue.heartbeat(db, job_id, "w2", 60).held
+    assert queue.complete(db, job_id, "w2", {"ok": 1})
+    assert queue.get_job(db, job_id).status == "succeeded"
+
+
+def test_expired_lease_without_attempts_left_fails_with_the_reason(db):
+    job_id = queue.enqueue(db, "train", {}, max_attempts=1).id
+    queue.claim(db, "w1", lease_s=0.1)
+    time.sleep(0.2)
+    assert queue.claim(db, "w2", 60) is None
+    job = queue.get_job(db, job_id)
+    assert job.status == "failed" and "lease expired" in job.error and "w1" in job.error and job.finished_at
+
+
+def test_retries_with_backoff_then_failed_with_the_error_kept(db):
+    job_id = queue.enqueue(db, "train", {}, max_attempts=3).id
+    job = queue.claim(db, "w", 60)
+    assert queue.fail(db, job_id, "w", "RuntimeError: boom 1", backoff_s=60) == "queued"
+    assert queue.claim(db, "w", 60) is None  # not before its backoff
+    job = queue.get_job(db, job_id)
+    assert job.error == "RuntimeError: boom 1"
+    assert dt.timedelta(seconds=55) < job.available_at - utcnow() <= dt.timedelta(seconds=60)
+    with db.transaction() as s:  # let the clock pass the backoff
+        s.execute(update(Job).where(Job.id == job_id).values(available_at=utcnow()))
+    assert queue.claim(db, "w", 60).attempts == 2
+    assert queue.fail(db, job_id, "w", "RuntimeError: boom 2", backoff_s=0) == "queued"
+    assert queue.claim(db, "w", 60).attempts == 3
+    assert queue.fail(db, job_id, "w", "RuntimeError: boom 3", backoff_s=0) == "failed"
+    job = queue.get_job(db, job_id)
+    assert job.status == "failed" and job.error == "RuntimeError: boom 3" and job.finished_at is not None
+    assert queue.claim(db, "w", 60) is None
+
+
+def test_fail_without_retry_is_final(db):
+    job_id = queue.enqueue(db, "train", {}, max_attempts=3).id
+    queue.claim(db, "w", 60)
+    assert queue.fail(db, job_id, "w", "CheckpointError: unreadable", retry=False) == "failed"
+
+
+def test_cancel_queued_running_and_finished(db):
+    a, b = _jobs(db, 2)
+    assert queue.cancel(db, a) == "cancelled"
+    assert queue.claim(db, "w", 60).id == b  # the cancelled one is never claimed
+    assert queue.cancel(db, b) == "running"  # asked; the worker sees it at its heartbeat
+    assert queue.heartbeat(db, b, "w", 60) == queue.Lease(held=True, cancel_requested=True)
+    assert queue.mark_cancelled(db, b, "w", {"env_steps": 10})
+    job = queue.get_job(db, b)
+    assert job.status == "cancelled" and job.result == {"env_steps": 10}
+    with pytest.raises(queue.JobFinished, match="already cancelled"):
+        queue.cancel(db, b)
+    with pytest.raises(queue.JobNotFound):
+        queue.cancel(db, 999)
+
+
+def test_requeue_gives_the_job_back_without_spending_an_attempt(db):
+    (job_id,) = _jobs(db, 1)
+    queue.claim(db, "w1", 60)
+    assert queue.requeue(db, job_id, "w1")
+    job = queue.get_job(db, job_id)
+    assert job.status == "queued" and job.attempts == 0 and job.worker_id is None
+    assert queue.claim(db, "w2", 60).attempts == 1
+
+
+def test_invalid_training_config_is_rejected_before_it_is_queued(db):
+    with pytest.raises(InvalidJobConfig) as err:
+        enqueue_training(db, {**SMOKE, "action_space": "telekinesis"})
+    assert "action_space" in str(err.value) and "joint_position" in str(err.value) and "telekinesis" in str(err.value)
+    assert err.value.errors[0]["loc"] == ["action_space"]
+    with pytest.raises(InvalidJobConfig, match="clearance_mm"):
+        enqueue_training(db, {**SMOKE, "clearance_mm": -1})
+    with pytest.raises(InvalidJobConfig, match="overrides.learning_rat"):
+        enqueue_training(db, {**SMOKE, "overrides": {"learning_rat": 1e-3}})
+    with db.read() as s:
+        assert s.scalar(select(func.count()).select_from(Job)) == 0
+    job = enqueue_training(db, SMOKE)
+    assert job.total_timesteps == 300 and job.config["preset"] == "smoke" and job.config["initial_offset"] == 0.10
+
+
+def test_invalid_evaluation_config_is_rejected(db):
+    run = enqueue_training(db, SMOKE)
+    with pytest.raises(InvalidJobConfig, match="settings"):
+        enqueue_evaluation(db, {"run_id": run.id, "kind": "disturbance"})
+    with pytest.raises(InvalidJobConfig, match="settings must be empty"):
+        enqueue_evaluation(db, {"run_id": run.id, "kind": "standard", "settings": [1]})
+    with pytest.raises(InvalidJobConfig, match="kind"):
+        enqueue_evaluation(db, {"run_id": run.id, "kind": "earthquake"})
+    with pytest.raises(InvalidJobConfig, match="no training run 77"):
+        enqueue_evaluation(db, {"run_id": 77, "kind": "standard"})
+    job = enqueue_evaluation(db, {"run_id": run.id, "kind": "peg_offset", "settings": [0, 2, 4], "episodes": 5})
+    assert job.run_id == run.id and job.total_timesteps == 15
+
+
+def test_metric_sink_batches_and_never_stores_a_point_twice(db):
+    job_id = enqueue_training(db, SMOKE).id
+    sink = DatabaseMetricSink(db, job_id, flush_every_s=3600, flush_every_points=1000)
+    for step in range(1, 10_001):
+        sink.write([Point("train/episode_length", 30.0, step, step, step * 0.01)])
+    sink.set_progress(10_000)
+    sink.flush()
+    assert sink.transactions == 11  # 10k points in 10 transactions, then one for the progress
+    with db.read() as s:
+        assert s.scalar(select(func.count()).select_from(MetricPoint).where(MetricPoint.job_id == job_id)) == 10_000
+        assert s.get(Job, job_id).timesteps_done == 10_000
+    sink.discard_after(4000)  # a resume from a checkpoint at 4000 env steps
+    with db.read() as s:
+        assert s.scalar(select(func.max(MetricPoint.env_steps)).where(MetricPoint.job_id == job_id)) == 4000
+    sink.write([Point("train/episode_length", 30.0, 4001, 4001, 1.0), Point("eval/success_rate", 0.7, 4001, 4001, 1.0)])
+    sink.flush()
+    assert queue.get_job(db, job_id).latest_success_rate == 0.7
+    sink.write([Point("train/episode_length", 30.0, 4001, 4001, 1.0)])
+    with pytest.raises(IntegrityError):
+        sink.flush()  # the same point again is a bug, not silently dropped

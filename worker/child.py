@@ -1,0 +1,249 @@
+"""What runs inside a job's child process (spawned, never forked: it opens its own database engine).
+
+The child reports one outcome through its pipe: ``("succeeded", result)``, ``("stopped", result)`` (it
+stopped at the worker's request, having checkpointed), or ``("failed", error, retryable)``. If it dies
+without one (a crash, a kill), the worker sees only its exit code. It dies with its worker (Linux parent-death
+signal, and a parent check at every stop check), so a killed worker never leaves a job running unowned.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import signal
+import sys
+import traceback
+from pathlib import Path
+from typing import Any, Callable
+
+from sqlalchemy import insert, select
+
+from storage.artifacts import LocalArtifactStore, evaluation_prefix, run_prefix
+from storage.db import Database
+from storage.models import Artifact, EvaluationEpisode, Job, RecordedEpisode
+from storage.queue import set_progress
+
+# Files of a training run's directory that are registered as artifacts (kind, path in the run directory).
+RUN_ARTIFACTS = (
+    ("model", "model.zip"),
+    ("checkpoint_model", "checkpoints/latest/model.zip"),
+    ("replay_buffer", "checkpoints/latest/replay_buffer.pkl"),
+    ("counters", "checkpoints/latest/counters.json"),
+    ("best_model", "checkpoints/best/model.zip"),
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class ChildArgs:
+    job_id: int
+    kind: str
+    database_url: str
+    artifacts_dir: str
+    device: str
+    torch_threads: int | None
+    parent_pid: int
+
+
+def _die_with_parent() -> None:
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        try:
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        except OSError:
+            pass
+
+
+def child_main(args: ChildArgs, stop_event, conn) -> None:
+    """Entry point of the job process (a top-level function: spawn pickles it by name)."""
+    _die_with_parent()
+    # Ctrl-C in a terminal signals the whole process group: the worker decides, the child ignores it.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+
+    def stop_requested() -> bool:
+        if os.getppid() != args.parent_pid:  # the worker is gone: stop (its lease will lapse)
+            return True
+        return stop_event.is_set()
+
+    db = None
+    try:
+        db = Database(args.database_url, migrate=False)
+        store = LocalArtifactStore(Path(args.artifacts_dir))
+        if args.kind == "train":
+            outcome = run_training(db, store, args, stop_requested)
+        elif args.kind == "evaluate":
+            outcome = run_evaluation(db, store, args, stop_requested)
+        else:
+            outcome = ("failed", f"unknown job kind {args.kind!r}", False)
+    except BaseException as exc:  # noqa: BLE001 - everything a job raises ends as its error
+        outcome = ("failed", _error_text(exc), _retryable(exc))
+    finally:
+        if db is not None:
+            db.dispose()
+    conn.send(outcome)
+    conn.close()
+
+
+def _error_text(exc: BaseException) -> str:
+    """The last line of the traceback first (what went wrong), then the traceback's tail for context."""
+    lines = traceback.format_exception(exc)
+    last = "".join(traceback.format_exception_only(exc)).strip().splitlines()[-1]
+    tail = "".join(lines)[-4000:]
+    return f"{last}\n\n{tail}"
+
+
+def _retryable(exc: BaseException) -> bool:
+    from worker.training.train import CheckpointError
+
+    # Bad configs and unreadable checkpoints fail the same way every time: no retry.
+    return not isinstance(exc, (CheckpointError, ValueError, FileNotFoundError))
+
+
+# --- training ----------------------------------------------------------------------------------------
+
+
+def run_training(db: Database, store: LocalArtifactStore, args: ChildArgs, stop_requested: Callable[[], bool]):
+    from worker.db_sink import DatabaseMetricSink
+    from worker.jobs import validate_train_config
+    from worker.training.train import train
+
+    with db.read() as s:
+        job = s.get(Job, args.job_id)
+        config = validate_train_config(job.config)
+    run_dir = store.workdir(run_prefix(args.job_id))
+    sink = DatabaseMetricSink(db, args.job_id)
+    resumed_from = _checkpoint_env_steps(run_dir)
+    result = train(
+        config, run_dir, sink=sink, stop_requested=stop_requested, resume=True,
+        device=args.device, torch_threads=args.torch_threads, on_progress=sink.set_progress,
+    )
+    sink.flush()
+    register_run_artifacts(db, store, args.job_id, run_dir, result.env_steps)
+    summary: dict[str, Any] = {
+        "env_steps": result.env_steps,
+        "epochs": result.epochs,
+        "gradient_steps": result.gradient_steps,
+        "wall_time_s": round(result.wall_time_s, 3),
+        "best_success_rate": result.best_success_rate if result.best_success_rate >= 0 else None,
+        "final_success_rate": result.final_success_rate,
+        "resumed_from_env_steps": resumed_from,
+        "model_key": store.key_of(result.model_path) if result.model_path else None,
+    }
+    with db.transaction() as s:
+        set_progress(s, args.job_id, timesteps_done=result.env_steps)
+    return ("stopped" if result.stopped else "succeeded", summary)
+
+
+def _checkpoint_env_steps(run_dir: Path) -> int | None:
+    path = run_dir / "checkpoints" / "latest" / "counters.json"
+    if not path.exists():
+        return None
+    import json
+
+    try:
+        return int(json.loads(path.read_text())["env_steps"])
+    except (ValueError, KeyError):
+        return None  # the training function reports the unreadable checkpoint
+
+
+def register_run_artifacts(db: Database, store: LocalArtifactStore, job_id: int, run_dir: Path, env_steps: int) -> None:
+    rows = []
+    for kind, rel in RUN_ARTIFACTS:
+        path = run_dir / rel
+        if path.is_file():
+            rows.append({"job_id": job_id, "kind": kind, "key": store.key_of(path), "size_bytes": path.stat().st_size,
+                         "env_steps": env_steps})
+    with db.transaction() as s:
+        existing = {a.key: a for a in s.scalars(select(Artifact).where(Artifact.job_id == job_id))}
+        for row in rows:
+            if row["key"] in existing:
+                existing[row["key"]].size_bytes = row["size_bytes"]
+                existing[row["key"]].env_steps = row["env_steps"]
+            else:
+                s.add(Artifact(**row))
+
+
+# --- evaluation --------------------------------------------------------------------------------------
+
+
+def model_key_for(store: LocalArtifactStore, run_id: int, choice: str) -> str:
+    """The artifact key of the model an evaluation uses; FileNotFoundError naming what is missing."""
+    prefix = run_prefix(run_id)
+    keys = {
+        "final": f"{prefix}/model.zip",
+        "best": f"{prefix}/checkpoints/best/model.zip",
+        "latest": f"{prefix}/checkpoints/latest/model.zip",
+    }
+    if choice == "auto":
+        for name in ("final", "latest"):
+            if store.exists(keys[name]):
+                return keys[name]
+        raise FileNotFoundError(f"run {run_id} has neither a final model nor a checkpoint yet (looked for {keys['final']}, {keys['latest']})")
+    if not store.exists(keys[choice]):
+        raise FileNotFoundError(f"run {run_id} has no {choice} model ({keys[choice]} is missing)")
+    return keys[choice]
+
+
+def run_evaluation(db: Database, store: LocalArtifactStore, args: ChildArgs, stop_requested: Callable[[], bool]):
+    import torch
+    from stable_baselines3 import SAC
+
+    from worker.jobs import validate_evaluation_config, validate_train_config
+    from worker.training.evaluation import EpisodeResult, evaluate, make_eval_env, summarize
+    from worker.training.train import resolve_device
+
+    if args.torch_threads is not None:
+        torch.set_num_threads(args.torch_threads)
+    with db.read() as s:
+        job = s.get(Job, args.job_id)
+        config = validate_evaluation_config(job.config)
+        run = s.get(Job, config.run_id)
+        if run is None:
+            raise FileNotFoundError(f"training run {config.run_id} no longer exists")
+        train_config = validate_train_config(run.config)
+        done_rows = s.scalars(select(EvaluationEpisode).where(EvaluationEpisode.job_id == args.job_id)).all()
+        done = [_row_result(r) for r in done_rows]
+    preset = train_config.resolved_preset()
+    env = make_eval_env({**train_config.env_options(), "disturbance_n": 0.0, "peg_offset_mm": 0.0}, preset.env.max_episode_steps)
+    try:
+        key = model_key_for(store, config.run_id, config.model)
+        with store.open(key) as f:
+            model = SAC.load(f, env=env, device=resolve_device(args.device))
+        results: list[EpisodeResult] = list(done)
+        prefix = evaluation_prefix(args.job_id)
+
+        def on_episode(result: EpisodeResult, recording) -> None:
+            results.append(result)
+            with db.transaction() as s:
+                recorded_id = None
+                if recording is not None:
+                    rec_key = f"{prefix}/episodes/setting{result.setting:g}_episode{result.episode}.npz"
+                    size = store.put_bytes(rec_key, recording.to_bytes())
+                    meta = {**recording.meta, "evaluation_kind": config.kind, "setting": result.setting}
+                    recorded_id = s.execute(
+                        insert(RecordedEpisode).values(
+                            job_id=args.job_id, run_id=config.run_id, setting=result.setting, episode=result.episode,
+                            artifact_key=rec_key, n_steps=recording.n_steps, success=result.success, meta=meta,
+                        ).returning(RecordedEpisode.id)
+                    ).scalar_one()
+                    s.add(Artifact(job_id=args.job_id, kind="recording", key=rec_key, size_bytes=size))
+                s.add(EvaluationEpisode(**dataclasses.asdict(result), recorded_episode_id=recorded_id, job_id=args.job_id))
+                set_progress(s, args.job_id, timesteps_done=len(results))
+
+        finished = evaluate(model, env, config, done=[(r.setting, r.episode) for r in done],
+                            on_episode=on_episode, stop_requested=stop_requested)
+    finally:
+        env.close()
+    summary = {"kind": config.kind, "model_key": key, "settings": summarize(results, config.kind)}
+    return ("succeeded" if finished else "stopped", summary)
+
+
+def _row_result(row: EvaluationEpisode):
+    from worker.training.evaluation import EpisodeResult
+
+    return EpisodeResult(
+        setting=row.setting, episode=row.episode, seed=row.seed, success=row.success, episode_length=row.episode_length,
+        first_success_step=row.first_success_step, final_goal_distance_mm=row.final_goal_distance_mm,
+        ee_offset_mm=row.ee_offset_mm,
+    )

@@ -1,0 +1,70 @@
+"""The training function's metric sink for a queued job: points go to the database as they happen.
+
+Batched: points are buffered and written in one transaction every ``flush_every_s`` seconds or
+``flush_every_points`` points (whichever comes first), and always before a checkpoint (the training hooks
+flush then), so a run with 100k points costs a few hundred transactions, curves lag by at most a few
+seconds, and a crash loses only points after the last checkpoint, which the resumed run makes again.
+The job's progress (``timesteps_done``) and latest evaluation success rate go out with the same transaction.
+"""
+
+from __future__ import annotations
+
+import time
+
+from sqlalchemy import delete, insert
+
+from storage.db import Database
+from storage.models import MetricPoint as MetricRow
+from storage.queue import set_progress
+from worker.training.sinks import MetricPoint
+
+EVAL_SUCCESS = "eval/success_rate"
+
+
+class DatabaseMetricSink:
+    def __init__(self, db: Database, job_id: int, *, flush_every_s: float = 2.0, flush_every_points: int = 1000) -> None:
+        self.db = db
+        self.job_id = job_id
+        self.flush_every_s = flush_every_s
+        self.flush_every_points = flush_every_points
+        self._pending: list[MetricPoint] = []
+        self._progress: int | None = None
+        self._last_flush = time.monotonic()
+        self.transactions = 0  # for the ingestion benchmark
+
+    def write(self, points: list[MetricPoint]) -> None:
+        self._pending.extend(points)
+        if len(self._pending) >= self.flush_every_points or time.monotonic() - self._last_flush >= self.flush_every_s:
+            self.flush()
+
+    def set_progress(self, env_steps: int, total: int | None = None, epoch: int | None = None) -> None:
+        """``on_progress`` of the training function: stored with the next flush."""
+        self._progress = env_steps
+
+    def flush(self) -> None:
+        points, self._pending = self._pending, []
+        progress, self._progress = self._progress, None
+        self._last_flush = time.monotonic()
+        if not points and progress is None:
+            return
+        success = [p.value for p in points if p.name == EVAL_SUCCESS]
+        with self.db.transaction() as s:
+            if points:
+                s.execute(
+                    insert(MetricRow),
+                    [
+                        {"job_id": self.job_id, "name": p.name, "env_steps": p.env_steps, "epoch": p.epoch,
+                         "wall_time_s": p.wall_time_s, "value": p.value}
+                        for p in points
+                    ],
+                )
+            set_progress(s, self.job_id, timesteps_done=progress, latest_success_rate=success[-1] if success else None)
+        self.transactions += 1
+
+    def discard_after(self, env_steps: int) -> None:
+        """A resumed job drops the points after its checkpoint: they come again."""
+        self._pending = [p for p in self._pending if p.env_steps <= env_steps]
+        with self.db.transaction() as s:
+            s.execute(delete(MetricRow).where(MetricRow.job_id == self.job_id, MetricRow.env_steps > env_steps))
+            set_progress(s, self.job_id, timesteps_done=env_steps)
+        self.transactions += 1

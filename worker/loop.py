@@ -1,0 +1,200 @@
+"""The worker: claims jobs, runs each in a spawned child process, renews its lease, forwards cancellation.
+
+Stopping: the first SIGTERM (or SIGINT) is a warm stop: the running job is asked to stop, checkpoints, and
+is given back to the queue (``queued``; the next worker resumes it); the worker then exits. A second one is a
+cold stop: the child is killed and the job given back at once (it resumes from its last checkpoint).
+A child that crashes costs the job an attempt (retried with backoff, then ``failed`` with its error); the
+worker goes on with the next job.
+
+This process never imports torch: it stays small; the child does the work.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import multiprocessing as mp
+import os
+import signal
+import socket
+import time
+import uuid
+from pathlib import Path
+
+from storage import queue
+from storage.db import Database
+from worker.child import ChildArgs, child_main
+
+log = logging.getLogger("dualarm.worker")
+
+
+@dataclasses.dataclass(frozen=True)
+class WorkerOptions:
+    database_url: str
+    artifacts_dir: Path
+    lease_s: float = 60.0
+    heartbeat_s: float = 5.0
+    poll_s: float = 2.0
+    retry_backoff_s: float = 30.0
+    device: str = "auto"
+    torch_threads: int | None = 1
+    kinds: tuple[str, ...] | None = None  # job kinds this worker takes (None: all)
+    max_jobs: int | None = None  # exit after this many jobs (tests, batch use); None: run until stopped
+    exit_when_idle: bool = False  # exit when the queue has nothing claimable (drain mode)
+
+    def __post_init__(self) -> None:
+        if self.heartbeat_s <= 0 or self.lease_s <= self.heartbeat_s:
+            raise ValueError(f"lease_s ({self.lease_s}) must exceed heartbeat_s ({self.heartbeat_s}) > 0")
+        if self.poll_s <= 0:
+            raise ValueError(f"poll_s must be > 0 (got {self.poll_s})")
+
+
+def _detect_device(choice: str) -> str:
+    if choice != "auto":
+        return choice
+    # Without importing torch here: the child resolves "auto" itself; this is what the worker reports.
+    return "cuda" if Path("/proc/driver/nvidia/gpus").is_dir() and any(Path("/proc/driver/nvidia/gpus").iterdir()) else "cpu"
+
+
+class Worker:
+    def __init__(self, options: WorkerOptions, worker_id: str | None = None) -> None:
+        self.options = options
+        self.id = worker_id or f"{socket.gethostname()}-{os.getpid()}-{uuid.uuid4().hex[:6]}"
+        self.device = _detect_device(options.device)
+        self.stop_level = 0  # 0 running, 1 warm stop asked, 2 cold stop asked
+        self.jobs_done = 0
+        self.db: Database | None = None
+
+    # --- signals ---------------------------------------------------------------------------------
+
+    def install_signal_handlers(self) -> None:
+        signal.signal(signal.SIGTERM, self._on_signal)
+        signal.signal(signal.SIGINT, self._on_signal)
+
+    def _on_signal(self, signum, _frame) -> None:
+        self.stop_level = min(2, self.stop_level + 1)
+        what = "warm stop: the current job checkpoints and goes back to the queue" if self.stop_level == 1 else "cold stop: killing the current job"
+        log.warning("worker %s: %s received, %s", self.id, signal.Signals(signum).name, what)
+
+    # --- main loop -------------------------------------------------------------------------------
+
+    def run(self) -> int:
+        o = self.options
+        self.db = Database(o.database_url)  # applies migrations
+        queue.register_worker(self.db, self.id, socket.gethostname(), os.getpid(), self.device)
+        log.info("worker %s: started (device %s, lease %.0f s, database %s)", self.id, self.device, o.lease_s, self.db.backend)
+        try:
+            while self.stop_level == 0:
+                if o.max_jobs is not None and self.jobs_done >= o.max_jobs:
+                    break
+                job = self._safe(lambda: queue.claim(self.db, self.id, o.lease_s, o.kinds))
+                if job is None:
+                    if o.exit_when_idle:
+                        break
+                    self._safe(lambda: queue.worker_heartbeat(self.db, self.id, "idle", None))
+                    self._sleep(o.poll_s)
+                    continue
+                self.execute(job)
+                self.jobs_done += 1
+        finally:
+            self._safe(lambda: queue.worker_heartbeat(self.db, self.id, "stopped", None))
+            self.db.dispose()
+            log.info("worker %s: stopped after %d job(s)", self.id, self.jobs_done)
+        return 0
+
+    def _sleep(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while self.stop_level == 0 and time.monotonic() < end:
+            time.sleep(min(0.2, end - time.monotonic()))
+
+    def _safe(self, fn):
+        """A database call whose failure (a locked or unreachable database) must not kill the worker."""
+        try:
+            return fn()
+        except Exception as exc:  # noqa: BLE001
+            log.error("worker %s: database call failed: %s: %s", self.id, type(exc).__name__, exc)
+            return None
+
+    def execute(self, job) -> str:
+        """Run one claimed job to its end; returns what became of it."""
+        o = self.options
+        log.info("worker %s: job %d (%s) attempt %d/%d", self.id, job.id, job.kind, job.attempts, job.max_attempts)
+        self._safe(lambda: queue.worker_heartbeat(self.db, self.id, "busy", job.id))
+        ctx = mp.get_context("spawn")
+        stop_event = ctx.Event()
+        receiver, sender = ctx.Pipe(duplex=False)
+        args = ChildArgs(
+            job_id=job.id, kind=job.kind, database_url=o.database_url, artifacts_dir=str(o.artifacts_dir),
+            device=o.device, torch_threads=o.torch_threads, parent_pid=os.getpid(),
+        )
+        child = ctx.Process(target=child_main, args=(args, stop_event, sender), name=f"dualarm-job-{job.id}", daemon=False)
+        child.start()
+        sender.close()
+        reason = None  # why we asked the child to stop: "cancel" | "shutdown" | "lost"
+        outcome = None
+        while True:
+            if receiver.poll(o.heartbeat_s):
+                try:
+                    outcome = receiver.recv()
+                except EOFError:  # the child died without an outcome
+                    pass
+                break
+            if not child.is_alive():
+                break
+            lease = self._safe(lambda: queue.heartbeat(self.db, job.id, self.id, o.lease_s))
+            self._safe(lambda: queue.worker_heartbeat(self.db, self.id, "stopping" if self.stop_level else "busy", job.id))
+            if lease is not None and not lease.held:
+                # Another worker may own it now: stop at once, never write beside the new owner.
+                log.error("worker %s: lost the lease of job %d; killing its process", self.id, job.id)
+                reason = "lost"
+                child.kill()
+                break
+            if lease is not None and lease.cancel_requested and reason is None:
+                log.info("worker %s: job %d cancel requested; asking it to stop", self.id, job.id)
+                reason = "cancel"
+                stop_event.set()
+            if self.stop_level >= 1 and reason is None:
+                reason = "shutdown"
+                stop_event.set()
+            if self.stop_level >= 2:
+                log.warning("worker %s: killing job %d (cold stop)", self.id, job.id)
+                reason = "shutdown"
+                child.kill()
+                break
+        child.join(timeout=30)
+        if child.is_alive():
+            child.kill()
+            child.join()
+        receiver.close()
+        return self._settle(job, outcome, reason, child.exitcode)
+
+    def _settle(self, job, outcome, reason, exitcode) -> str:
+        o, db = self.options, self.db
+        if reason == "lost":
+            return "lost"
+        if outcome is None:
+            if reason == "shutdown":
+                self._safe(lambda: queue.requeue(db, job.id, self.id))
+                log.info("worker %s: job %d given back to the queue (cold stop)", self.id, job.id)
+                return "queued"
+            error = f"job process died without reporting (exit code {exitcode}; a negative code is the signal that killed it)"
+            status = self._safe(lambda: queue.fail(db, job.id, self.id, error, backoff_s=o.retry_backoff_s))
+            log.error("worker %s: job %d: %s -> %s", self.id, job.id, error, status)
+            return status or "lost"
+        kind = outcome[0]
+        if kind == "succeeded":
+            self._safe(lambda: queue.complete(db, job.id, self.id, outcome[1]))
+            log.info("worker %s: job %d succeeded: %s", self.id, job.id, outcome[1])
+            return "succeeded"
+        if kind == "stopped":
+            if reason == "cancel":
+                self._safe(lambda: queue.mark_cancelled(db, job.id, self.id, outcome[1]))
+                log.info("worker %s: job %d cancelled (its data kept)", self.id, job.id)
+                return "cancelled"
+            self._safe(lambda: queue.requeue(db, job.id, self.id))
+            log.info("worker %s: job %d checkpointed and given back to the queue", self.id, job.id)
+            return "queued"
+        _, error, retryable = outcome
+        status = self._safe(lambda: queue.fail(db, job.id, self.id, error, retry=retryable, backoff_s=o.retry_backoff_s))
+        log.error("worker %s: job %d failed (%s): %s", self.id, job.id, status, error.splitlines()[0])
+        return status or "lost"

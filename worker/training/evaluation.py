@@ -1,0 +1,182 @@
+"""Evaluation of a trained policy in the paper's robustness settings (no database; the worker stores results).
+
+Kinds (one env setting per value, ``episodes`` episodes each, deterministic actions):
+- ``standard``: the run's own env (no disturbance, no peg offset); one setting, 0.
+- ``disturbance``: an external force of each magnitude (N) on the peg during steps [10, 40) (the paper's
+  Fig. 7/8). Each episode also reports how far the push moved the peg arm's end-effector: the largest
+  distance between its path and the path of the same episode (same seed) without the force.
+- ``peg_offset``: the peg displaced sideways on its end-effector by each offset (mm), unknown to the policy.
+- ``transfer``: the ``real_safe`` controller profile (1 kHz, safety limits) with the paper's 5% initial
+  joint deviation; one setting, 0.
+Episode ``i`` of every setting starts from the same seed (``seed + i``), so settings differ only in the
+setting.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable, Iterable, Literal
+
+import gymnasium as gym
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+import envs
+from envs.config import DISTURBANCE_N_MAX, PEG_OFFSET_MM_MAX
+from envs.recording import EpisodeRecording
+
+EVAL_KINDS = ("standard", "disturbance", "peg_offset", "transfer")
+TRANSFER_INITIAL_OFFSET = 0.05  # the paper's 5% initial joint deviation for the transfer study
+MODEL_CHOICES = ("auto", "final", "best", "latest")
+
+
+class EvaluationConfig(BaseModel):
+    """An evaluation of training run ``run_id``."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    run_id: int = Field(ge=1)
+    kind: Literal["standard", "disturbance", "peg_offset", "transfer"]
+    settings: list[float] = Field(
+        default_factory=list, max_length=64,
+        description="disturbance: forces in N; peg_offset: offsets in mm; standard / transfer: none",
+    )
+    episodes: int = Field(default=10, ge=1, le=1000, description="episodes per setting")
+    seed: int = Field(default=0, ge=0, le=2**31 - 1)
+    record: int = Field(default=0, ge=0, le=1000, description="record the first N episodes of each setting (for replay)")
+    model: Literal["auto", "final", "best", "latest"] = Field(
+        default="auto", description="auto: the final model if the run finished, else its latest checkpoint"
+    )
+
+    @model_validator(mode="after")
+    def _check_settings(self):
+        if self.kind in ("standard", "transfer"):
+            if self.settings:
+                raise ValueError(f"settings must be empty for kind {self.kind!r} (got {self.settings})")
+        else:
+            if not self.settings:
+                unit = "forces in N" if self.kind == "disturbance" else "offsets in mm"
+                raise ValueError(f"settings must list the {unit} for kind {self.kind!r} (got [])")
+            top = DISTURBANCE_N_MAX if self.kind == "disturbance" else PEG_OFFSET_MM_MAX
+            for value in self.settings:
+                if not 0.0 <= value <= top:
+                    raise ValueError(f"settings: each value must be in [0, {top:g}] for kind {self.kind!r} (got {value})")
+            if len(set(self.settings)) != len(self.settings):
+                raise ValueError(f"settings must not repeat a value (got {self.settings})")
+        return self
+
+    @property
+    def setting_values(self) -> list[float]:
+        return list(self.settings) if self.settings else [0.0]
+
+    @property
+    def record_per_setting(self) -> int:
+        return min(self.record, self.episodes)
+
+
+@dataclasses.dataclass(frozen=True)
+class EpisodeResult:
+    setting: float
+    episode: int
+    seed: int
+    success: bool  # inserted at the episode's last step
+    episode_length: int
+    first_success_step: int | None
+    final_goal_distance_mm: float
+    ee_offset_mm: float | None  # disturbance only
+
+
+def episode_options(kind: str, setting: float) -> dict:
+    """``reset(options=...)`` for one setting of an evaluation kind."""
+    if kind == "disturbance":
+        return {"disturbance_n": setting}
+    if kind == "peg_offset":
+        return {"peg_offset_mm": setting}
+    if kind == "transfer":
+        return {"controller_profile": "real_safe", "initial_offset": TRANSFER_INITIAL_OFFSET}
+    return {}
+
+
+def run_episode(model, env: gym.Env, seed: int, options: dict) -> tuple[dict, EpisodeRecording | None, int | None, int]:
+    obs, info = env.reset(seed=seed, options=options)
+    terminated = truncated = False
+    steps, first_success = 0, None
+    while not (terminated or truncated):
+        action, _ = model.predict(obs, deterministic=True)
+        obs, _, terminated, truncated, info = env.step(action)
+        steps += 1
+        if info["is_success"] and first_success is None:
+            first_success = steps
+    return info, env.unwrapped.recording(), first_success, steps
+
+
+def evaluate(
+    model,
+    env: gym.Env,
+    config: EvaluationConfig,
+    *,
+    done: Iterable[tuple[float, int]] = (),
+    on_episode: Callable[[EpisodeResult, EpisodeRecording | None], None],
+    stop_requested: Callable[[], bool] = lambda: False,
+) -> bool:
+    """Run every (setting, episode) not in ``done``, handing each result (and its recording, for the first
+    ``config.record`` episodes of a setting) to ``on_episode`` as it finishes. Returns False if a stop request
+    ended it early (resume by passing the finished pairs as ``done``)."""
+    finished = set(done)
+    references: dict[int, np.ndarray] = {}  # seed -> the undisturbed end-effector path (disturbance only)
+    for setting in config.setting_values:
+        options = episode_options(config.kind, setting)
+        for episode in range(config.episodes):
+            if (setting, episode) in finished:
+                continue
+            if stop_requested():
+                return False
+            seed = config.seed + episode
+            keep = episode < config.record_per_setting
+            need_path = config.kind == "disturbance"
+            info, recording, first_success, steps = run_episode(model, env, seed, {**options, "record": keep or need_path})
+            ee_offset = None
+            if need_path:
+                if seed not in references:
+                    _, ref, _, _ = run_episode(model, env, seed, {"disturbance_n": 0.0, "record": True})
+                    references[seed] = ref.ee_pose[:, 0, :3]
+                ee_offset = _path_offset_mm(recording.ee_pose[:, 0, :3], references[seed])
+            result = EpisodeResult(
+                setting=setting, episode=episode, seed=seed, success=bool(info["is_success"]), episode_length=steps,
+                first_success_step=first_success, final_goal_distance_mm=float(info["goal_distance_mm"]),
+                ee_offset_mm=ee_offset,
+            )
+            on_episode(result, recording if keep else None)
+    return True
+
+
+def _path_offset_mm(path: np.ndarray, reference: np.ndarray) -> float:
+    """Largest distance between two end-effector paths over their common frames, mm."""
+    n = min(len(path), len(reference))
+    return float(np.max(np.linalg.norm(path[:n] - reference[:n], axis=1)) * 1000.0)
+
+
+def summarize(results: list[EpisodeResult], kind: str) -> list[dict]:
+    """Per setting: episodes, success rate, mean episode length (and mean first-success step), mean
+    end-effector offset (disturbance)."""
+    out = []
+    for setting in sorted({r.setting for r in results}):
+        rs = [r for r in results if r.setting == setting]
+        firsts = [r.first_success_step for r in rs if r.first_success_step is not None]
+        offsets = [r.ee_offset_mm for r in rs if r.ee_offset_mm is not None]
+        out.append(
+            {
+                "setting": setting,
+                "episodes": len(rs),
+                "success_rate": float(np.mean([r.success for r in rs])),
+                "mean_episode_length": float(np.mean([r.episode_length for r in rs])),
+                "mean_first_success_step": float(np.mean(firsts)) if firsts else None,
+                "mean_final_goal_distance_mm": float(np.mean([r.final_goal_distance_mm for r in rs])),
+                "mean_ee_offset_mm": float(np.mean(offsets)) if offsets else None,
+            }
+        )
+    return out
+
+
+def make_eval_env(env_options: dict, max_episode_steps: int) -> gym.Env:
+    return gym.make(envs.ENV_ID, max_episode_steps=max_episode_steps, **env_options)
