@@ -1,0 +1,241 @@
+"""Workers through the real queue: `dualarm worker` processes, spawned job processes, real SB3 training on
+the real env (smoke preset), a real SQLite file. Kills are real signals."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from sqlalchemy import select, update
+
+from envs.recording import EpisodeRecording
+from storage import queue
+from storage.artifacts import LocalArtifactStore
+from storage.db import Database
+from storage.models import Artifact, EvaluationEpisode, Job, MetricPoint, RecordedEpisode, Worker
+from worker.jobs import enqueue_evaluation, enqueue_training
+
+SMOKE = {"action_space": "cartesian_impedance", "clearance_mm": 2.0, "seed": 0, "preset": "smoke"}
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture
+def service(tmp_path):
+    """A data dir with its database; ``start_worker`` runs `dualarm worker` processes against it."""
+    env = {
+        **os.environ,
+        "DUALARM_DATA_DIR": str(tmp_path / "data"),
+        "DUALARM_HEARTBEAT_S": "0.5",
+        "DUALARM_LEASE_S": "4",
+        "DUALARM_POLL_S": "0.2",
+        "DUALARM_RETRY_BACKOFF_S": "0",
+    }
+    db = Database(f"sqlite:///{(tmp_path / 'data' / 'dualarm.db').resolve()}")
+    procs, logs = [], []
+
+    class Service:
+        database = db
+        store = LocalArtifactStore(tmp_path / "data" / "artifacts")
+        logs = tmp_path
+
+        def start_worker(self, *args, name="worker"):
+            log = open(tmp_path / f"{name}.log", "w")
+            logs.append(log)
+            p = subprocess.Popen([sys.executable, "-m", "app.cli", "worker", *args], env=env, stdout=log, stderr=subprocess.STDOUT)
+            procs.append(p)
+            return p
+
+        def log(self, name="worker"):
+            return (tmp_path / f"{name}.log").read_text()
+
+    yield Service()
+    for p in procs:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    for log in logs:
+        log.close()
+    db.dispose()
+
+
+def wait_for(predicate, timeout, what):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.2)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+def job(db, job_id) -> Job:
+    return queue.get_job(db, job_id)
+
+
+def metric_steps(db, job_id, name="train/episode_success"):
+    with db.read() as s:
+        return list(s.scalars(select(MetricPoint.env_steps).where(MetricPoint.job_id == job_id, MetricPoint.name == name).order_by(MetricPoint.id)))
+
+
+def children_of(pid: int) -> list[int]:
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def test_training_and_evaluation_jobs_end_to_end(service):
+    db = service.database
+    run = enqueue_training(db, SMOKE)
+    evaluation = enqueue_evaluation(db, {"run_id": run.id, "kind": "disturbance", "settings": [0, 30], "episodes": 2, "record": 1})
+    w = service.start_worker("--exit-when-idle")
+    assert w.wait(timeout=240) == 0, service.log()
+
+    r = job(db, run.id)
+    assert r.status == "succeeded" and r.attempts == 1 and r.timesteps_done == 300 and r.progress == 1.0, r.error
+    assert r.result["env_steps"] == 300 and r.result["epochs"] == 10 and r.latest_success_rate is not None
+    assert metric_steps(db, run.id) == [30 * k for k in range(1, 11)]
+    assert len(metric_steps(db, run.id, "eval/success_rate")) == 5
+    with db.read() as s:
+        kinds = {a.kind: a for a in s.scalars(select(Artifact).where(Artifact.job_id == run.id))}
+    assert {"model", "checkpoint_model", "replay_buffer", "best_model"} <= set(kinds)
+    model_path = service.store.root / kinds["model"].key
+    assert model_path.stat().st_size == kinds["model"].size_bytes
+    # Plain SB3 outside this project loads the model.
+    check = subprocess.run([sys.executable, "-c", f"from stable_baselines3 import SAC; m = SAC.load({str(model_path)!r}); print(m.observation_space)"],
+                           capture_output=True, text=True, timeout=120)
+    assert check.returncode == 0 and "desired_goal" in check.stdout, check.stderr
+
+    e = job(db, evaluation.id)
+    assert e.status == "succeeded", e.error
+    summary = {row["setting"]: row for row in e.result["settings"]}
+    assert set(summary) == {0.0, 30.0} and all(row["episodes"] == 2 for row in summary.values())
+    assert summary[0.0]["mean_ee_offset_mm"] == pytest.approx(0.0, abs=1e-6)  # no force: the reference itself
+    assert summary[30.0]["mean_ee_offset_mm"] > 1.0  # a 30 N push moves the end-effector
+    with db.read() as s:
+        episodes = s.scalars(select(EvaluationEpisode).where(EvaluationEpisode.job_id == evaluation.id)).all()
+        recorded = s.scalars(select(RecordedEpisode).where(RecordedEpisode.job_id == evaluation.id)).all()
+    assert len(episodes) == 4 and {ep.seed for ep in episodes} == {0, 1}
+    assert len(recorded) == 2 and {r.setting for r in recorded} == {0.0, 30.0}  # the first episode of each setting
+    linked = {ep.recorded_episode_id for ep in episodes if ep.recorded_episode_id}
+    assert linked == {r.id for r in recorded}
+    rec = EpisodeRecording.from_bytes(service.store.get_bytes(recorded[1].artifact_key))
+    assert rec.n_steps == 30 and rec.disturbance_active.any() == (recorded[1].setting > 0)
+    with db.read() as s:
+        (wk,) = s.scalars(select(Worker)).all()
+    assert wk.status == "stopped" and wk.device == "cpu"
+
+
+def test_sigkill_of_a_worker_mid_training_resumes_from_the_checkpoint_on_another(service):
+    db = service.database
+    run = enqueue_training(db, {**SMOKE, "total_timesteps": 1500})
+    w1 = service.start_worker(name="w1")
+    counters = service.store.root / f"runs/{run.id}/checkpoints/latest/counters.json"
+    wait_for(lambda: counters.exists() and job(db, run.id).timesteps_done >= 240, 180, "a checkpoint and 240 env steps")
+    kids = children_of(w1.pid)
+    assert kids, "the job runs in a child process"
+    w1.send_signal(signal.SIGKILL)
+    w1.wait()
+    wait_for(lambda: not any(alive(k) for k in kids), 10, "the orphaned job process to die with its worker")
+    killed_at = job(db, run.id)
+    assert killed_at.status == "running" and killed_at.attempts == 1  # until its lease runs out
+
+    w2 = service.start_worker("--max-jobs", "1", name="w2")  # it claims the job once its lease (4 s) has run out
+    assert w2.wait(timeout=240) == 0, service.log("w2")
+    r = job(db, run.id)
+    assert r.status == "succeeded" and r.attempts == 2, r.error
+    assert r.result["resumed_from_env_steps"] >= 240  # the step counter did not restart
+    assert r.result["env_steps"] == 1500 and r.result["epochs"] == 50
+    steps = metric_steps(db, run.id)
+    assert steps == [30 * k for k in range(1, 51)]  # every episode once, in order, none twice
+    assert "lease expired" not in (r.error or "")
+
+
+def test_cancel_a_running_job_keeps_what_it_wrote(service):
+    db = service.database
+    run = enqueue_training(db, {**SMOKE, "total_timesteps": 50_000})
+    w = service.start_worker("--max-jobs", "1")
+    wait_for(lambda: job(db, run.id).timesteps_done >= 120, 180, "120 env steps")
+    assert queue.cancel(db, run.id) == "running"
+    assert w.wait(timeout=60) == 0, service.log()
+    r = job(db, run.id)
+    assert r.status == "cancelled" and r.finished_at is not None
+    steps = metric_steps(db, run.id)
+    assert len(steps) >= 4 and r.result["env_steps"] >= steps[-1]
+    assert (service.store.root / f"runs/{run.id}/checkpoints/latest/model.zip").exists()  # stopped with a checkpoint
+
+
+def test_warm_stop_on_sigterm_gives_the_job_back_and_the_next_worker_finishes_it(service):
+    db = service.database
+    run = enqueue_training(db, {**SMOKE, "total_timesteps": 1200})
+    w1 = service.start_worker(name="w1")
+    wait_for(lambda: job(db, run.id).timesteps_done >= 120, 180, "120 env steps")
+    w1.send_signal(signal.SIGTERM)
+    assert w1.wait(timeout=60) == 0, service.log("w1")
+    back = job(db, run.id)
+    assert back.status == "queued" and back.attempts == 0  # a warm stop is not a failed attempt
+    assert "given back to the queue" in service.log("w1")
+    w2 = service.start_worker("--exit-when-idle", name="w2")
+    assert w2.wait(timeout=240) == 0, service.log("w2")
+    r = job(db, run.id)
+    assert r.status == "succeeded" and r.attempts == 1 and r.result["resumed_from_env_steps"] >= 120
+    steps = metric_steps(db, run.id)
+    # The stop came mid-episode: that partial episode is dropped and the resumed run starts a new one, so
+    # later episodes end at other steps; every point still comes once, in order, up to the budget.
+    assert steps == sorted(set(steps)) and 1200 - 30 < steps[-1] <= 1200 and r.result["env_steps"] == 1200
+    stopped_at = r.result["resumed_from_env_steps"]
+    assert [x for x in steps if x <= stopped_at] == [30 * k for k in range(1, stopped_at // 30 + 1)]
+    assert [x for x in steps if x > stopped_at] == list(range(stopped_at + 30, 1201, 30))
+
+
+def test_crashes_are_retried_then_failed_and_the_worker_goes_on(service):
+    db = service.database
+    crash = enqueue_training(db, {**SMOKE, "total_timesteps": 50_000}, max_attempts=2, priority=1)
+    after = enqueue_training(db, {**SMOKE, "seed": 1})
+    w = service.start_worker("--exit-when-idle")
+    for attempt in (1, 2):  # kill the job process (as the OOM killer would), twice
+        wait_for(lambda: job(db, crash.id).attempts == attempt and children_of(w.pid), 120, f"attempt {attempt} running")
+        time.sleep(1.0)
+        for kid in children_of(w.pid):
+            os.kill(kid, signal.SIGKILL)
+    assert w.wait(timeout=240) == 0, service.log()
+    c = job(db, crash.id)
+    assert c.status == "failed" and c.attempts == 2
+    assert c.error.startswith("job process died without reporting (exit code -9")
+    assert job(db, after.id).status == "succeeded"  # the worker survived and ran the next job
+
+
+def test_a_corrupt_checkpoint_fails_the_job_clearly_without_retries(service):
+    db = service.database
+    run = enqueue_training(db, {**SMOKE, "total_timesteps": 50_000})
+    w = service.start_worker("--max-jobs", "1")
+    wait_for(lambda: job(db, run.id).timesteps_done >= 120, 180, "120 env steps")
+    queue.cancel(db, run.id)
+    assert w.wait(timeout=60) == 0
+    checkpoint = service.store.root / f"runs/{run.id}/checkpoints/latest/model.zip"
+    checkpoint.write_bytes(b"not a zip")
+    with db.transaction() as s:  # as if its lease had been lost: queued again, to resume
+        s.execute(update(Job).where(Job.id == run.id).values(status="queued", cancel_requested=False, finished_at=None))
+    w = service.start_worker("--exit-when-idle", name="w2")
+    assert w.wait(timeout=120) == 0, service.log("w2")
+    r = job(db, run.id)
+    assert r.status == "failed" and r.attempts == 2  # the first attempt (cancelled) and this one: no retry
+    first_line = r.error.splitlines()[0]
+    assert first_line.startswith("worker.training.train.CheckpointError: checkpoint ") and "cannot be loaded" in first_line
+    assert "to restart the run from scratch" in first_line
