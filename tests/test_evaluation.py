@@ -1,0 +1,78 @@
+"""The evaluation function (training layer, no database) on a real smoke-trained SB3 model and the real env."""
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from worker.training import TrainConfig
+from worker.training.evaluation import EvaluationConfig, evaluate, make_eval_env, summarize
+from worker.training.train import train
+
+SMOKE = TrainConfig(action_space="cartesian_impedance", clearance_mm=2.0, seed=0, preset="smoke")
+
+
+@pytest.fixture(scope="module")
+def model_and_env(tmp_path_factory):
+    from stable_baselines3 import SAC
+
+    run = tmp_path_factory.mktemp("run")
+    result = train(SMOKE, run)
+    env = make_eval_env(SMOKE.env_options(), SMOKE.resolved_preset().env.max_episode_steps)
+    model = SAC.load(result.model_path, env=env)
+    yield model, env
+    env.close()
+
+
+def _run(model, env, **cfg):
+    config = EvaluationConfig(run_id=1, **cfg)
+    results, recordings = [], []
+    finished = evaluate(model, env, config, on_episode=lambda r, rec: (results.append(r), recordings.append(rec)))
+    return finished, results, recordings
+
+
+def test_peg_offset_and_transfer_change_the_episode_setting(model_and_env):
+    model, env = model_and_env
+    _, results, recs = _run(model, env, kind="peg_offset", settings=[0, 5], episodes=2, record=1)
+    assert [(r.setting, r.episode, r.seed) for r in results] == [(0.0, 0, 0), (0.0, 1, 1), (5.0, 0, 0), (5.0, 1, 1)]
+    assert [rec is not None for rec in recs] == [True, False, True, False]
+    assert np.hypot(*recs[2].meta["peg_offset_m"]) * 1000 == pytest.approx(5.0)
+    assert np.hypot(*recs[0].meta["peg_offset_m"]) == 0.0
+    _, results, recs = _run(model, env, kind="transfer", episodes=1, record=1)
+    assert recs[0].meta["config"]["controller_profile"] == "real_safe" and recs[0].meta["config"]["initial_offset"] == 0.05
+    assert results[0].ee_offset_mm is None
+
+
+def test_same_seed_same_start_across_settings_and_summary(model_and_env):
+    model, env = model_and_env
+    _, results, recs = _run(model, env, kind="disturbance", settings=[0, 40], episodes=1, record=1)
+    np.testing.assert_allclose(recs[0].q[0], recs[1].q[0])  # the same start in every setting
+    assert results[0].ee_offset_mm == pytest.approx(0.0, abs=1e-9) and results[1].ee_offset_mm > 1.0
+    assert np.flatnonzero(recs[1].disturbance_active).tolist() == list(range(10, 30))  # [10, 40), cut at the 30-step end
+    summary = summarize(results, "disturbance")
+    assert [s["setting"] for s in summary] == [0.0, 40.0] and summary[1]["mean_ee_offset_mm"] == results[1].ee_offset_mm
+
+
+def test_skips_finished_episodes_and_stops_on_request(model_and_env):
+    model, env = model_and_env
+    config = EvaluationConfig(run_id=1, kind="standard", episodes=3)
+    seen = []
+    assert not evaluate(model, env, config, on_episode=lambda r, rec: seen.append(r.episode), stop_requested=lambda: len(seen) >= 1)
+    assert seen == [0]
+    assert evaluate(model, env, config, done=[(0.0, 0)], on_episode=lambda r, rec: seen.append(r.episode))
+    assert seen == [0, 1, 2]
+
+
+@pytest.mark.parametrize(
+    "cfg, field",
+    [
+        ({"kind": "disturbance"}, "settings"),
+        ({"kind": "disturbance", "settings": [5000]}, "settings"),
+        ({"kind": "peg_offset", "settings": [1, 1]}, "settings"),
+        ({"kind": "standard", "episodes": 0}, "episodes"),
+        ({"kind": "standard", "model": "newest"}, "model"),
+        ({"kind": "standard", "record_all": True}, "record_all"),
+    ],
+)
+def test_bad_evaluation_configs_name_the_field(cfg, field):
+    with pytest.raises(ValidationError, match=field):
+        EvaluationConfig(run_id=1, **cfg)
