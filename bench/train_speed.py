@@ -1,6 +1,8 @@
 """Training throughput: the project's training function vs a bare SB3 script, same config, same env.
 
-Three loops, one after the other in this process, each from scratch with the same preset and seed:
+Three loops, each from scratch with the same preset and seed, run ``--repeats`` times in alternating order
+(bare, project no eval, project; then the reverse; ...) so that drift in the machine's speed (another process,
+thermal state) falls on every loop alike; the figures are means over the repeats:
 - ``bare``: ``build_model`` (the same SAC + HER construction) and ``model.learn`` with no callback;
 - ``project, no eval``: ``worker.training.train.train`` with its hooks (metrics to a JSON-lines file,
   checkpoints on the preset's schedule, the stop check every step), evaluation pushed past the budget;
@@ -9,7 +11,7 @@ Three loops, one after the other in this process, each from scratch with the sam
 The goal (hooks cost <= 5%) is about the first ratio; evaluation is work a user asks for, and its cost is
 printed beside it.
 
-    .venv/bin/python bench/train_speed.py [--preset fast] [--steps 4000] [--checkpoint-every 20]
+    .venv/bin/python bench/train_speed.py [--preset fast] [--steps 4000] [--repeats 2] [--checkpoint-every 20]
 """
 
 from __future__ import annotations
@@ -53,6 +55,7 @@ def main() -> None:
     parser.add_argument("--action-space", default="cartesian_impedance")
     parser.add_argument("--steps", type=int, default=4000, help="env steps per loop (learning starts as in the preset)")
     parser.add_argument("--checkpoint-every", type=int, default=None, help="epochs between checkpoints (default: the preset's)")
+    parser.add_argument("--repeats", type=int, default=2, help="runs of each loop, in alternating order")
     args = parser.parse_args()
     torch.set_num_threads(1)
     overrides = {} if args.checkpoint_every is None else {"checkpoint_every_epochs": args.checkpoint_every}
@@ -66,15 +69,22 @@ def main() -> None:
         f"eval every {preset.eval.every_epochs} epochs x {preset.eval.episodes} episodes, "
         f"checkpoint every {preset.checkpoint_every_epochs} epochs"
     )
-    print(f"{'loop':<20}{'learn s':>9}{'env steps/s':>13}{'grad steps/s':>14}{'vs bare':>9}{'whole call s':>14}{'vs bare':>9}")
+    loops = (("bare", bare, no_eval), ("project, no eval", project, no_eval), ("project", project, with_eval))
+    runs: dict[str, list[tuple[float, float, int, int]]] = {name: [] for name, _, _ in loops}
+    print(f"{'run':<26}{'learn s':>9}{'env steps/s':>13}{'grad steps/s':>14}{'whole call s':>14}")
+    for i in range(args.repeats):
+        for name, fn, cfg in loops if i % 2 == 0 else loops[::-1]:
+            total, learn, steps, grads = fn(cfg)
+            runs[name].append((total, learn, steps, grads))
+            print(f"{name + f' #{i + 1}':<26}{learn:>9.1f}{steps / learn:>13.1f}{grads / learn:>14.1f}{total:>14.1f}")
+    print(f"{'mean over ' + str(args.repeats):<20}{'env steps/s':>13}{'grad steps/s':>14}{'vs bare':>9}{'whole, /s':>11}{'vs bare':>9}")
     rows, whole = {}, {}
-    for name, fn, cfg in (("bare", bare, no_eval), ("project, no eval", project, no_eval), ("project", project, with_eval)):
-        total, learn, steps, grads = fn(cfg)
-        rows[name], whole[name] = steps / learn, steps / total
-        print(
-            f"{name:<20}{learn:>9.1f}{steps / learn:>13.1f}{grads / learn:>14.1f}{rows[name] / rows['bare']:>9.3f}"
-            f"{total:>14.1f}{whole[name] / whole['bare']:>9.3f}"
-        )
+    for name, _, _ in loops:
+        rs = runs[name]
+        rows[name] = sum(r[2] / r[1] for r in rs) / len(rs)
+        whole[name] = sum(r[2] / r[0] for r in rs) / len(rs)
+        grads = sum(r[3] / r[1] for r in rs) / len(rs)
+        print(f"{name:<20}{rows[name]:>13.1f}{grads:>14.1f}{rows[name] / rows['bare']:>9.3f}{whole[name]:>11.1f}{whole[name] / whole['bare']:>9.3f}")
     ratio = rows["project, no eval"] / rows["bare"]
     print(
         f"hooks ratio (inside learn) {ratio:.3f} (goal >= 0.95): {'met' if ratio >= 0.95 else 'NOT met'}; "
