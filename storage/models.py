@@ -56,7 +56,12 @@ class Job(Base):
     priority: Mapped[int] = mapped_column(Integer, default=0)  # higher first
     config: Mapped[dict[str, Any]] = mapped_column(JSON)
     run_id: Mapped[int | None] = mapped_column(ForeignKey("jobs.id", ondelete="CASCADE"), default=None)
-    sweep_id: Mapped[str | None] = mapped_column(String(64), default=None)
+    sweep_id: Mapped[int | None] = mapped_column(ForeignKey("sweeps.id", ondelete="SET NULL"), default=None)
+    # A training run's main config keys, copied out of ``config`` for filtering and sorting (None for evaluations).
+    action_space: Mapped[str | None] = mapped_column(String(32), default=None)
+    clearance_mm: Mapped[float | None] = mapped_column(Float, default=None)
+    seed: Mapped[int | None] = mapped_column(BigInteger, default=None)
+    preset: Mapped[str | None] = mapped_column(String(32), default=None)
     attempts: Mapped[int] = mapped_column(Integer, default=0)
     max_attempts: Mapped[int] = mapped_column(Integer, default=3)
     available_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
@@ -78,6 +83,8 @@ class Job(Base):
         Index("ix_jobs_kind_status", "kind", "status"),
         Index("ix_jobs_run_id", "run_id"),
         Index("ix_jobs_sweep_id", "sweep_id"),
+        Index("ix_jobs_kind_created", "kind", "created_at"),
+        Index("ix_jobs_kind_action_space", "kind", "action_space"),
     )
 
     @property
@@ -87,6 +94,18 @@ class Job(Base):
         if not self.total_timesteps:
             return 0.0
         return min(1.0, self.timesteps_done / self.total_timesteps)
+
+
+class Sweep(Base):
+    """A grid of training runs: a base config and, per grid key, the values to combine."""
+
+    __tablename__ = "sweeps"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    name: Mapped[str | None] = mapped_column(String(200), default=None)
+    base: Mapped[dict[str, Any]] = mapped_column(JSON)
+    grid: Mapped[dict[str, Any]] = mapped_column(JSON)
+    created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
 
 
 class MetricPoint(Base):

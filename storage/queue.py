@@ -20,6 +20,7 @@ from storage.db import Database
 from storage.models import FINISHED_STATUSES, JOB_KINDS, Job, Worker, utcnow
 
 DEFAULT_MAX_ATTEMPTS = 3
+RUN_LABELS = ("action_space", "clearance_mm", "seed", "preset")
 BACKOFF_CAP_S = 3600.0
 
 
@@ -47,18 +48,24 @@ def enqueue(
     priority: int = 0,
     max_attempts: int = DEFAULT_MAX_ATTEMPTS,
     run_id: int | None = None,
-    sweep_id: str | None = None,
+    sweep_id: int | None = None,
     total_timesteps: int | None = None,
+    labels: dict[str, Any] | None = None,
 ) -> Job:
-    """Queue one job. ``config`` must already be validated by its job kind (see ``worker.jobs``)."""
+    """Queue one job. ``config`` must already be validated by its job kind (see ``worker.jobs``);
+    ``labels``: the config's filter columns (``RUN_LABELS``) for a training run."""
     if kind not in JOB_KINDS:
         raise ValueError(f"kind must be one of {list(JOB_KINDS)} (got {kind!r})")
     if max_attempts < 1:
         raise ValueError(f"max_attempts must be >= 1 (got {max_attempts})")
+    labels = labels or {}
+    unknown = set(labels) - set(RUN_LABELS)
+    if unknown:
+        raise ValueError(f"labels must be among {list(RUN_LABELS)} (got {sorted(unknown)})")
     with db.transaction() as s:
         job = Job(
             kind=kind, config=config, priority=priority, max_attempts=max_attempts, run_id=run_id,
-            sweep_id=sweep_id, total_timesteps=total_timesteps,
+            sweep_id=sweep_id, total_timesteps=total_timesteps, **labels,
         )
         s.add(job)
         s.flush()

@@ -101,8 +101,10 @@ def test_epoch_budget_and_a_custom_sink(tmp_path):
 @pytest.mark.parametrize(
     ("changes", "field", "message"),
     [
-        ({"clearance_mm": 0}, "", "clearance_mm must be a number > 0 and <= 10 (got 0.0)"),
-        ({"initial_offset": -1}, "", "initial_offset must be a number >= 0 and <= 1 (got -1.0)"),
+        ({"clearance_mm": 0}, "clearance_mm", "Input should be greater than 0"),
+        ({"clearance_mm": 12}, "clearance_mm", "Input should be less than or equal to 10"),
+        ({"initial_offset": -1}, "initial_offset", "Input should be greater than or equal to 0"),
+        ({"total_timesteps": 10**10}, "total_timesteps", "less than or equal to 1000000000"),
         ({"action_space": "torque"}, "action_space", "Input should be 'joint_position', 'cartesian_impedance' or 'variable_impedance'"),
         ({"preset": "huge"}, "preset", "Input should be 'paper', 'fast' or 'smoke'"),
         ({"seed": -1}, "seed", "greater than or equal to 0"),

@@ -43,19 +43,20 @@ def validate_evaluation_config(data: dict[str, Any]) -> EvaluationConfig:
 
 
 def total_timesteps(config: TrainConfig) -> int:
-    budget = config.resolved_preset().budget
     preset = config.resolved_preset()
+    budget = preset.budget
     return budget.total_timesteps if budget.total_timesteps is not None else budget.epochs * preset.env.max_episode_steps
 
 
 def enqueue_training(
     db: Database, config: TrainConfig | dict[str, Any], *, priority: int = 0,
-    max_attempts: int = DEFAULT_MAX_ATTEMPTS, sweep_id: str | None = None,
+    max_attempts: int = DEFAULT_MAX_ATTEMPTS, sweep_id: int | None = None,
 ) -> Job:
     cfg = config if isinstance(config, TrainConfig) else validate_train_config(config)
     return enqueue(
         db, "train", cfg.model_dump(mode="json"), priority=priority, max_attempts=max_attempts,
         sweep_id=sweep_id, total_timesteps=total_timesteps(cfg),
+        labels={"action_space": cfg.action_space, "clearance_mm": cfg.clearance_mm, "seed": cfg.seed, "preset": cfg.preset},
     )
 
 

@@ -1,4 +1,4 @@
-"""jobs, metric points, evaluations, recorded episodes, artifacts, workers
+"""jobs, sweeps, metric points, evaluations, recorded episodes, artifacts, workers
 
 Revision ID: 0001
 Revises: (none: the first migration creates every table)
@@ -16,6 +16,14 @@ depends_on = None
 
 
 def upgrade() -> None:
+    op.create_table('sweeps',
+    sa.Column('id', sa.Integer(), nullable=False),
+    sa.Column('name', sa.String(length=200), nullable=True),
+    sa.Column('base', sa.JSON(), nullable=False),
+    sa.Column('grid', sa.JSON(), nullable=False),
+    sa.Column('created_at', storage.models.UTCDateTime(timezone=True), nullable=False),
+    sa.PrimaryKeyConstraint('id')
+    )
     op.create_table('jobs',
     sa.Column('id', sa.Integer(), nullable=False),
     sa.Column('kind', sa.String(length=16), nullable=False),
@@ -23,7 +31,11 @@ def upgrade() -> None:
     sa.Column('priority', sa.Integer(), nullable=False),
     sa.Column('config', sa.JSON(), nullable=False),
     sa.Column('run_id', sa.Integer(), nullable=True),
-    sa.Column('sweep_id', sa.String(length=64), nullable=True),
+    sa.Column('sweep_id', sa.Integer(), nullable=True),
+    sa.Column('action_space', sa.String(length=32), nullable=True),
+    sa.Column('clearance_mm', sa.Float(), nullable=True),
+    sa.Column('seed', sa.BigInteger(), nullable=True),
+    sa.Column('preset', sa.String(length=32), nullable=True),
     sa.Column('attempts', sa.Integer(), nullable=False),
     sa.Column('max_attempts', sa.Integer(), nullable=False),
     sa.Column('available_at', storage.models.UTCDateTime(timezone=True), nullable=False),
@@ -40,10 +52,13 @@ def upgrade() -> None:
     sa.Column('finished_at', storage.models.UTCDateTime(timezone=True), nullable=True),
     sa.Column('updated_at', storage.models.UTCDateTime(timezone=True), nullable=False),
     sa.ForeignKeyConstraint(['run_id'], ['jobs.id'], ondelete='CASCADE'),
+    sa.ForeignKeyConstraint(['sweep_id'], ['sweeps.id'], ondelete='SET NULL'),
     sa.PrimaryKeyConstraint('id')
     )
     with op.batch_alter_table('jobs', schema=None) as batch_op:
         batch_op.create_index('ix_jobs_claim', ['status', 'priority', 'id'], unique=False)
+        batch_op.create_index('ix_jobs_kind_action_space', ['kind', 'action_space'], unique=False)
+        batch_op.create_index('ix_jobs_kind_created', ['kind', 'created_at'], unique=False)
         batch_op.create_index('ix_jobs_kind_status', ['kind', 'status'], unique=False)
         batch_op.create_index('ix_jobs_run_id', ['run_id'], unique=False)
         batch_op.create_index('ix_jobs_sweep_id', ['sweep_id'], unique=False)
@@ -135,6 +150,9 @@ def downgrade() -> None:
         batch_op.drop_index('ix_jobs_sweep_id')
         batch_op.drop_index('ix_jobs_run_id')
         batch_op.drop_index('ix_jobs_kind_status')
+        batch_op.drop_index('ix_jobs_kind_created')
+        batch_op.drop_index('ix_jobs_kind_action_space')
         batch_op.drop_index('ix_jobs_claim')
 
     op.drop_table('jobs')
+    op.drop_table('sweeps')

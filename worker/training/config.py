@@ -127,14 +127,14 @@ class TrainConfig(_Strict):
     """A training run: what the CLI takes, the worker queues and the API echoes."""
 
     action_space: Literal["joint_position", "cartesian_impedance", "variable_impedance"]
-    clearance_mm: float
+    clearance_mm: float = Field(gt=0.0, le=10.0, description="hole minus peg diameter, mm")
     seed: int = Field(ge=0, le=2**31 - 1)
     preset: Literal["paper", "fast", "smoke"] = "fast"
-    total_timesteps: PositiveInt | None = None
-    epochs: PositiveInt | None = None
-    initial_offset: float = 0.10
-    disturbance_n: float = 0.0
-    peg_offset_mm: float = 0.0
+    total_timesteps: int | None = Field(default=None, ge=1, le=1_000_000_000, description="env steps")
+    epochs: int | None = Field(default=None, ge=1, le=10_000_000, description="training episodes")
+    initial_offset: float = Field(default=0.10, ge=0.0, le=1.0, description="start-pose noise, fraction of each joint's value")
+    disturbance_n: float = Field(default=0.0, ge=0.0, le=1000.0, description="training-time disturbance force, N")
+    peg_offset_mm: float = Field(default=0.0, ge=0.0, le=50.0, description="training-time peg offset, mm")
     cartesian_orientation: Literal["action", "fixed"] = "action"
     overrides: SacOverrides = SacOverrides()
 
