@@ -8,7 +8,8 @@ import sys
 import time
 from pathlib import Path
 
-from app.settings import get_settings
+from app.run_args import add_run_config_args, run_config_from_args
+from app.settings import Settings, get_settings
 
 
 def _env_demo(args: argparse.Namespace) -> int:
@@ -61,22 +62,6 @@ def _env_demo(args: argparse.Namespace) -> int:
     return 0 if failures == 0 else 1
 
 
-def _parse_overrides(pairs: list[str]) -> dict:
-    """``--set key=value`` pairs -> a dict for ``SacOverrides`` (which validates names, types and ranges)."""
-    import json
-
-    out = {}
-    for pair in pairs:
-        key, sep, raw = pair.partition("=")
-        if not sep or not key:
-            raise ValueError(f"--set expects key=value (got {pair!r})")
-        try:
-            out[key] = json.loads(raw)  # numbers, lists ([256, 256]), true/false
-        except json.JSONDecodeError:
-            out[key] = raw  # a bare word such as auto or episode
-    return out
-
-
 class _EvalPrinter:
     """A metric sink that passes points on and prints every evaluation (readable logs of background runs)."""
 
@@ -109,19 +94,7 @@ def _train(args: argparse.Namespace) -> int:
     from worker.training import TrainConfig
 
     try:
-        config = TrainConfig(
-            action_space=args.action_space,
-            clearance_mm=args.clearance_mm,
-            seed=args.seed,
-            preset=args.preset,
-            total_timesteps=args.total_timesteps,
-            epochs=args.epochs,
-            initial_offset=args.initial_offset,
-            disturbance_n=args.disturbance_n,
-            peg_offset_mm=args.peg_offset_mm,
-            cartesian_orientation=args.cartesian_orientation,
-            overrides=_parse_overrides(args.set or []),
-        )
+        config = TrainConfig(**run_config_from_args(args))
     except (ValidationError, ValueError) as exc:
         print(f"error: invalid training config:\n{exc}", file=sys.stderr)
         return 2
@@ -206,6 +179,20 @@ def _worker(args: argparse.Namespace) -> int:
     return worker.run()
 
 
+def _serve(args: argparse.Namespace) -> int:
+    from app.serve import serve
+
+    from pydantic import ValidationError
+
+    given = {k: v for k, v in (("port", args.port), ("workers", args.workers), ("host", args.host)) if v is not None}
+    try:
+        settings = Settings(**given)  # the options override DUALARM_*, validated alike
+    except ValidationError as exc:
+        print(f"error: invalid settings:\n{exc}", file=sys.stderr)
+        return 2
+    return serve(settings)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="dualarm", description="Dual-arm peg-in-hole with SAC + HER: an experiment service.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -217,21 +204,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.set_defaults(func=_env_demo)
 
     tr = sub.add_parser("train", help="train one SAC + HER run locally (metrics, checkpoints, model under a run directory)")
-    tr.add_argument("--action-space", required=True, help="joint_position | cartesian_impedance | variable_impedance")
-    tr.add_argument("--clearance-mm", type=float, required=True)
-    tr.add_argument("--seed", type=int, required=True)
-    tr.add_argument("--preset", default="fast", help="paper | fast | smoke (worker/training/presets/*.toml)")
-    budget = tr.add_mutually_exclusive_group()
-    budget.add_argument("--total-timesteps", type=int, help="env steps (default: the preset's budget)")
-    budget.add_argument("--epochs", type=int, help="episodes (default: the preset's budget)")
-    tr.add_argument("--initial-offset", type=float, default=0.10)
-    tr.add_argument("--disturbance-n", type=float, default=0.0, help="training-time disturbance force, N")
-    tr.add_argument("--peg-offset-mm", type=float, default=0.0, help="training-time peg offset, mm")
-    tr.add_argument(
-        "--cartesian-orientation", default="action", choices=["action", "fixed"],
-        help="fixed: the controller holds the approach axis and the policy commands position only (easier; not the paper)",
-    )
-    tr.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a preset value, e.g. --set learning_rate=3e-4")
+    add_run_config_args(tr)
     tr.add_argument("--run-dir", type=Path, help="default: $DUALARM_DATA_DIR/runs/<action>_<clearance>_<preset>_seed<seed>")
     tr.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its latest checkpoint")
     tr.add_argument("--device", default="auto", help="auto | cpu | cuda")
@@ -249,6 +222,16 @@ def build_parser() -> argparse.ArgumentParser:
     wk.add_argument("--max-jobs", type=int, help="exit after this many jobs")
     wk.add_argument("--exit-when-idle", action="store_true", help="exit when nothing is claimable (drain the queue)")
     wk.set_defaults(func=_worker)
+
+    sv = sub.add_parser("serve", help="the whole service: migrations, the REST API and UI, embedded workers (DUALARM_*)")
+    sv.add_argument("--host", help="default DUALARM_HOST (127.0.0.1)")
+    sv.add_argument("--port", type=int, help="default DUALARM_PORT (8000)")
+    sv.add_argument("--workers", type=int, help="embedded worker processes, default DUALARM_WORKERS (1); 0 for none")
+    sv.set_defaults(func=_serve)
+
+    from app.client import add_client_commands
+
+    add_client_commands(sub)
     return parser
 
 

@@ -24,6 +24,9 @@ class Settings(BaseSettings):
     retry_backoff_s: float = Field(default=30.0, ge=0, description="wait before a failed job's retry, doubled per attempt")
     torch_threads: int = Field(default=1, ge=1, description="torch threads per job process")
     device: str = Field(default="auto", pattern="^(auto|cpu|cuda)$")
+    api_token: str = Field(default="", description="when set, writes (and reads with read_requires_token) need it as a Bearer token")
+    read_requires_token: bool = False
+    max_sweep_runs: int = Field(default=200, ge=1, description="the largest grid POST /api/sweeps accepts")
 
     @property
     def resolved_database_url(self) -> str:

@@ -1,0 +1,218 @@
+"""The CLI's client commands: a thin client of the REST API (stdlib HTTP only).
+
+Server and token from ``--url`` / ``--token`` or ``DUALARM_URL`` (default http://127.0.0.1:8000) /
+``DUALARM_API_TOKEN``. Exit codes: 0 ok; 1 the job ended other than succeeded (with ``--wait``); 2 the server
+refused the request (the message is its ``detail``); 3 the server could not be reached.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+from typing import Any
+
+from app.run_args import add_run_config_args, run_config_from_args
+
+FINISHED = ("succeeded", "failed", "cancelled")
+
+
+class ApiError(Exception):
+    def __init__(self, status: int, detail: Any) -> None:
+        super().__init__(f"HTTP {status}: {format_detail(detail)}")
+        self.status, self.detail = status, detail
+
+
+def format_detail(detail: Any) -> str:
+    if isinstance(detail, list):
+        return "; ".join(f"{'.'.join(str(x) for x in d.get('loc', []))}: {d.get('msg')} (got {d.get('input')!r})" for d in detail)
+    return str(detail)
+
+
+class Client:
+    def __init__(self, url: str, token: str | None = None, timeout: float = 30.0) -> None:
+        self.url = url.rstrip("/")
+        self.token = token
+        self.timeout = timeout
+
+    def request(self, method: str, path: str, body: Any = None) -> Any:
+        data = json.dumps(body).encode() if body is not None else None
+        req = urllib.request.Request(self.url + path, data=data, method=method)
+        req.add_header("Accept", "application/json")
+        if data is not None:
+            req.add_header("Content-Type", "application/json")
+        if self.token:
+            req.add_header("Authorization", f"Bearer {self.token}")
+        try:
+            with urllib.request.urlopen(req, timeout=self.timeout) as resp:
+                raw = resp.read()
+        except urllib.error.HTTPError as exc:
+            raw = exc.read()
+            try:
+                detail = json.loads(raw).get("detail", raw.decode(errors="replace"))
+            except (ValueError, AttributeError):
+                detail = raw.decode(errors="replace")
+            raise ApiError(exc.code, detail) from None
+        return json.loads(raw) if raw else None
+
+    def get(self, path: str) -> Any:
+        return self.request("GET", path)
+
+    def post(self, path: str, body: Any = None) -> Any:
+        return self.request("POST", path, body if body is not None else {})
+
+
+def _client(args) -> Client:
+    return Client(args.url or os.environ.get("DUALARM_URL", "http://127.0.0.1:8000"),
+                  args.token or os.environ.get("DUALARM_API_TOKEN") or None)
+
+
+def _wait(client: Client, path: str, label: str, poll_s: float = 2.0) -> dict:
+    from tqdm import tqdm
+
+    job = client.get(path)
+    with tqdm(total=1000, desc=label, unit="‰", bar_format="{desc} {bar} {percentage:3.0f}% [{elapsed}] {postfix}") as bar:
+        while True:
+            bar.n = int(1000 * job["progress"])
+            rate = job.get("latest_success_rate")
+            bar.set_postfix_str(f"{job['status']}" + (f", eval success {rate:.2f}" if rate is not None else ""))
+            bar.refresh()
+            if job["status"] in FINISHED:
+                return job
+            time.sleep(poll_s)
+            job = client.get(path)
+
+
+def _print_json(obj) -> None:
+    print(json.dumps(obj, indent=2))
+
+
+def cmd_submit(args) -> int:
+    client = _client(args)
+    body = {**run_config_from_args(args), "priority": args.priority}
+    run = client.post("/api/runs", body)
+    print(f"run {run['id']} queued: {run['name']}")
+    if not args.wait:
+        return 0
+    run = _wait(client, f"/api/runs/{run['id']}", f"run {run['id']}")
+    result = run.get("result") or {}
+    print(f"run {run['id']} {run['status']}: final eval success {result.get('final_success_rate')}, "
+          f"best {result.get('best_success_rate')}, {result.get('env_steps')} env steps"
+          + (f"\n{run['error']}" if run.get("error") else ""))
+    return 0 if run["status"] == "succeeded" else 1
+
+
+def cmd_runs(args) -> int:
+    client = _client(args)
+    query = f"?limit={args.limit}&offset={args.offset}&sort={args.sort}" + "".join(f"&status={s}" for s in args.status or [])
+    page = client.get(f"/api/runs{query}")
+    print(f"{'id':>6}  {'name':<46} {'status':<10} {'progress':>8} {'success':>8}")
+    for r in page["items"]:
+        rate = r["latest_success_rate"]
+        print(f"{r['id']:>6}  {r['name']:<46} {r['status']:<10} {100 * r['progress']:>7.0f}% {'' if rate is None else f'{rate:.2f}':>8}")
+    print(f"{len(page['items'])} of {page['total']} runs")
+    return 0
+
+
+def cmd_show(args) -> int:
+    _print_json(_client(args).get(f"/api/runs/{args.id}"))
+    return 0
+
+
+def cmd_eval(args) -> int:
+    client = _client(args)
+    body: dict[str, Any] = {"kind": args.kind, "episodes": args.episodes, "seed": args.seed, "record": args.record,
+                            "model": args.model}
+    if args.settings:
+        try:
+            body["settings"] = [float(v) for v in args.settings.split(",") if v.strip()]
+        except ValueError:
+            print(f"error: --settings must be numbers separated by commas (got {args.settings!r})", file=sys.stderr)
+            return 2
+    ev = client.post(f"/api/runs/{args.id}/evaluations", body)
+    print(f"evaluation {ev['id']} of run {args.id} queued ({args.kind})")
+    if not args.wait:
+        return 0
+    ev = _wait(client, f"/api/evaluations/{ev['id']}", f"evaluation {ev['id']}")
+    for row in ev.get("summary") or []:
+        print(f"  setting {row['setting']:g}: success {row['success_rate']:.2f} over {row['episodes']} episodes")
+    return 0 if ev["status"] == "succeeded" else 1
+
+
+def cmd_sweep(args) -> int:
+    try:
+        body = json.loads(Path(args.file).read_text())
+    except (OSError, ValueError) as exc:
+        print(f"error: cannot read sweep file {args.file}: {exc}", file=sys.stderr)
+        return 2
+    sweep = _client(args).post("/api/sweeps", body)
+    print(f"sweep {sweep['id']}: {len(sweep['run_ids'])} runs queued: {sweep['run_ids']}")
+    return 0
+
+
+def cmd_cancel(args) -> int:
+    run = _client(args).post(f"/api/runs/{args.id}/cancel")
+    print(f"run {run['id']}: {run['status']}" + (" (stopping at its next step)" if run["status"] == "running" else ""))
+    return 0
+
+
+def _guard(fn):
+    def run(args) -> int:
+        try:
+            return fn(args)
+        except ApiError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        except (urllib.error.URLError, ConnectionError, TimeoutError) as exc:
+            print(f"error: cannot reach the server at {_client(args).url}: {exc}", file=sys.stderr)
+            return 3
+
+    return run
+
+
+def add_client_commands(sub) -> None:
+    def common(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+        p.add_argument("--url", help="server URL (default DUALARM_URL or http://127.0.0.1:8000)")
+        p.add_argument("--token", help="API token (default DUALARM_API_TOKEN)")
+        return p
+
+    p = common(sub.add_parser("submit", help="queue a training run on the server"))
+    add_run_config_args(p)
+    p.add_argument("--priority", type=int, default=0)
+    p.add_argument("--wait", action="store_true", help="show its progress until it ends")
+    p.set_defaults(func=_guard(cmd_submit))
+
+    p = common(sub.add_parser("runs", help="list runs"))
+    p.add_argument("--status", action="append", choices=["queued", "running", "succeeded", "failed", "cancelled"])
+    p.add_argument("--limit", type=int, default=50)
+    p.add_argument("--offset", type=int, default=0)
+    p.add_argument("--sort", default="-id")
+    p.set_defaults(func=_guard(cmd_runs))
+
+    p = common(sub.add_parser("show", help="one run as JSON"))
+    p.add_argument("id", type=int)
+    p.set_defaults(func=_guard(cmd_show))
+
+    p = common(sub.add_parser("eval", help="queue an evaluation of a run"))
+    p.add_argument("id", type=int, help="the run")
+    p.add_argument("--kind", required=True, choices=["standard", "disturbance", "peg_offset", "transfer"])
+    p.add_argument("--settings", help="comma-separated forces (N) or offsets (mm), e.g. 5,10,20")
+    p.add_argument("--episodes", type=int, default=10, help="per setting")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--record", type=int, default=0, help="record the first N episodes of each setting")
+    p.add_argument("--model", default="auto", choices=["auto", "final", "best", "latest"])
+    p.add_argument("--wait", action="store_true")
+    p.set_defaults(func=_guard(cmd_eval))
+
+    p = common(sub.add_parser("sweep", help="queue a sweep from a JSON file ({base, grid, name})"))
+    p.add_argument("file")
+    p.set_defaults(func=_guard(cmd_sweep))
+
+    p = common(sub.add_parser("cancel", help="cancel a run"))
+    p.add_argument("id", type=int)
+    p.set_defaults(func=_guard(cmd_cancel))

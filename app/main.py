@@ -1,0 +1,269 @@
+"""The FastAPI app: thin routes over ``app.services``. Never imports torch or SB3.
+
+(No ``from __future__ import annotations`` here: FastAPI reads the routes' annotations at definition time,
+and some of them are local to ``create_app``.)
+
+``create_app(settings)`` builds it; the lifespan applies migrations and opens the database.
+"""
+
+
+import contextlib
+import hmac
+from pathlib import Path
+from typing import Annotated, Literal
+
+from fastapi import Depends, FastAPI, HTTPException, Path as PathParam, Query, Request, Response
+from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
+from fastapi.staticfiles import StaticFiles
+
+from app.schemas import (
+    EpisodeOut, EvaluationCreate, EvaluationEpisodeOut, EvaluationOut, Health, MetricName, MetricSeries, Page,
+    RunCreate, RunOut, SweepCreate, SweepOut, WorkerOut,
+)
+from app.services import BadRequest, Conflict, NotFound, Services, X_AXES
+from app.settings import Settings
+from envs.recording import EpisodeRecording
+from storage.artifacts import LocalArtifactStore
+from storage.db import Database
+from storage.models import Job, utcnow
+from worker.jobs import InvalidJobConfig
+
+STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
+JobId = Annotated[int, PathParam(ge=1, le=2**62)]
+STATUSES = Literal["queued", "running", "succeeded", "failed", "cancelled"]
+ACTION_SPACES = Literal["joint_position", "cartesian_impedance", "variable_impedance"]
+PRESETS = Literal["paper", "fast", "smoke"]
+
+
+def run_out(job: Job) -> RunOut:
+    c = job.config
+    end = job.finished_at or (utcnow() if job.status == "running" else None)
+    return RunOut.model_validate(
+        {
+            **{k: getattr(job, k) for k in RunOut.model_fields if hasattr(job, k) and k not in ("name", "duration_s", "progress")},
+            "name": f"{c.get('action_space')}-{c.get('clearance_mm'):g}mm-{c.get('preset')}-seed{c.get('seed')}",
+            "progress": job.progress,
+            "duration_s": (end - job.started_at).total_seconds() if job.started_at and end else None,
+        }
+    )
+
+
+def evaluation_out(job: Job, episodes=None) -> EvaluationOut:
+    return EvaluationOut(
+        id=job.id, run_id=job.run_id, status=job.status, config=job.config, attempts=job.attempts,
+        max_attempts=job.max_attempts, error=job.error, episodes_done=job.timesteps_done,
+        episodes_total=job.total_timesteps, progress=job.progress,
+        summary=(job.result or {}).get("settings"), created_at=job.created_at, started_at=job.started_at,
+        finished_at=job.finished_at,
+        episodes=[EvaluationEpisodeOut.model_validate(e) for e in episodes] if episodes is not None else None,
+    )
+
+
+def episode_out(ep, trajectory=None) -> EpisodeOut:
+    return EpisodeOut(
+        id=ep.id, evaluation_id=ep.job_id, run_id=ep.run_id, setting=ep.setting, episode=ep.episode, n_steps=ep.n_steps,
+        success=ep.success, meta=ep.meta, created_at=ep.created_at, replay_url=f"/replay/{ep.id}", trajectory=trajectory,
+    )
+
+
+def create_app(settings: Settings) -> FastAPI:
+    state: dict = {}
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI):
+        db = Database(settings.resolved_database_url)  # applies migrations
+        state["services"] = Services(
+            db, LocalArtifactStore(settings.resolved_artifacts_dir),
+            max_sweep_runs=settings.max_sweep_runs, worker_alive_s=max(settings.lease_s, 3 * settings.heartbeat_s),
+        )
+        try:
+            yield
+        finally:
+            db.dispose()
+
+    app = FastAPI(
+        title="dualarm", version="0.1.0", lifespan=lifespan,
+        description="Dual-arm peg-in-hole with SAC + HER: training runs, evaluations, sweeps, curves, models, episodes.",
+    )
+
+    def services() -> Services:
+        return state["services"]
+
+    def _token_ok(request: Request) -> bool:
+        header = request.headers.get("authorization", "")
+        scheme, _, token = header.partition(" ")
+        return scheme.lower() == "bearer" and hmac.compare_digest(token.encode(), settings.api_token.encode())
+
+    def require_write(request: Request) -> None:
+        if settings.api_token and not _token_ok(request):
+            raise HTTPException(401, "this server needs 'Authorization: Bearer <token>' for writes (DUALARM_API_TOKEN)",
+                                headers={"WWW-Authenticate": "Bearer"})
+
+    def require_read(request: Request) -> None:
+        if settings.api_token and settings.read_requires_token and not _token_ok(request):
+            raise HTTPException(401, "this server needs 'Authorization: Bearer <token>' for reads (DUALARM_READ_REQUIRES_TOKEN)",
+                                headers={"WWW-Authenticate": "Bearer"})
+
+    Svc = Annotated[Services, Depends(services)]
+    write = [Depends(require_write)]
+    read = [Depends(require_read)]
+
+    @app.exception_handler(NotFound)
+    async def _not_found(request, exc):
+        return JSONResponse({"detail": str(exc)}, status_code=404)
+
+    @app.exception_handler(Conflict)
+    async def _conflict(request, exc):
+        return JSONResponse({"detail": str(exc)}, status_code=409)
+
+    @app.exception_handler(BadRequest)
+    async def _bad_request(request, exc):
+        return JSONResponse({"detail": [{"loc": exc.loc, "msg": exc.msg, "input": exc.value}]}, status_code=422)
+
+    @app.exception_handler(InvalidJobConfig)
+    async def _invalid_config(request, exc):
+        detail = [{"loc": ["body", *e["loc"]], "msg": e["msg"], "input": e["input"]} for e in exc.errors]
+        return JSONResponse({"detail": detail, "message": str(exc)}, status_code=422)
+
+    # --- runs ------------------------------------------------------------------------------------
+
+    @app.post("/api/runs", status_code=201, response_model=RunOut, dependencies=write, tags=["runs"])
+    def create_run(body: RunCreate, svc: Svc):
+        return run_out(svc.create_run(body.train_config(), priority=body.priority, max_attempts=body.max_attempts))
+
+    @app.get("/api/runs", response_model=Page[RunOut], dependencies=read, tags=["runs"])
+    def list_runs(
+        svc: Svc,
+        status: Annotated[list[STATUSES] | None, Query()] = None,
+        action_space: Annotated[list[ACTION_SPACES] | None, Query()] = None,
+        clearance_mm: Annotated[list[Annotated[float, Query(gt=0, le=10)]] | None, Query()] = None,
+        preset: Annotated[list[PRESETS] | None, Query()] = None,
+        sweep: Annotated[int | None, Query(ge=1, le=2**62)] = None,
+        sort: Annotated[str, Query(max_length=40, description="a column, '-' prefix for descending")] = "-id",
+        limit: Annotated[int, Query(ge=1, le=500)] = 50,
+        offset: Annotated[int, Query(ge=0, le=10**9)] = 0,
+    ):
+        rows, total = svc.list_runs(status=status, action_space=action_space, clearance_mm=clearance_mm, preset=preset,
+                                    sweep_id=sweep, sort=sort, limit=limit, offset=offset)
+        return Page[RunOut](items=[run_out(r) for r in rows], total=total, limit=limit, offset=offset)
+
+    @app.get("/api/runs/{run_id}", response_model=RunOut, dependencies=read, tags=["runs"])
+    def get_run(run_id: JobId, svc: Svc):
+        return run_out(svc.get_job(run_id, "train"))
+
+    @app.post("/api/runs/{run_id}/cancel", status_code=202, response_model=RunOut, dependencies=write, tags=["runs"])
+    def cancel_run(run_id: JobId, svc: Svc):
+        return run_out(svc.cancel(run_id, "train"))
+
+    @app.delete("/api/runs/{run_id}", status_code=204, dependencies=write, tags=["runs"])
+    def delete_run(run_id: JobId, svc: Svc):
+        svc.delete_run(run_id)
+        return Response(status_code=204)
+
+    @app.get("/api/runs/{run_id}/metric-names", response_model=list[MetricName], dependencies=read, tags=["metrics"])
+    def metric_names(run_id: JobId, svc: Svc):
+        return svc.metric_names(run_id)
+
+    @app.get("/api/runs/{run_id}/metrics", response_model=MetricSeries, dependencies=read, tags=["metrics"],
+             responses={200: {"content": {"text/csv": {}}, "description": "JSON series, or CSV with format=csv"}})
+    def metrics(
+        run_id: JobId, svc: Svc,
+        name: Annotated[str | None, Query(min_length=1, max_length=64, description="e.g. eval/success_rate or success_rate")] = None,
+        max_points: Annotated[int, Query(ge=2, le=10_000)] = 500,
+        x: Annotated[Literal["env_steps", "epoch"], Query()] = "env_steps",
+        format: Annotated[Literal["json", "csv"], Query()] = "json",
+    ):
+        if format == "csv":
+            return StreamingResponse(svc.metric_csv(run_id, name), media_type="text/csv",
+                                     headers={"Content-Disposition": f'attachment; filename="run{run_id}_metrics.csv"'})
+        if not name:
+            raise BadRequest(["query", "name"], "name is required for the JSON series (see /api/runs/{id}/metric-names)")
+        return svc.metric_series(run_id, name, max_points=max_points, x=x)
+
+    @app.get("/api/runs/{run_id}/model", dependencies=read, tags=["runs"],
+             responses={200: {"content": {"application/zip": {}}, "description": "an SB3 zip (SAC.load)"}})
+    def model(run_id: JobId, svc: Svc, checkpoint: Annotated[Literal["final", "latest", "best"] | None, Query()] = None):
+        if checkpoint is None:  # the final model, else the latest checkpoint
+            try:
+                key = svc.model_key(run_id, "final")
+            except NotFound:
+                key = svc.model_key(run_id, "latest")
+        else:
+            key = svc.model_key(run_id, checkpoint)
+        return FileResponse(svc.store.local_path(key), media_type="application/zip", filename=f"run{run_id}_{checkpoint or 'model'}.zip")
+
+    # --- evaluations and episodes ----------------------------------------------------------------
+
+    @app.post("/api/runs/{run_id}/evaluations", status_code=201, response_model=EvaluationOut, dependencies=write, tags=["evaluations"])
+    def create_evaluation(run_id: JobId, body: EvaluationCreate, svc: Svc):
+        if body.run_id is not None and body.run_id != run_id:
+            raise BadRequest(["body", "run_id"], f"run_id must match the path's run ({run_id}) or be left out", body.run_id)
+        job = svc.create_evaluation(run_id, body.evaluation_config(), priority=body.priority, max_attempts=body.max_attempts)
+        return evaluation_out(job)
+
+    @app.get("/api/runs/{run_id}/evaluations", response_model=list[EvaluationOut], dependencies=read, tags=["evaluations"])
+    def list_evaluations(run_id: JobId, svc: Svc):
+        return [evaluation_out(j) for j in svc.list_evaluations(run_id)]
+
+    @app.get("/api/evaluations/{evaluation_id}", response_model=EvaluationOut, dependencies=read, tags=["evaluations"])
+    def get_evaluation(evaluation_id: JobId, svc: Svc):
+        job = svc.get_job(evaluation_id, "evaluate")
+        return evaluation_out(job, svc.evaluation_episodes(evaluation_id))
+
+    @app.post("/api/evaluations/{evaluation_id}/cancel", status_code=202, response_model=EvaluationOut, dependencies=write, tags=["evaluations"])
+    def cancel_evaluation(evaluation_id: JobId, svc: Svc):
+        return evaluation_out(svc.cancel(evaluation_id, "evaluate"))
+
+    @app.get("/api/runs/{run_id}/episodes", response_model=list[EpisodeOut], dependencies=read, tags=["episodes"])
+    def list_episodes(run_id: JobId, svc: Svc):
+        return [episode_out(e) for e in svc.list_episodes(run_id)]
+
+    @app.get("/api/episodes/{episode_id}", response_model=EpisodeOut, dependencies=read, tags=["episodes"])
+    def get_episode(episode_id: JobId, svc: Svc):
+        ep, data = svc.get_episode(episode_id)
+        return episode_out(ep, EpisodeRecording.from_bytes(data).to_dict())
+
+    # --- sweeps ----------------------------------------------------------------------------------
+
+    def sweep_out(svc: Services, sweep) -> SweepOut:
+        runs, _ = svc.list_runs(sweep_id=sweep.id, sort="id", limit=10_000)
+        counts: dict[str, int] = {}
+        for r in runs:
+            counts[r.status] = counts.get(r.status, 0) + 1
+        return SweepOut(id=sweep.id, name=sweep.name, base=sweep.base, grid=sweep.grid, created_at=sweep.created_at,
+                        run_ids=[r.id for r in runs], status_counts=counts)
+
+    @app.post("/api/sweeps", status_code=201, response_model=SweepOut, dependencies=write, tags=["sweeps"])
+    def create_sweep(body: SweepCreate, svc: Svc):
+        sweep, _ = svc.create_sweep(body.base, body.grid, name=body.name, priority=body.priority, max_attempts=body.max_attempts)
+        return sweep_out(svc, sweep)
+
+    @app.get("/api/sweeps/{sweep_id}", response_model=SweepOut, dependencies=read, tags=["sweeps"])
+    def get_sweep(sweep_id: JobId, svc: Svc):
+        return sweep_out(svc, svc.get_sweep(sweep_id))
+
+    @app.get("/api/sweeps/{sweep_id}/curves", dependencies=read, tags=["sweeps"])
+    def sweep_curves(
+        sweep_id: JobId, svc: Svc,
+        name: Annotated[str, Query(min_length=1, max_length=64)] = "eval/success_rate",
+        x: Annotated[Literal["env_steps", "epoch"], Query()] = "env_steps",
+        points: Annotated[int, Query(ge=2, le=2000)] = 200,
+    ):
+        return svc.sweep_curves(sweep_id, name, x=x, points=points)
+
+    # --- workers and health ----------------------------------------------------------------------
+
+    @app.get("/api/workers", response_model=list[WorkerOut], dependencies=read, tags=["service"])
+    def workers(svc: Svc):
+        return [WorkerOut.model_validate({**{k: getattr(w, k) for k in WorkerOut.model_fields if k != "alive"}, "alive": svc.worker_alive(w)})
+                for w in svc.list_workers()]
+
+    @app.get("/api/health", response_model=Health, tags=["service"])
+    def health(svc: Svc):
+        h = svc.health()
+        return JSONResponse(h, status_code=200 if h["status"] == "ok" else 503)
+
+    if STATIC_DIR.is_dir():
+        app.mount("/", StaticFiles(directory=STATIC_DIR, html=True), name="static")
+    assert set(X_AXES) == {"env_steps", "epoch"}
+    return app

@@ -1,0 +1,57 @@
+"""The training-config options shared by `dualarm train` (local) and `dualarm submit` (through the API)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def add_run_config_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--action-space", required=True, help="joint_position | cartesian_impedance | variable_impedance")
+    p.add_argument("--clearance-mm", type=float, required=True)
+    p.add_argument("--seed", type=int, required=True)
+    p.add_argument("--preset", default="fast", help="paper | fast | smoke (worker/training/presets/*.toml)")
+    budget = p.add_mutually_exclusive_group()
+    budget.add_argument("--total-timesteps", type=int, help="env steps (default: the preset's budget)")
+    budget.add_argument("--epochs", type=int, help="episodes (default: the preset's budget)")
+    p.add_argument("--initial-offset", type=float, default=0.10)
+    p.add_argument("--disturbance-n", type=float, default=0.0, help="training-time disturbance force, N")
+    p.add_argument("--peg-offset-mm", type=float, default=0.0, help="training-time peg offset, mm")
+    p.add_argument(
+        "--cartesian-orientation", default="action", choices=["action", "fixed"],
+        help="fixed: the controller holds the approach axis and the policy commands position only (easier; not the paper)",
+    )
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a preset value, e.g. --set learning_rate=3e-4")
+
+
+def parse_overrides(pairs: list[str]) -> dict:
+    """``--set key=value`` pairs -> a dict for ``SacOverrides`` (which validates names, types and ranges)."""
+    out = {}
+    for pair in pairs:
+        key, sep, raw = pair.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--set expects key=value (got {pair!r})")
+        try:
+            out[key] = json.loads(raw)  # numbers, lists ([256, 256]), true/false
+        except json.JSONDecodeError:
+            out[key] = raw  # a bare word such as auto or episode
+    return out
+
+
+def run_config_from_args(args: argparse.Namespace) -> dict:
+    config = {
+        "action_space": args.action_space,
+        "clearance_mm": args.clearance_mm,
+        "seed": args.seed,
+        "preset": args.preset,
+        "initial_offset": args.initial_offset,
+        "disturbance_n": args.disturbance_n,
+        "peg_offset_mm": args.peg_offset_mm,
+        "cartesian_orientation": args.cartesian_orientation,
+        "overrides": parse_overrides(args.set or []),
+    }
+    if args.total_timesteps is not None:
+        config["total_timesteps"] = args.total_timesteps
+    if args.epochs is not None:
+        config["epochs"] = args.epochs
+    return config

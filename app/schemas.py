@@ -1,0 +1,187 @@
+"""Request and response bodies of the REST API (pydantic; they make the OpenAPI schema at /docs)."""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Any, Generic, Literal, TypeVar
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from worker.training.config import TrainConfig
+from worker.training.evaluation import EvaluationConfig
+
+T = TypeVar("T")
+
+Priority = Field(default=0, ge=-1000, le=1000, description="higher runs first")
+MaxAttempts = Field(default=3, ge=1, le=10, description="attempts before the job ends failed")
+
+
+class RunCreate(TrainConfig):
+    """A training run: the training config (docs/TRAINING.md) plus its place in the queue."""
+
+    priority: int = Priority
+    max_attempts: int = MaxAttempts
+
+    def train_config(self) -> dict[str, Any]:
+        return self.model_dump(exclude={"priority", "max_attempts"})
+
+
+class EvaluationCreate(EvaluationConfig):
+    """An evaluation of the run in the path (``run_id`` may be left out; if given it must match)."""
+
+    run_id: int | None = Field(default=None, ge=1)
+    priority: int = Priority
+    max_attempts: int = MaxAttempts
+
+    def evaluation_config(self) -> dict[str, Any]:
+        return self.model_dump(exclude={"priority", "max_attempts", "run_id"})
+
+
+class SweepCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    name: str | None = Field(default=None, max_length=200)
+    base: dict[str, Any] = Field(description="training config keys shared by every run (action_space, preset, ...)")
+    grid: dict[str, list[Any]] = Field(
+        description="per key, the values to combine, e.g. {\"action_space\": [...], \"clearance_mm\": [2, 0.5], \"seed\": [0, 1]}",
+        min_length=1, max_length=8,
+    )
+    priority: int = Priority
+    max_attempts: int = MaxAttempts
+
+
+class _Out(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+
+class RunOut(_Out):
+    id: int
+    name: str
+    status: str
+    config: dict[str, Any]
+    action_space: str | None
+    clearance_mm: float | None
+    seed: int | None
+    preset: str | None
+    sweep_id: int | None
+    priority: int
+    attempts: int
+    max_attempts: int
+    cancel_requested: bool
+    error: str | None
+    result: dict[str, Any] | None
+    timesteps_done: int
+    total_timesteps: int | None
+    progress: float = Field(description="fraction 0-1 of the run's budget")
+    latest_success_rate: float | None
+    worker_id: str | None
+    created_at: dt.datetime
+    started_at: dt.datetime | None
+    finished_at: dt.datetime | None
+    updated_at: dt.datetime
+    duration_s: float | None = Field(description="started to finished (or to now while running)")
+
+
+class Page(BaseModel, Generic[T]):
+    items: list[T]
+    total: int
+    limit: int
+    offset: int
+
+
+class MetricPointOut(BaseModel):
+    x: int
+    value: float
+    min: float
+    max: float
+
+
+class MetricSeries(BaseModel):
+    run_id: int
+    name: str
+    x: Literal["env_steps", "epoch"]
+    total_points: int
+    downsampled: bool
+    points: list[MetricPointOut]
+
+
+class MetricName(BaseModel):
+    name: str
+    points: int
+
+
+class EvaluationEpisodeOut(_Out):
+    setting: float
+    episode: int
+    seed: int
+    success: bool
+    episode_length: int
+    first_success_step: int | None
+    final_goal_distance_mm: float
+    ee_offset_mm: float | None
+    recorded_episode_id: int | None
+
+
+class EvaluationOut(_Out):
+    id: int
+    run_id: int
+    status: str
+    config: dict[str, Any]
+    attempts: int
+    max_attempts: int
+    error: str | None
+    episodes_done: int
+    episodes_total: int | None
+    progress: float
+    summary: list[dict[str, Any]] | None = Field(description="per setting: success rate, mean length, ...")
+    created_at: dt.datetime
+    started_at: dt.datetime | None
+    finished_at: dt.datetime | None
+    episodes: list[EvaluationEpisodeOut] | None = None
+
+
+class EpisodeOut(_Out):
+    id: int
+    evaluation_id: int
+    run_id: int
+    setting: float
+    episode: int
+    n_steps: int
+    success: bool
+    meta: dict[str, Any]
+    created_at: dt.datetime
+    replay_url: str
+    trajectory: dict[str, Any] | None = None
+
+
+class SweepOut(BaseModel):
+    id: int
+    name: str | None
+    base: dict[str, Any]
+    grid: dict[str, list[Any]]
+    created_at: dt.datetime
+    run_ids: list[int]
+    status_counts: dict[str, int]
+
+
+class SweepCreated(SweepOut):
+    pass
+
+
+class WorkerOut(_Out):
+    id: str
+    hostname: str
+    pid: int
+    device: str
+    status: str
+    current_job_id: int | None
+    started_at: dt.datetime
+    heartbeat_at: dt.datetime
+    alive: bool
+
+
+class Health(BaseModel):
+    status: str
+    database: str
+    backend: str | None = None
+    workers_alive: int

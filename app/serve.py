@@ -1,0 +1,70 @@
+"""``dualarm serve``: the whole single-machine service on its embedded defaults.
+
+Applies migrations, starts ``DUALARM_WORKERS`` worker processes (each ``dualarm worker``, in its own session so a
+terminal's Ctrl-C reaches only this process), and serves the FastAPI app with uvicorn on ``DUALARM_HOST``:
+``DUALARM_PORT``. Ctrl-C / SIGTERM: uvicorn stops, then every worker gets one SIGTERM (a warm stop: its job
+checkpoints and goes back to the queue), and after ``WORKER_STOP_GRACE_S`` a second one (cold), then a kill.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import subprocess
+import sys
+import time
+
+from app.settings import Settings
+
+log = logging.getLogger("dualarm.serve")
+WORKER_STOP_GRACE_S = 60.0
+
+
+def start_workers(settings: Settings, n: int) -> list[subprocess.Popen]:
+    env = {**os.environ, "DUALARM_DATA_DIR": str(settings.data_dir.resolve()),
+           "DUALARM_DATABASE_URL": settings.resolved_database_url,
+           "DUALARM_ARTIFACTS_DIR": str(settings.resolved_artifacts_dir)}
+    return [
+        subprocess.Popen([sys.executable, "-m", "app.cli", "worker"], env=env, start_new_session=True)
+        for _ in range(n)
+    ]
+
+
+def stop_workers(procs: list[subprocess.Popen], grace_s: float = WORKER_STOP_GRACE_S) -> None:
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + grace_s
+    for p in procs:
+        try:
+            p.wait(timeout=max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            log.warning("worker %d still busy after %.0f s: cold stop", p.pid, grace_s)
+            p.send_signal(signal.SIGTERM)
+            try:
+                p.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+def serve(settings: Settings) -> int:
+    import uvicorn
+
+    from app.main import create_app
+    from storage.db import upgrade
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.getLogger("alembic").setLevel(logging.WARNING)
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    upgrade(settings.resolved_database_url)
+    workers = start_workers(settings, settings.workers)
+    log.info("dualarm: %d embedded worker(s); data in %s; http://%s:%d/ (API docs at /docs)",
+             len(workers), settings.data_dir.resolve(), settings.host, settings.port)
+    try:
+        uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info")
+    finally:
+        stop_workers(workers)
+        log.info("dualarm: stopped")
+    return 0

@@ -1,0 +1,327 @@
+"""What the routes do, on top of the storage layer. No HTTP here (routes map the exceptions to statuses);
+no torch or SB3 (the API process stays small)."""
+
+from __future__ import annotations
+
+import csv
+import io
+import itertools
+import threading
+from collections import OrderedDict
+from typing import Any, Iterator
+
+import numpy as np
+from sqlalchemy import and_, asc, delete, desc, func, select
+
+from storage import queue
+from storage.artifacts import LocalArtifactStore, evaluation_prefix, run_prefix
+from storage.db import Database
+from storage.models import Artifact, EvaluationEpisode, Job, MetricPoint, RecordedEpisode, Sweep, Worker, utcnow
+from worker.jobs import InvalidJobConfig, enqueue_evaluation, enqueue_training, validate_train_config
+
+RUN_SORT_KEYS = ("id", "created_at", "started_at", "finished_at", "status", "action_space", "clearance_mm", "seed",
+                 "preset", "latest_success_rate", "timesteps_done")
+GRID_KEYS = ("action_space", "clearance_mm", "seed", "preset", "initial_offset", "disturbance_n", "peg_offset_mm",
+             "cartesian_orientation")
+X_AXES = ("env_steps", "epoch")
+MODEL_KEYS = {"final": "model.zip", "latest": "checkpoints/latest/model.zip", "best": "checkpoints/best/model.zip"}
+
+
+class NotFound(LookupError):
+    pass
+
+
+class Conflict(RuntimeError):
+    pass
+
+
+class BadRequest(ValueError):
+    """Input that passed the schema but not the data (422 with ``loc``)."""
+
+    def __init__(self, loc: list, msg: str, value: Any = None) -> None:
+        super().__init__(msg)
+        self.loc, self.msg, self.value = loc, msg, value
+
+
+class Services:
+    def __init__(self, db: Database, store: LocalArtifactStore, *, max_sweep_runs: int, worker_alive_s: float) -> None:
+        self.db = db
+        self.store = store
+        self.max_sweep_runs = max_sweep_runs
+        self.worker_alive_s = worker_alive_s
+        self._curve_cache: OrderedDict[tuple, Any] = OrderedDict()
+        self._cache_lock = threading.Lock()
+
+    # --- runs ------------------------------------------------------------------------------------
+
+    def create_run(self, config: dict[str, Any], *, priority: int, max_attempts: int, sweep_id: int | None = None) -> Job:
+        return enqueue_training(self.db, config, priority=priority, max_attempts=max_attempts, sweep_id=sweep_id)
+
+    def get_job(self, job_id: int, kind: str) -> Job:
+        with self.db.read() as s:
+            job = s.get(Job, job_id)
+        if job is None or job.kind != kind:
+            raise NotFound(f"no {'run' if kind == 'train' else 'evaluation'} with id {job_id}")
+        return job
+
+    def list_runs(self, *, status=None, action_space=None, clearance_mm=None, preset=None, sweep_id=None,
+                  sort="-id", limit=50, offset=0) -> tuple[list[Job], int]:
+        where = [Job.kind == "train"]
+        for column, value in ((Job.status, status), (Job.action_space, action_space), (Job.preset, preset)):
+            if value:
+                where.append(column.in_(value))
+        if clearance_mm:
+            where.append(Job.clearance_mm.in_(clearance_mm))
+        if sweep_id is not None:
+            where.append(Job.sweep_id == sweep_id)
+        key = sort.lstrip("-")
+        if key not in RUN_SORT_KEYS:
+            raise BadRequest(["query", "sort"], f"sort must be one of {list(RUN_SORT_KEYS)}, optionally prefixed by '-' (got {sort!r})", sort)
+        column = getattr(Job, key)
+        order = desc(column) if sort.startswith("-") else asc(column)
+        with self.db.read() as s:
+            total = s.scalar(select(func.count()).select_from(Job).where(and_(*where)))
+            rows = s.scalars(select(Job).where(and_(*where)).order_by(order, desc(Job.id)).limit(limit).offset(offset)).all()
+        return list(rows), int(total)
+
+    def cancel(self, job_id: int, kind: str) -> Job:
+        self.get_job(job_id, kind)
+        try:
+            queue.cancel(self.db, job_id)
+        except queue.JobFinished as exc:
+            raise Conflict(str(exc)) from None
+        return self.get_job(job_id, kind)
+
+    def delete_run(self, run_id: int) -> None:
+        run = self.get_job(run_id, "train")
+        if run.status not in ("succeeded", "failed", "cancelled"):
+            raise Conflict(f"run {run_id} is {run.status}: cancel it and wait for it to end before deleting it")
+        with self.db.read() as s:
+            evals = s.scalars(select(Job).where(Job.run_id == run_id)).all()
+        busy = [e.id for e in evals if e.status in ("queued", "running")]
+        if busy:
+            raise Conflict(f"run {run_id} has unfinished evaluations {busy}: cancel them first")
+        with self.db.transaction() as s:
+            s.execute(delete(Job).where(Job.run_id == run_id))
+            s.execute(delete(Job).where(Job.id == run_id))
+        for e in evals:
+            self.store.delete_prefix(evaluation_prefix(e.id))
+        self.store.delete_prefix(run_prefix(run_id))
+
+    def model_key(self, run_id: int, checkpoint: str) -> str:
+        self.get_job(run_id, "train")
+        key = f"{run_prefix(run_id)}/{MODEL_KEYS[checkpoint]}"
+        if not self.store.exists(key):
+            raise NotFound(f"run {run_id} has no {checkpoint} model yet")
+        return key
+
+    # --- metrics ---------------------------------------------------------------------------------
+
+    def metric_names(self, run_id: int) -> list[dict]:
+        self.get_job(run_id, "train")
+        with self.db.read() as s:
+            rows = s.execute(
+                select(MetricPoint.name, func.count()).where(MetricPoint.job_id == run_id).group_by(MetricPoint.name)
+            ).all()
+        return [{"name": n, "points": c} for n, c in sorted(rows)]
+
+    def resolve_metric(self, run_id: int, name: str) -> str:
+        names = [m["name"] for m in self.metric_names(run_id)]
+        if name in names:
+            return name
+        matches = [n for n in names if n.split("/", 1)[-1] == name]
+        if len(matches) == 1:
+            return matches[0]
+        if not names:
+            return name  # no points yet: an empty series
+        raise BadRequest(["query", "name"], f"name must be one of {names} (got {name!r})", name)
+
+    def metric_series(self, run_id: int, name: str, *, max_points: int, x: str) -> dict:
+        """The series downsampled on the server: the x range cut into ``max_points`` buckets; per bucket the
+        last point (x and value) and the min and max of its values, so peaks survive."""
+        name = self.resolve_metric(run_id, name)
+        xcol = getattr(MetricPoint, x)
+        base = and_(MetricPoint.job_id == run_id, MetricPoint.name == name)
+        with self.db.read() as s:
+            n, last_id, lo, hi = s.execute(
+                select(func.count(), func.max(MetricPoint.id), func.min(xcol), func.max(xcol)).where(base)
+            ).one()
+            key = (run_id, name, max_points, x, n, last_id)
+            with self._cache_lock:
+                if key in self._curve_cache:
+                    self._curve_cache.move_to_end(key)
+                    return self._curve_cache[key]
+            if n <= max_points:
+                rows = s.execute(select(xcol, MetricPoint.value).where(base).order_by(xcol, MetricPoint.id)).all()
+                points = [{"x": int(r[0]), "value": r[1], "min": r[1], "max": r[1]} for r in rows]
+            else:
+                points = self._bucketed(s, base, xcol, lo, hi, max_points)
+        out = {"run_id": run_id, "name": name, "x": x, "total_points": n, "points": points, "downsampled": n > max_points}
+        with self._cache_lock:
+            self._curve_cache[key] = out
+            while len(self._curve_cache) > 256:
+                self._curve_cache.popitem(last=False)
+        return out
+
+    @staticmethod
+    def _bucketed(s, base, xcol, lo, hi, max_points) -> list[dict]:
+        # bucket = floor((x - lo) * max_points / (hi - lo + 1)): integer arithmetic, the same on SQLite and PostgreSQL.
+        span = int(hi) - int(lo) + 1
+        bucket = (((xcol - int(lo)) * max_points) // span).label("bucket")
+        inner = (
+            select(bucket, func.max(xcol).label("x_last"), func.min(MetricPoint.value).label("vmin"),
+                   func.max(MetricPoint.value).label("vmax"))
+            .where(base)
+            .group_by(bucket)
+            .subquery()
+        )
+        rows = s.execute(
+            select(inner.c.x_last, MetricPoint.value, inner.c.vmin, inner.c.vmax)
+            .join(MetricPoint, and_(base, xcol == inner.c.x_last))
+            .order_by(inner.c.x_last, MetricPoint.id)
+        ).all()
+        points, seen = [], set()
+        for x_last, value, vmin, vmax in rows:
+            if x_last in seen:  # epoch axis: several points can share an x; keep the last one stored
+                points[-1]["value"] = value
+                continue
+            seen.add(x_last)
+            points.append({"x": int(x_last), "value": value, "min": vmin, "max": vmax})
+        return points
+
+    def metric_csv(self, run_id: int, name: str | None) -> Iterator[str]:
+        self.get_job(run_id, "train")
+        where = [MetricPoint.job_id == run_id]
+        if name:
+            where.append(MetricPoint.name == self.resolve_metric(run_id, name))
+        with self.db.read() as s:
+            rows = s.execute(
+                select(MetricPoint.name, MetricPoint.env_steps, MetricPoint.epoch, MetricPoint.wall_time_s, MetricPoint.value)
+                .where(*where).order_by(MetricPoint.name, MetricPoint.env_steps)
+            ).all()
+        buf = io.StringIO()
+        writer = csv.writer(buf)
+        writer.writerow(["name", "env_steps", "epoch", "wall_time_s", "value"])
+        for start in range(0, len(rows), 5000):
+            writer.writerows(rows[start : start + 5000])
+            yield buf.getvalue()
+            buf.seek(0)
+            buf.truncate()
+        yield buf.getvalue()
+
+    # --- evaluations and episodes ----------------------------------------------------------------
+
+    def create_evaluation(self, run_id: int, body: dict[str, Any], *, priority: int, max_attempts: int) -> Job:
+        self.get_job(run_id, "train")
+        return enqueue_evaluation(self.db, {**body, "run_id": run_id}, priority=priority, max_attempts=max_attempts)
+
+    def list_evaluations(self, run_id: int) -> list[Job]:
+        self.get_job(run_id, "train")
+        with self.db.read() as s:
+            return list(s.scalars(select(Job).where(Job.kind == "evaluate", Job.run_id == run_id).order_by(Job.id)))
+
+    def evaluation_episodes(self, evaluation_id: int) -> list[EvaluationEpisode]:
+        with self.db.read() as s:
+            return list(s.scalars(select(EvaluationEpisode).where(EvaluationEpisode.job_id == evaluation_id)
+                                  .order_by(EvaluationEpisode.setting, EvaluationEpisode.episode)))
+
+    def list_episodes(self, run_id: int) -> list[RecordedEpisode]:
+        self.get_job(run_id, "train")
+        with self.db.read() as s:
+            return list(s.scalars(select(RecordedEpisode).where(RecordedEpisode.run_id == run_id).order_by(RecordedEpisode.id)))
+
+    def get_episode(self, episode_id: int) -> tuple[RecordedEpisode, bytes]:
+        with self.db.read() as s:
+            ep = s.get(RecordedEpisode, episode_id)
+        if ep is None:
+            raise NotFound(f"no episode with id {episode_id}")
+        if not self.store.exists(ep.artifact_key):
+            raise NotFound(f"episode {episode_id}'s recording is missing from the artifact store")
+        return ep, self.store.get_bytes(ep.artifact_key)
+
+    # --- sweeps ----------------------------------------------------------------------------------
+
+    def create_sweep(self, base: dict[str, Any], grid: dict[str, list], *, name: str | None, priority: int,
+                     max_attempts: int) -> tuple[Sweep, list[int]]:
+        for key, values in grid.items():
+            if key not in GRID_KEYS:
+                raise BadRequest(["body", "grid", key], f"grid keys must be among {list(GRID_KEYS)} (got {key!r})", key)
+            if not values:
+                raise BadRequest(["body", "grid", key], "each grid key needs at least one value", values)
+            if key in base:
+                raise BadRequest(["body", "grid", key], f"{key!r} is both in base and in grid: give it in one of them", key)
+        size = int(np.prod([len(v) for v in grid.values()])) if grid else 1
+        if size > self.max_sweep_runs:
+            raise BadRequest(["body", "grid"], f"the grid makes {size} runs; at most {self.max_sweep_runs} are allowed (DUALARM_MAX_SWEEP_RUNS)", size)
+        keys = list(grid)
+        configs = [{**base, **dict(zip(keys, combo))} for combo in itertools.product(*(grid[k] for k in keys))]
+        validated = []
+        for i, cfg in enumerate(configs):  # all or nothing: validate every run before queueing any
+            try:
+                validated.append(validate_train_config(cfg))
+            except InvalidJobConfig as exc:
+                raise InvalidJobConfig(f"sweep run {i} ({dict(zip(keys, (cfg[k] for k in keys)))}): {exc}", exc.errors) from None
+        with self.db.transaction() as s:
+            sweep = Sweep(name=name, base=base, grid=grid)
+            s.add(sweep)
+            s.flush()
+            sweep_id = sweep.id
+        ids = [self.create_run(c, priority=priority, max_attempts=max_attempts, sweep_id=sweep_id).id for c in validated]
+        return self.get_sweep(sweep_id), ids
+
+    def get_sweep(self, sweep_id: int) -> Sweep:
+        with self.db.read() as s:
+            sweep = s.get(Sweep, sweep_id)
+        if sweep is None:
+            raise NotFound(f"no sweep with id {sweep_id}")
+        return sweep
+
+    def sweep_curves(self, sweep_id: int, name: str, *, x: str, points: int) -> dict:
+        """Curves grouped by every grid key except seed: per group the mean and std over its runs (seeds) on a
+        common x-axis (each run's series linearly interpolated onto it, only where the run has reached)."""
+        sweep = self.get_sweep(sweep_id)
+        runs, _ = self.list_runs(sweep_id=sweep_id, sort="id", limit=10_000)
+        group_keys = [k for k in sweep.grid if k != "seed"]
+        groups: dict[tuple, list[Job]] = {}
+        for run in runs:
+            groups.setdefault(tuple(run.config.get(k) for k in group_keys), []).append(run)
+        series = {}
+        for run in runs:
+            metric = self.resolve_metric(run.id, name)
+            with self.db.read() as s:
+                rows = s.execute(select(getattr(MetricPoint, x), MetricPoint.value)
+                                 .where(MetricPoint.job_id == run.id, MetricPoint.name == metric)
+                                 .order_by(getattr(MetricPoint, x))).all()
+            series[run.id] = (np.array([r[0] for r in rows], float), np.array([r[1] for r in rows], float))
+        out = []
+        for key, members in groups.items():
+            top = max((series[r.id][0][-1] for r in members if len(series[r.id][0])), default=0.0)
+            grid_x = np.linspace(0.0, top, points) if top > 0 else np.zeros(0)
+            means, stds, counts = [], [], []
+            for gx in grid_x:
+                vals = [float(np.interp(gx, *series[r.id])) for r in members
+                        if len(series[r.id][0]) and series[r.id][0][0] <= gx <= series[r.id][0][-1]]
+                counts.append(len(vals))
+                means.append(float(np.mean(vals)) if vals else None)
+                stds.append(float(np.std(vals)) if vals else None)
+            out.append({"group": dict(zip(group_keys, key)), "run_ids": [r.id for r in members], "x": grid_x.tolist(),
+                        "mean": means, "std": stds, "n": counts})
+        return {"sweep_id": sweep_id, "name": name, "x_axis": x, "group_keys": group_keys, "groups": out}
+
+    # --- workers and health ----------------------------------------------------------------------
+
+    def list_workers(self) -> list[Worker]:
+        with self.db.read() as s:
+            return list(s.scalars(select(Worker).order_by(Worker.started_at)))
+
+    def worker_alive(self, w: Worker) -> bool:
+        return w.status != "stopped" and (utcnow() - w.heartbeat_at).total_seconds() <= self.worker_alive_s
+
+    def health(self) -> dict:
+        try:
+            workers = self.list_workers()
+            db_ok = True
+        except Exception as exc:  # noqa: BLE001 - health reports, it does not raise
+            return {"status": "error", "database": f"unreachable: {type(exc).__name__}", "workers_alive": 0}
+        alive = sum(self.worker_alive(w) for w in workers)
+        return {"status": "ok" if db_ok else "error", "database": "ok", "backend": self.db.backend, "workers_alive": alive}
