@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: install run test bench
+.PHONY: install run test demo bench
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -15,13 +15,18 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-# The service on its embedded defaults (data under ./data). For now: the environment demo.
+# The service on its embedded defaults: API and UI on http://127.0.0.1:8000, one embedded worker, data under ./data.
 run: install
-	$(BIN)/dualarm env-demo
+	$(BIN)/dualarm serve
 
-# The whole test suite (what CI runs).
+# The whole test suite, then the curl smoke run against a live server (what CI runs).
 test: install
 	$(BIN)/python -m pytest
+	scripts/smoke.sh $(BIN)/dualarm
+
+# The environment demo: the scripted oracle inserts the peg with each action space.
+demo: install
+	$(BIN)/dualarm env-demo
 
 bench: install
 	$(BIN)/python bench/env_speed.py

@@ -15,6 +15,7 @@ from typing import Annotated, Literal
 from fastapi import Depends, FastAPI, HTTPException, Path as PathParam, Query, Request, Response
 from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
 from fastapi.staticfiles import StaticFiles
+from pydantic import TypeAdapter
 
 from app.schemas import (
     EpisodeOut, EvaluationCreate, EvaluationEpisodeOut, EvaluationOut, Health, MetricName, MetricSeries, Page,
@@ -28,6 +29,7 @@ from storage.db import Database
 from storage.models import Job, utcnow
 from worker.jobs import InvalidJobConfig
 
+_JSON_SERIES = TypeAdapter(dict)
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 JobId = Annotated[int, PathParam(ge=1, le=2**62)]
 STATUSES = Literal["queued", "running", "succeeded", "failed", "cancelled"]
@@ -85,6 +87,8 @@ def create_app(settings: Settings) -> FastAPI:
         title="dualarm", version="0.1.0", lifespan=lifespan,
         description="Dual-arm peg-in-hole with SAC + HER: training runs, evaluations, sweeps, curves, models, episodes.",
     )
+
+    app.state.settings = settings
 
     def services() -> Services:
         return state["services"]
@@ -145,7 +149,8 @@ def create_app(settings: Settings) -> FastAPI:
     ):
         rows, total = svc.list_runs(status=status, action_space=action_space, clearance_mm=clearance_mm, preset=preset,
                                     sweep_id=sweep, sort=sort, limit=limit, offset=offset)
-        return Page[RunOut](items=[run_out(r) for r in rows], total=total, limit=limit, offset=offset)
+        page = Page[RunOut](items=[run_out(r) for r in rows], total=total, limit=limit, offset=offset)
+        return Response(page.model_dump_json(), media_type="application/json")  # already validated: no second pass
 
     @app.get("/api/runs/{run_id}", response_model=RunOut, dependencies=read, tags=["runs"])
     def get_run(run_id: JobId, svc: Svc):
@@ -178,7 +183,7 @@ def create_app(settings: Settings) -> FastAPI:
                                      headers={"Content-Disposition": f'attachment; filename="run{run_id}_metrics.csv"'})
         if not name:
             raise BadRequest(["query", "name"], "name is required for the JSON series (see /api/runs/{id}/metric-names)")
-        return svc.metric_series(run_id, name, max_points=max_points, x=x)
+        return Response(_JSON_SERIES.dump_json(svc.metric_series(run_id, name, max_points=max_points, x=x)), media_type="application/json")
 
     @app.get("/api/runs/{run_id}/model", dependencies=read, tags=["runs"],
              responses={200: {"content": {"application/zip": {}}, "description": "an SB3 zip (SAC.load)"}})

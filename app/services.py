@@ -43,6 +43,18 @@ class BadRequest(ValueError):
         self.loc, self.msg, self.value = loc, msg, value
 
 
+def _csv_chunks(header: list[str], rows, chunk: int = 5000) -> Iterator[str]:
+    buf = io.StringIO()
+    writer = csv.writer(buf)
+    writer.writerow(header)
+    for start in range(0, len(rows), chunk):
+        writer.writerows(rows[start : start + chunk])
+        yield buf.getvalue()
+        buf.seek(0)
+        buf.truncate()
+    yield buf.getvalue()
+
+
 class Services:
     def __init__(self, db: Database, store: LocalArtifactStore, *, max_sweep_runs: int, worker_alive_s: float) -> None:
         self.db = db
@@ -139,18 +151,19 @@ class Services:
     def metric_series(self, run_id: int, name: str, *, max_points: int, x: str) -> dict:
         """The series downsampled on the server: the x range cut into ``max_points`` buckets; per bucket the
         last point (x and value) and the min and max of its values, so peaks survive."""
+        run = self.get_job(run_id, "train")
         name = self.resolve_metric(run_id, name)
+        # Every write of points also bumps the run's updated_at (the metric sink writes both in one
+        # transaction), so (run, updated_at) identifies the series' content: a cache hit costs one row read.
+        key = (run_id, name, max_points, x, run.updated_at)
+        with self._cache_lock:
+            if key in self._curve_cache:
+                self._curve_cache.move_to_end(key)
+                return self._curve_cache[key]
         xcol = getattr(MetricPoint, x)
         base = and_(MetricPoint.job_id == run_id, MetricPoint.name == name)
         with self.db.read() as s:
-            n, last_id, lo, hi = s.execute(
-                select(func.count(), func.max(MetricPoint.id), func.min(xcol), func.max(xcol)).where(base)
-            ).one()
-            key = (run_id, name, max_points, x, n, last_id)
-            with self._cache_lock:
-                if key in self._curve_cache:
-                    self._curve_cache.move_to_end(key)
-                    return self._curve_cache[key]
+            n, lo, hi = s.execute(select(func.count(), func.min(xcol), func.max(xcol)).where(base)).one()
             if n <= max_points:
                 rows = s.execute(select(xcol, MetricPoint.value).where(base).order_by(xcol, MetricPoint.id)).all()
                 points = [{"x": int(r[0]), "value": r[1], "min": r[1], "max": r[1]} for r in rows]
@@ -190,6 +203,8 @@ class Services:
         return points
 
     def metric_csv(self, run_id: int, name: str | None) -> Iterator[str]:
+        """The full series (all of a run's series without ``name``) as CSV chunks. Checks and the query run
+        now, before the response starts: an error must still become its status code."""
         self.get_job(run_id, "train")
         where = [MetricPoint.job_id == run_id]
         if name:
@@ -199,15 +214,7 @@ class Services:
                 select(MetricPoint.name, MetricPoint.env_steps, MetricPoint.epoch, MetricPoint.wall_time_s, MetricPoint.value)
                 .where(*where).order_by(MetricPoint.name, MetricPoint.env_steps)
             ).all()
-        buf = io.StringIO()
-        writer = csv.writer(buf)
-        writer.writerow(["name", "env_steps", "epoch", "wall_time_s", "value"])
-        for start in range(0, len(rows), 5000):
-            writer.writerows(rows[start : start + 5000])
-            yield buf.getvalue()
-            buf.seek(0)
-            buf.truncate()
-        yield buf.getvalue()
+        return _csv_chunks(["name", "env_steps", "epoch", "wall_time_s", "value"], rows)
 
     # --- evaluations and episodes ----------------------------------------------------------------
 

@@ -74,6 +74,10 @@ class LocalArtifactStore:
         path.mkdir(parents=True, exist_ok=True)
         return path
 
+    def local_path(self, key: str) -> Path:
+        """The file of ``key`` on this machine's filesystem (for serving it)."""
+        return self._path(key)
+
     def key_of(self, path: Path) -> str:
         """The key of a file inside the store (e.g. one a job wrote into its ``workdir``)."""
         return Path(path).resolve().relative_to(self.root).as_posix()

@@ -1,0 +1,254 @@
+"""The REST API through FastAPI's TestClient (lifespan on, a real SQLite database and artifact store). The data
+of one real smoke run and one recorded evaluation come from a real worker; bulk metric points for the
+downsampling tests are written through the storage layer."""
+
+import io
+import subprocess
+import sys
+import threading
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+from sqlalchemy import insert
+
+from app.main import create_app
+from app.settings import Settings
+from storage.models import MetricPoint
+from worker.loop import Worker, WorkerOptions
+
+SMOKE = {"action_space": "cartesian_impedance", "clearance_mm": 2.0, "seed": 0, "preset": "smoke"}
+
+
+def make_settings(tmp, **kw) -> Settings:
+    return Settings(data_dir=tmp, heartbeat_s=0.5, lease_s=5, poll_s=0.2, retry_backoff_s=0, **kw)
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    """A data dir holding one finished smoke run and its recorded disturbance evaluation (a real worker)."""
+    tmp = tmp_path_factory.mktemp("api")
+    settings = make_settings(tmp)
+    with TestClient(create_app(settings)) as c:
+        run = c.post("/api/runs", json=SMOKE).json()
+        ev = c.post(f"/api/runs/{run['id']}/evaluations", json={"kind": "disturbance", "settings": [0, 25], "episodes": 2, "record": 1}).json()
+    options = WorkerOptions(database_url=settings.resolved_database_url, artifacts_dir=settings.resolved_artifacts_dir,
+                            heartbeat_s=0.5, lease_s=5, poll_s=0.2, retry_backoff_s=0, exit_when_idle=True)
+    Worker(options).run()
+    return settings, run["id"], ev["id"]
+
+
+@pytest.fixture
+def client(finished):
+    with TestClient(create_app(finished[0])) as c:
+        yield c
+
+
+@pytest.fixture
+def fresh(tmp_path):
+    with TestClient(create_app(make_settings(tmp_path))) as c:
+        yield c
+
+
+def test_create_get_list_filter_sort_page(fresh):
+    made = [fresh.post("/api/runs", json={**SMOKE, "seed": s, "action_space": a}).json()
+            for s in range(3) for a in ("joint_position", "cartesian_impedance")]
+    assert all(m["status"] == "queued" and m["progress"] == 0.0 for m in made)
+    one = fresh.get(f"/api/runs/{made[0]['id']}").json()
+    assert one["config"]["preset"] == "smoke" and one["total_timesteps"] == 300 and one["name"] == "joint_position-2mm-smoke-seed0"
+    page = fresh.get("/api/runs", params={"limit": 2, "offset": 1, "sort": "id"}).json()
+    assert page["total"] == 6 and [r["id"] for r in page["items"]] == [made[1]["id"], made[2]["id"]]
+    jp = fresh.get("/api/runs", params={"action_space": "joint_position", "sort": "-seed"}).json()
+    assert jp["total"] == 3 and [r["seed"] for r in jp["items"]] == [2, 1, 0]
+    assert fresh.get("/api/runs", params={"status": "running"}).json()["total"] == 0
+    both = fresh.get("/api/runs", params=[("action_space", "joint_position"), ("action_space", "cartesian_impedance")]).json()
+    assert both["total"] == 6
+
+
+@pytest.mark.parametrize(
+    "body, field, words",
+    [
+        ({**SMOKE, "clearance_mm": 20}, "clearance_mm", "less than or equal to 10"),
+        ({**SMOKE, "clearance_mm": 0}, "clearance_mm", "greater than 0"),
+        ({**SMOKE, "action_space": "torque"}, "action_space", "'joint_position', 'cartesian_impedance' or 'variable_impedance'"),
+        ({**SMOKE, "seed": -1}, "seed", "greater than or equal to 0"),
+        ({**SMOKE, "preset": "huge"}, "preset", "'paper', 'fast' or 'smoke'"),
+        ({**SMOKE, "total_timesteps": 0}, "total_timesteps", "greater than or equal to 1"),
+        ({**SMOKE, "epochs": 10**9}, "epochs", "less than or equal to"),
+        ({**SMOKE, "colour": "red"}, "colour", "Extra inputs are not permitted"),
+        ({**SMOKE, "overrides": {"learning_rat": 1}}, "learning_rat", "Extra inputs are not permitted"),
+        ({**SMOKE, "priority": 10**6}, "priority", "less than or equal to 1000"),
+    ],
+)
+def test_bad_runs_get_422_naming_the_field(fresh, body, field, words):
+    r = fresh.post("/api/runs", json=body)
+    assert r.status_code == 422
+    detail = r.json()["detail"]
+    assert any(d["loc"][-1] == field and words in d["msg"] for d in detail), detail
+    assert fresh.get("/api/runs").json()["total"] == 0  # nothing queued
+
+
+def test_unknown_ids_404_and_impossible_transitions_409(fresh, finished):
+    assert fresh.get("/api/runs/12345").status_code == 404
+    assert fresh.get("/api/runs/12345").json()["detail"] == "no run with id 12345"
+    for path in ("/api/evaluations/5", "/api/episodes/5", "/api/sweeps/5", "/api/runs/5/model", "/api/runs/5/metrics?name=x"):
+        assert fresh.get(path).status_code == 404, path
+    assert fresh.post("/api/runs/5/cancel").status_code == 404
+    assert fresh.get("/api/runs/0").status_code == 422
+    run = fresh.post("/api/runs", json=SMOKE).json()
+    assert fresh.get(f"/api/runs/{run['id']}/model").status_code == 404  # not trained yet
+    assert fresh.delete(f"/api/runs/{run['id']}").status_code == 409  # still queued
+    r = fresh.post(f"/api/runs/{run['id']}/cancel")
+    assert r.status_code == 202 and r.json()["status"] == "cancelled"
+    r = fresh.post(f"/api/runs/{run['id']}/cancel")
+    assert r.status_code == 409 and "already cancelled" in r.json()["detail"]
+    assert fresh.delete(f"/api/runs/{run['id']}").status_code == 204
+    assert fresh.get(f"/api/runs/{run['id']}").status_code == 404
+
+
+def test_a_finished_run_its_model_curves_and_csv(client, finished):
+    from stable_baselines3 import SAC
+
+    _, run_id, _ = finished
+    run = client.get(f"/api/runs/{run_id}").json()
+    assert run["status"] == "succeeded" and run["progress"] == 1.0 and run["timesteps_done"] == 300
+    assert run["latest_success_rate"] is not None and run["duration_s"] > 0
+    r = client.get(f"/api/runs/{run_id}/model")
+    assert r.status_code == 200 and r.headers["content-type"] == "application/zip"
+    model = SAC.load(io.BytesIO(r.content))
+    assert model.observation_space["desired_goal"].shape == (6,)
+    assert client.get(f"/api/runs/{run_id}/model", params={"checkpoint": "best"}).status_code == 200
+    assert client.get(f"/api/runs/{run_id}/model", params={"checkpoint": "../../etc"}).status_code == 422
+    names = {m["name"]: m["points"] for m in client.get(f"/api/runs/{run_id}/metric-names").json()}
+    assert names["train/episode_success"] == 10 and names["eval/success_rate"] == 5
+    series = client.get(f"/api/runs/{run_id}/metrics", params={"name": "success_rate"}).json()
+    assert series["name"] == "eval/success_rate" and [p["x"] for p in series["points"]] == [60, 120, 180, 240, 300]
+    by_epoch = client.get(f"/api/runs/{run_id}/metrics", params={"name": "success_rate", "x": "epoch"}).json()
+    assert [p["x"] for p in by_epoch["points"]] == [2, 4, 6, 8, 10]
+    csv = client.get(f"/api/runs/{run_id}/metrics", params={"format": "csv"}).text.splitlines()
+    assert csv[0] == "name,env_steps,epoch,wall_time_s,value" and len(csv) == 1 + sum(names.values())
+    r = client.get(f"/api/runs/{run_id}/metrics", params={"name": "no_such"})
+    assert r.status_code == 422 and "eval/success_rate" in r.json()["detail"][0]["msg"]
+    assert client.get(f"/api/runs/{run_id}/metrics").status_code == 422  # JSON needs a name
+
+
+def test_100k_points_are_downsampled_keeping_peaks(fresh):
+    from storage.db import Database
+
+    run_id = fresh.post("/api/runs", json=SMOKE).json()["id"]
+    settings_db = Database(_db_url(fresh), migrate=False)
+    values = np.sin(np.arange(100_000) / 5000.0)
+    values[42_424] = 7.0  # one spike must survive downsampling
+    with settings_db.transaction() as s:
+        s.execute(insert(MetricPoint), [{"job_id": run_id, "name": "train/episode_length", "env_steps": i + 1, "epoch": i + 1,
+                                         "wall_time_s": float(i), "value": float(v)} for i, v in enumerate(values)])
+    settings_db.dispose()
+    out = fresh.get(f"/api/runs/{run_id}/metrics", params={"name": "train/episode_length", "max_points": 500}).json()
+    pts = out["points"]
+    assert out["downsampled"] and out["total_points"] == 100_000 and 450 <= len(pts) <= 500
+    assert pts[-1]["x"] == 100_000 and pts[-1]["value"] == pytest.approx(values[-1])
+    assert max(p["max"] for p in pts) == 7.0 and min(p["min"] for p in pts) == pytest.approx(values.min())
+    assert all(a["x"] < b["x"] for a, b in zip(pts, pts[1:]))
+    spike = next(p for p in pts if p["max"] == 7.0)
+    assert spike["value"] != 7.0 and spike["min"] <= spike["value"] <= spike["max"]  # last value plus the band
+    again = fresh.get(f"/api/runs/{run_id}/metrics", params={"name": "train/episode_length", "max_points": 500}).json()
+    assert again == out
+
+
+def _db_url(client) -> str:
+    return client.app.state.settings.resolved_database_url
+
+
+def test_sweeps_grid_limits_and_grouped_curves(fresh):
+    body = {"name": "s", "base": {"preset": "smoke", "clearance_mm": 2},
+            "grid": {"action_space": ["joint_position", "cartesian_impedance"], "seed": [0, 1, 2]}}
+    r = fresh.post("/api/sweeps", json=body)
+    assert r.status_code == 201
+    sweep = r.json()
+    assert len(sweep["run_ids"]) == 6 and sweep["status_counts"] == {"queued": 6}
+    assert fresh.get("/api/runs", params={"sweep": sweep["id"]}).json()["total"] == 6
+    too_big = {**body, "grid": {"seed": list(range(300))}}
+    r = fresh.post("/api/sweeps", json=too_big)
+    assert r.status_code == 422 and "300 runs" in r.json()["detail"][0]["msg"]
+    r = fresh.post("/api/sweeps", json={**body, "grid": {"colour": ["red"]}})
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "grid", "colour"]
+    r = fresh.post("/api/sweeps", json={**body, "grid": {"clearance_mm": [2, 50]}, "base": {"preset": "smoke", "action_space": "joint_position", "seed": 0}})
+    assert r.status_code == 422 and "clearance_mm" in str(r.json()["detail"])
+    assert fresh.get("/api/runs").json()["total"] == 6  # the refused sweeps queued nothing
+    # Curves: two seeds of one group with known series -> mean and std on the common x-axis.
+    from storage.db import Database
+
+    db = Database(_db_url(fresh), migrate=False)
+    a, b = sweep["run_ids"][0], sweep["run_ids"][1]  # joint_position seeds 0 and 1
+    with db.transaction() as s:
+        for job_id, vals in ((a, [0.0, 0.2, 0.4]), (b, [0.0, 0.4, 0.8])):
+            s.execute(insert(MetricPoint), [{"job_id": job_id, "name": "eval/success_rate", "env_steps": 1000 * (i + 1), "epoch": i + 1,
+                                             "wall_time_s": 0.0, "value": v} for i, v in enumerate(vals)])
+    db.dispose()
+    curves = fresh.get(f"/api/sweeps/{sweep['id']}/curves", params={"name": "success_rate", "points": 3}).json()
+    assert curves["group_keys"] == ["action_space"]
+    jp = next(g for g in curves["groups"] if g["group"] == {"action_space": "joint_position"})
+    assert jp["run_ids"] == sweep["run_ids"][:3]
+    assert jp["x"] == [0.0, 1500.0, 3000.0]
+    # at 1500 env steps the seeds are at 0.1 and 0.2 (halfway between their points); nothing before 1000
+    assert jp["n"] == [0, 2, 2] and jp["mean"][1] == pytest.approx(0.15) and jp["std"][1] == pytest.approx(0.05)
+    assert jp["mean"][2] == pytest.approx(0.6) and jp["std"][2] == pytest.approx(0.2)
+
+
+def test_evaluations_and_episodes(client, finished):
+    _, run_id, ev_id = finished
+    ev = client.get(f"/api/evaluations/{ev_id}").json()
+    assert ev["status"] == "succeeded" and ev["run_id"] == run_id and ev["episodes_done"] == 4 and ev["progress"] == 1.0
+    assert [s["setting"] for s in ev["summary"]] == [0.0, 25.0] and len(ev["episodes"]) == 4
+    assert [e["id"] for e in client.get(f"/api/runs/{run_id}/evaluations").json()] == [ev_id]
+    episodes = client.get(f"/api/runs/{run_id}/episodes").json()
+    assert len(episodes) == 2 and all(e["replay_url"] == f"/replay/{e['id']}" for e in episodes)
+    ep = client.get(f"/api/episodes/{episodes[1]['id']}").json()
+    assert ep["n_steps"] == 30 and len(ep["trajectory"]["q"]) == 31 and ep["setting"] == 25.0
+    assert any(ep["trajectory"]["disturbance_active"])
+    r = client.post(f"/api/runs/{run_id}/evaluations", json={"kind": "disturbance"})
+    assert r.status_code == 422 and "settings" in str(r.json()["detail"])
+    r = client.post(f"/api/runs/{run_id}/evaluations", json={"kind": "standard", "run_id": run_id + 100})
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "run_id"]
+    r = client.post(f"/api/runs/{run_id}/evaluations", json={"kind": "peg_offset", "settings": [1, 2], "episodes": 3})
+    assert r.status_code == 201 and r.json()["episodes_total"] == 6 and r.json()["status"] == "queued"
+    assert client.post(f"/api/evaluations/{r.json()['id']}/cancel").json()["status"] == "cancelled"
+    assert client.get(f"/api/runs/{ev_id}").status_code == 404  # an evaluation is not a run
+    assert client.post("/api/runs/999/evaluations", json={"kind": "standard"}).status_code == 404
+
+
+def test_workers_and_health(client):
+    workers = client.get("/api/workers").json()
+    assert len(workers) == 1 and workers[0]["status"] == "stopped" and workers[0]["alive"] is False
+    health = client.get("/api/health").json()
+    assert health == {"status": "ok", "database": "ok", "backend": "sqlite", "workers_alive": 0}
+
+
+def test_token_guards_writes_and_optionally_reads(tmp_path):
+    with TestClient(create_app(make_settings(tmp_path, api_token="s3cret"))) as c:
+        assert c.post("/api/runs", json=SMOKE).status_code == 401
+        assert c.post("/api/runs", json=SMOKE, headers={"Authorization": "Bearer nope"}).status_code == 401
+        r = c.post("/api/runs", json=SMOKE, headers={"Authorization": "Bearer s3cret"})
+        assert r.status_code == 201
+        assert c.get("/api/runs").status_code == 200  # reads stay open
+        assert c.delete(f"/api/runs/{r.json()['id']}").status_code == 401
+    with TestClient(create_app(make_settings(tmp_path, api_token="s3cret", read_requires_token=True))) as c:
+        assert c.get("/api/runs").status_code == 401
+        assert c.get("/api/runs", headers={"Authorization": "Bearer s3cret"}).json()["total"] == 1
+
+
+def test_the_api_process_never_imports_torch(tmp_path):
+    code = (
+        "import sys; from fastapi.testclient import TestClient; from app.main import create_app; from app.settings import Settings;"
+        f"c = TestClient(create_app(Settings(data_dir={str(tmp_path)!r}))); c.__enter__();"
+        "assert c.post('/api/runs', json={'action_space': 'joint_position', 'clearance_mm': 2, 'seed': 0}).status_code == 201;"
+        "print('torch' in sys.modules, 'stable_baselines3' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-W", "ignore", "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split()[-2:] == ["False", "False"]
+
+
+def test_static_index_is_served(fresh):
+    r = fresh.get("/")
+    assert r.status_code == 200 and "text/html" in r.headers["content-type"]
