@@ -5,12 +5,15 @@ COPY pyproject.toml README.md ./
 COPY app ./app
 COPY worker ./worker
 COPY envs ./envs
+COPY storage ./storage
+COPY migrations ./migrations
 COPY static ./static
 # torch==2.13.0 from the default index is a CUDA build of several GB: pass PyTorch's CPU wheel index
 # as TORCH_INDEX_URL (docker build --build-arg TORCH_INDEX_URL=...) for a small CPU image.
 ARG TORCH_INDEX_URL=""
 RUN if [ -n "$TORCH_INDEX_URL" ]; then pip install --no-cache-dir --index-url "$TORCH_INDEX_URL" torch==2.13.0; fi \
- && pip install --no-cache-dir .
-ENV DUALARM_DATA_DIR=/data
+ && pip install --no-cache-dir -e .
+ENV DUALARM_DATA_DIR=/data DUALARM_HOST=0.0.0.0
 VOLUME /data
-CMD ["dualarm", "env-demo"]
+EXPOSE 8000
+CMD ["dualarm", "serve"]

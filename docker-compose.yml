@@ -4,9 +4,12 @@ services:
     build: .
     environment:
       DUALARM_DATA_DIR: /data
+      DUALARM_HOST: 0.0.0.0
     volumes:
       - dualarm-data:/data
-    command: ["dualarm", "env-demo"]
+    ports:
+      - "127.0.0.1:8000:8000"
+    command: ["dualarm", "serve"]
 
 volumes:
   dualarm-data:
