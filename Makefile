@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: install run test demo bench
+.PHONY: install browser run test demo bench
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -19,8 +19,16 @@ install: $(STAMP)
 run: install
 	$(BIN)/dualarm serve
 
+# Headless Chromium for the browser tests, from Debian's packages where apt works (root); elsewhere the
+# browser tests skip and say why.
+browser:
+	@if command -v chromium >/dev/null && command -v chromedriver >/dev/null; then :; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver >/dev/null; \
+	else echo "note: chromium and chromium-driver are missing and cannot be installed here (needs root and apt): the browser tests will skip"; fi
+
 # The whole test suite, then the curl smoke run against a live server (what CI runs).
-test: install
+test: install browser
 	$(BIN)/python -m pytest
 	scripts/smoke.sh $(BIN)/dualarm
 

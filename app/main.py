@@ -226,7 +226,10 @@ def create_app(settings: Settings) -> FastAPI:
     @app.get("/api/episodes/{episode_id}", response_model=EpisodeOut, dependencies=read, tags=["episodes"])
     def get_episode(episode_id: JobId, svc: Svc):
         ep, data = svc.get_episode(episode_id)
-        return episode_out(ep, EpisodeRecording.from_bytes(data).to_dict())
+        recording = EpisodeRecording.from_bytes(data)
+        trajectory = recording.to_dict()
+        trajectory["goal_distance_mm"] = [round(float(d), 3) for d in recording.goal_distance_mm()]  # per frame, derived
+        return episode_out(ep, trajectory)
 
     # --- sweeps ----------------------------------------------------------------------------------
 

@@ -76,6 +76,20 @@ class EpisodeRecording:
         rec.validate()
         return rec
 
+    def goal_distance_mm(self) -> np.ndarray:
+        """(T+1,) the task's goal distance (mm, L1 over the 6 goal coordinates) at every frame, from the recorded
+        peg and hole poses: the same number the env reports as ``info["goal_distance_mm"]``."""
+        from envs.assets import PegHoleGeometry
+        from envs.rotations import quat_to_matrix
+        from envs.task import PegInHoleTask
+
+        task = PegInHoleTask(PegHoleGeometry(**self.meta["geometry"]))
+        out = np.empty(len(self.peg_pose))
+        for i, (peg, hole) in enumerate(zip(self.peg_pose.astype(np.float64), self.hole_pose.astype(np.float64))):
+            achieved = task.achieved_goal(peg[:3], quat_to_matrix(peg[3:]), hole[:3], quat_to_matrix(hole[3:]))
+            out[i] = task.goal_distance(achieved, task.desired_goal) * 1000.0
+        return out
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (lists of floats), e.g. for an API response."""
         out: dict[str, Any] = {"format": FORMAT, "version": self.version, "meta": self.meta}

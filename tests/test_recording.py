@@ -72,3 +72,12 @@ def test_a_recording_stops_when_the_next_episode_is_not_recorded(make_env):
     assert env.unwrapped.recording().n_steps == 1
     env.reset(seed=0)
     assert env.unwrapped.recording() is None
+
+
+def test_goal_distance_from_the_recorded_poses_matches_the_env(recorded):
+    env, rec, steps, info = recorded
+    distances = rec.goal_distance_mm()
+    assert distances.shape == (steps + 1,)
+    # float32 poses in the recording: within 0.05 mm of the env's own figure at the last step
+    assert distances[-1] == pytest.approx(info["goal_distance_mm"], abs=0.05)
+    assert distances[-1] < 10.0 < distances[0]  # inserted at the end (delta 10 mm), far at the start

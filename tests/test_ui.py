@@ -1,0 +1,209 @@
+"""The browser UI in a real headless Chromium (Debian's chromium + chromium-driver, driven by selenium) against
+a live `dualarm serve` (real worker, real training, temporary database). Screenshots of every view go to the
+test's tmp dir. Skips, with the reason, only where Chromium or its driver is missing (`make test` installs
+them where apt works)."""
+
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+DRIVER = shutil.which("chromedriver")
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(not (CHROMIUM and DRIVER), reason="needs Debian's chromium and chromium-driver (apt-get install chromium chromium-driver; make test does it where apt works)"),
+]
+SMOKE = {"action_space": "cartesian_impedance", "clearance_mm": 2, "seed": 0, "preset": "smoke"}
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Server:
+    def __init__(self, base: str) -> None:
+        self.base = base
+
+    def call(self, method: str, path: str, body=None):
+        req = urllib.request.Request(self.base + path, method=method, data=json.dumps(body).encode() if body is not None else None,
+                                     headers={"Content-Type": "application/json"})
+        with urllib.request.urlopen(req, timeout=30) as resp:
+            return json.loads(resp.read() or b"null")
+
+    def wait(self, path: str, timeout: float = 240):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            job = self.call("GET", path)
+            if job["status"] in ("succeeded", "failed", "cancelled"):
+                assert job["status"] == "succeeded", job
+                return job
+            time.sleep(0.5)
+        raise AssertionError(f"{path} did not finish in {timeout} s")
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("ui")
+    port = _free_port()
+    env = {**os.environ, "DUALARM_DATA_DIR": str(tmp / "data"), "DUALARM_PORT": str(port), "DUALARM_WORKERS": "1",
+           "DUALARM_HEARTBEAT_S": "0.5", "DUALARM_POLL_S": "0.2"}
+    log = open(tmp / "server.log", "w")
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve"], env=env, stdout=log, stderr=subprocess.STDOUT)
+    base = f"http://127.0.0.1:{port}"
+    for _ in range(120):
+        try:
+            urllib.request.urlopen(base + "/api/health", timeout=1)
+            break
+        except OSError:
+            time.sleep(0.25)
+    yield Server(base)
+    proc.send_signal(2)
+    proc.wait(timeout=60)
+    log.close()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    options = webdriver.ChromeOptions()
+    options.binary_location = CHROMIUM
+    for arg in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", "--window-size=1400,1000"):
+        options.add_argument(arg)
+    driver = webdriver.Chrome(service=Service(DRIVER), options=options)
+    driver.set_script_timeout(30)
+    yield driver
+    driver.quit()
+
+
+def wait_js(driver, script: str, timeout: float = 30, what: str = ""):
+    end = time.monotonic() + timeout
+    value = None
+    while time.monotonic() < end:
+        value = driver.execute_script(script)
+        if value:
+            return value
+        time.sleep(0.2)
+    raise AssertionError(f"timed out waiting for {what or script} (last value {value!r})")
+
+
+def shot(driver, tmp_path, name):
+    path = Path(tmp_path) / f"{name}.png"
+    driver.save_screenshot(str(path))
+    assert path.stat().st_size > 10_000  # a rendered page, not a blank one
+
+
+def chart_data(driver, chart_id):
+    return driver.execute_script(f"const c = window.dualarmCharts && window.dualarmCharts[{json.dumps(chart_id)}]; return c ? c.data : null;")
+
+
+def test_submit_a_run_through_the_form_then_table_and_live_curve(server, browser, tmp_path):
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support.ui import Select
+
+    browser.get(server.base + "/#/submit")
+    wait_js(browser, "return document.querySelector('#run-form') !== null", what="the submit form")
+    form = browser.find_element(By.ID, "run-form")
+    Select(form.find_element(By.NAME, "action_space")).select_by_visible_text("cartesian_impedance")
+    Select(form.find_element(By.NAME, "preset")).select_by_visible_text("smoke")
+    form.find_element(By.NAME, "seed").clear()
+    form.find_element(By.NAME, "seed").send_keys("7")
+    shot(browser, tmp_path, "submit")
+    form.find_element(By.CSS_SELECTOR, "button[type=submit]").click()
+    run_id = int(wait_js(browser, "const m = location.hash.match(/^#\\/runs\\/(\\d+)$/); return m && m[1];", what="the run page"))
+    # the table lists it
+    browser.get(server.base + "/#/runs")
+    row = wait_js(browser, f"const r = document.querySelector('tr[data-run-id=\"{run_id}\"]'); return r && r.innerText;", what="the run's row")
+    assert "cartesian_impedance-2mm-smoke-seed7" in row
+    shot(browser, tmp_path, "runs")
+    # its success-rate curve fills in as the run trains (the page refreshes itself)
+    browser.get(server.base + f"/#/runs/{run_id}")
+    server.wait(f"/api/runs/{run_id}")
+    data = wait_js(browser, "const c = window.dualarmCharts['run-eval/success_rate']; return c && c.data[0].length >= 5 && c.data;",
+                   timeout=30, what="the success-rate chart's points")
+    assert data[0] == [60, 120, 180, 240, 300]  # env steps of the smoke preset's evaluations
+    assert all(0.0 <= v <= 1.0 for v in data[1])
+    lengths = chart_data(browser, "run-train/episode_length")
+    assert lengths[0] == [30 * k for k in range(1, 11)] and set(lengths[1]) == {30}
+    assert "succeeded" in browser.find_element(By.ID, "run-summary").text
+    assert browser.find_element(By.ID, "model-link").get_attribute("href").endswith(f"/api/runs/{run_id}/model")
+    shot(browser, tmp_path, "run")
+
+
+def test_a_422_message_shows_next_to_the_bad_field(server, browser, tmp_path):
+    from selenium.webdriver.common.by import By
+
+    browser.get(server.base + "/#/submit")
+    wait_js(browser, "return document.querySelector('#run-form') !== null")
+    form = browser.find_element(By.ID, "run-form")
+    form.find_element(By.NAME, "clearance_mm").clear()
+    form.find_element(By.NAME, "clearance_mm").send_keys("20")
+    form.find_element(By.CSS_SELECTOR, "button[type=submit]").click()
+    msg = wait_js(browser, "const s = document.querySelector('#run-form [data-error-for=clearance_mm]'); return s && s.textContent;", what="the field's error")
+    assert "less than or equal to 10" in msg
+    assert browser.execute_script("return document.querySelector('#run-form [data-error-for=seed]').textContent") == ""
+    assert "#/submit" in browser.current_url  # nothing was queued, the form stays
+    shot(browser, tmp_path, "submit-422")
+
+
+def test_compare_draws_a_band_for_a_group_of_seeds(server, browser, tmp_path):
+    ids = [server.call("POST", "/api/runs", {**SMOKE, "seed": s})["id"] for s in (1, 2)]
+    for i in ids:
+        server.wait(f"/api/runs/{i}")
+    browser.get(server.base + f"/#/compare?ids={ids[0]},{ids[1]}&mode=grouped&name=train/episode_length")
+    meta = wait_js(browser, "const c = window.dualarmCharts['compare']; return c && c.dualarm;", what="the compare chart")
+    assert meta["bands"] == 1  # one group (cartesian_impedance, 2 mm) of two seeds
+    data = chart_data(browser, "compare")
+    hi, mean, lo = data[1], data[2], data[3]
+    pairs = [(h, m, l) for h, m, l in zip(hi, mean, lo) if m is not None]
+    assert len(pairs) > 50 and all(h >= m >= l for h, m, l in pairs)
+    assert all(abs(m - 30) < 1e-9 for _, m, _ in pairs)  # every smoke episode is 30 steps: mean 30, std 0
+    shot(browser, tmp_path, "compare")
+    browser.get(server.base + f"/#/compare?ids={ids[0]},{ids[1]}&mode=overlay")
+    wait_js(browser, "const c = window.dualarmCharts['compare']; return c && c.dualarm.nSeries === 2;", what="an overlay of two runs")
+    shot(browser, tmp_path, "compare-overlay")
+
+
+def test_episode_view_shows_actions_distance_and_the_disturbance_window(server, browser, tmp_path):
+    run = server.call("POST", "/api/runs", {**SMOKE, "action_space": "joint_position", "seed": 3})
+    server.wait(f"/api/runs/{run['id']}")
+    ev = server.call("POST", f"/api/runs/{run['id']}/evaluations", {"kind": "disturbance", "settings": [30], "episodes": 1, "record": 1})
+    server.wait(f"/api/evaluations/{ev['id']}")
+    browser.get(server.base + f"/#/runs/{run['id']}")
+    wait_js(browser, f"return document.querySelector('[data-evaluation-id=\"{ev['id']}\"]') && window.dualarmCharts['eval-{ev['id']}-success']",
+            what="the evaluation's charts")
+    episode_id = int(wait_js(browser, "const r = document.querySelector('tr[data-episode-id]'); return r && r.dataset.episodeId;"))
+    replay = browser.execute_script("return document.querySelector('tr[data-episode-id] a.replay').getAttribute('href')")
+    assert replay == f"/replay/{episode_id}"
+    shot(browser, tmp_path, "run-with-evaluation")
+    browser.get(server.base + f"/#/episodes/{episode_id}")
+    wait_js(browser, "return window.dualarmCharts['episode-distance'] && window.dualarmCharts['episode-actions-1']", what="the episode charts")
+    actions = chart_data(browser, "episode-actions-0")
+    assert len(actions) == 1 + 7 and len(actions[0]) == 30  # time + the peg arm's 7 desired joint positions
+    distance = chart_data(browser, "episode-distance")
+    assert len(distance[0]) == 31 and all(d > 0 for d in distance[1])
+    shot(browser, tmp_path, "episode")
+
+
+def test_sweep_view_lists_its_runs_and_grouped_curves(server, browser, tmp_path):
+    sweep = server.call("POST", "/api/sweeps", {"base": {"preset": "smoke", "clearance_mm": 2, "action_space": "cartesian_impedance"},
+                                               "grid": {"seed": [4, 5]}})
+    for i in sweep["run_ids"]:
+        server.wait(f"/api/runs/{i}")
+    browser.get(server.base + f"/#/sweeps/{sweep['id']}")
+    wait_js(browser, "return document.querySelectorAll('#sweep-runs tbody tr').length === 2", what="the sweep's runs")
+    meta = wait_js(browser, "const c = window.dualarmCharts['sweep']; return c && c.dualarm;", what="the sweep chart")
+    assert meta["bands"] == 1
+    assert "2 succeeded" in browser.execute_script("return document.querySelector('#sweep-counts').textContent")
+    shot(browser, tmp_path, "sweep")
