@@ -193,6 +193,33 @@ def _serve(args: argparse.Namespace) -> int:
     return serve(settings)
 
 
+def _replay(args: argparse.Namespace) -> int:
+    import logging
+    import threading
+
+    from app.replay import ReplayServer
+    from app.services import Services
+    from storage.artifacts import LocalArtifactStore
+    from storage.db import Database
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.getLogger("alembic").setLevel(logging.WARNING)
+    settings = get_settings()
+    port = args.port if args.port is not None else settings.viser_port
+    db = Database(settings.resolved_database_url)
+    services = Services(db, LocalArtifactStore(settings.resolved_artifacts_dir), max_sweep_runs=settings.max_sweep_runs,
+                        worker_alive_s=settings.lease_s)
+    server = ReplayServer(services, host=args.host or settings.host, port=port)
+    print(f"replay: viser on http://{args.host or settings.host}:{server.port}/ (Ctrl-C stops it)", flush=True)
+    done = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: done.set())
+    signal.signal(signal.SIGTERM, lambda *_: done.set())
+    done.wait()
+    server.stop()
+    db.dispose()
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="dualarm", description="Dual-arm peg-in-hole with SAC + HER: an experiment service.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -228,6 +255,11 @@ def build_parser() -> argparse.ArgumentParser:
     sv.add_argument("--port", type=int, help="default DUALARM_PORT (8000)")
     sv.add_argument("--workers", type=int, help="embedded worker processes, default DUALARM_WORKERS (1); 0 for none")
     sv.set_defaults(func=_serve)
+
+    rp = sub.add_parser("replay", help="the live 3D replay server (viser): pick run, evaluation, episode; play")
+    rp.add_argument("--host", help="default DUALARM_HOST (127.0.0.1)")
+    rp.add_argument("--port", type=int, help="default DUALARM_VISER_PORT (8080)")
+    rp.set_defaults(func=_replay)
 
     from app.client import add_client_commands
 

@@ -13,15 +13,16 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 from fastapi import Depends, FastAPI, HTTPException, Path as PathParam, Query, Request, Response
-from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, RedirectResponse, StreamingResponse
 from fastapi.staticfiles import StaticFiles
 from pydantic import TypeAdapter
 
+from app.replay_assets import viser_client_html
 from app.schemas import (
     EpisodeOut, EvaluationCreate, EvaluationEpisodeOut, EvaluationOut, Health, MetricName, MetricSeries, Page,
     RunCreate, RunOut, SweepCreate, SweepOut, WorkerOut,
 )
-from app.services import BadRequest, Conflict, NotFound, Services, X_AXES
+from app.services import BadRequest, Conflict, NotFound, Services, X_AXES, run_name
 from app.settings import Settings
 from envs.recording import EpisodeRecording
 from storage.artifacts import LocalArtifactStore
@@ -38,12 +39,11 @@ PRESETS = Literal["paper", "fast", "smoke"]
 
 
 def run_out(job: Job) -> RunOut:
-    c = job.config
     end = job.finished_at or (utcnow() if job.status == "running" else None)
     return RunOut.model_validate(
         {
             **{k: getattr(job, k) for k in RunOut.model_fields if hasattr(job, k) and k not in ("name", "duration_s", "progress")},
-            "name": f"{c.get('action_space')}-{c.get('clearance_mm'):g}mm-{c.get('preset')}-seed{c.get('seed')}",
+            "name": run_name(job),
             "progress": job.progress,
             "duration_s": (end - job.started_at).total_seconds() if job.started_at and end else None,
         }
@@ -230,6 +230,20 @@ def create_app(settings: Settings) -> FastAPI:
         trajectory = recording.to_dict()
         trajectory["goal_distance_mm"] = [round(float(d), 3) for d in recording.goal_distance_mm()]  # per frame, derived
         return episode_out(ep, trajectory)
+
+    @app.get("/api/episodes/{episode_id}/replay.viser", dependencies=read, tags=["episodes"],
+             responses={200: {"content": {"application/octet-stream": {}}, "description": "a viser recording"}})
+    def episode_viser(episode_id: JobId, svc: Svc):
+        return Response(svc.episode_viser(episode_id), media_type="application/octet-stream",
+                        headers={"Cache-Control": "private, max-age=3600"})
+
+    @app.get("/replay/{episode_id}", dependencies=read, tags=["episodes"], response_class=HTMLResponse)
+    def replay_page(episode_id: JobId, request: Request, svc: Svc):
+        """viser's own client playing the episode's recording (no live replay server needed)."""
+        svc.get_episode_row(episode_id)  # 404 for an unknown episode
+        if "playbackPath" not in request.query_params:
+            return RedirectResponse(f"/replay/{episode_id}?playbackPath=/api/episodes/{episode_id}/replay.viser", status_code=307)
+        return HTMLResponse(viser_client_html())
 
     # --- sweeps ----------------------------------------------------------------------------------
 

@@ -1,7 +1,8 @@
 """``dualarm serve``: the whole single-machine service on its embedded defaults.
 
 Applies migrations, starts ``DUALARM_WORKERS`` worker processes (each ``dualarm worker``, in its own session so a
-terminal's Ctrl-C reaches only this process), and serves the FastAPI app with uvicorn on ``DUALARM_HOST``:
+terminal's Ctrl-C reaches only this process) and the live replay server (``dualarm replay`` on
+``DUALARM_VISER_PORT``; 0: none), and serves the FastAPI app with uvicorn on ``DUALARM_HOST``:
 ``DUALARM_PORT``. Ctrl-C / SIGTERM: uvicorn stops, then every worker gets one SIGTERM (a warm stop: its job
 checkpoints and goes back to the queue), and after ``WORKER_STOP_GRACE_S`` a second one (cold), then a kill.
 """
@@ -29,6 +30,16 @@ def start_workers(settings: Settings, n: int) -> list[subprocess.Popen]:
         subprocess.Popen([sys.executable, "-m", "app.cli", "worker"], env=env, start_new_session=True)
         for _ in range(n)
     ]
+
+
+def start_replay(settings: Settings) -> subprocess.Popen | None:
+    if settings.viser_port == 0:
+        return None
+    env = {**os.environ, "DUALARM_DATA_DIR": str(settings.data_dir.resolve()),
+           "DUALARM_DATABASE_URL": settings.resolved_database_url,
+           "DUALARM_ARTIFACTS_DIR": str(settings.resolved_artifacts_dir)}
+    return subprocess.Popen([sys.executable, "-m", "app.cli", "replay", "--host", settings.host, "--port", str(settings.viser_port)],
+                            env=env, start_new_session=True)
 
 
 def stop_workers(procs: list[subprocess.Popen], grace_s: float = WORKER_STOP_GRACE_S) -> None:
@@ -60,11 +71,15 @@ def serve(settings: Settings) -> int:
     settings.data_dir.mkdir(parents=True, exist_ok=True)
     upgrade(settings.resolved_database_url)
     workers = start_workers(settings, settings.workers)
-    log.info("dualarm: %d embedded worker(s); data in %s; http://%s:%d/ (API docs at /docs)",
-             len(workers), settings.data_dir.resolve(), settings.host, settings.port)
+    replay = start_replay(settings)
+    log.info("dualarm: %d embedded worker(s); data in %s; http://%s:%d/ (API docs at /docs)%s",
+             len(workers), settings.data_dir.resolve(), settings.host, settings.port,
+             f"; live 3D replay on http://{settings.host}:{settings.viser_port}/" if replay else "")
     try:
         uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info")
     finally:
+        if replay is not None:
+            stop_workers([replay], grace_s=10)
         stop_workers(workers)
         log.info("dualarm: stopped")
     return 0

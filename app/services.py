@@ -13,6 +13,7 @@ from typing import Any, Iterator
 import numpy as np
 from sqlalchemy import and_, asc, delete, desc, func, select
 
+from envs.recording import EpisodeRecording
 from storage import queue
 from storage.artifacts import LocalArtifactStore, evaluation_prefix, run_prefix
 from storage.db import Database
@@ -25,6 +26,12 @@ GRID_KEYS = ("action_space", "clearance_mm", "seed", "preset", "initial_offset",
              "cartesian_orientation")
 X_AXES = ("env_steps", "epoch")
 MODEL_KEYS = {"final": "model.zip", "latest": "checkpoints/latest/model.zip", "best": "checkpoints/best/model.zip"}
+
+
+def run_name(job: Job) -> str:
+    """A run's display name from its config, e.g. ``cartesian_impedance-2mm-fast-seed0``."""
+    c = job.config
+    return f"{c.get('action_space')}-{c.get('clearance_mm'):g}mm-{c.get('preset')}-seed{c.get('seed')}"
 
 
 class NotFound(LookupError):
@@ -63,6 +70,7 @@ class Services:
         self.worker_alive_s = worker_alive_s
         self._curve_cache: OrderedDict[tuple, Any] = OrderedDict()
         self._cache_lock = threading.Lock()
+        self._viser_lock = threading.Lock()
 
     # --- runs ------------------------------------------------------------------------------------
 
@@ -237,11 +245,31 @@ class Services:
         with self.db.read() as s:
             return list(s.scalars(select(RecordedEpisode).where(RecordedEpisode.run_id == run_id).order_by(RecordedEpisode.id)))
 
-    def get_episode(self, episode_id: int) -> tuple[RecordedEpisode, bytes]:
+    def get_episode_row(self, episode_id: int) -> RecordedEpisode:
         with self.db.read() as s:
             ep = s.get(RecordedEpisode, episode_id)
         if ep is None:
             raise NotFound(f"no episode with id {episode_id}")
+        return ep
+
+    def episode_viser(self, episode_id: int) -> bytes:
+        """The episode's `.viser` recording: made on the first request, then kept in the artifact store."""
+        ep = self.get_episode_row(episode_id)
+        key = f"replays/episode{episode_id}.viser"
+        if self.store.exists(key):
+            return self.store.get_bytes(key)
+        with self._viser_lock:
+            if self.store.exists(key):
+                return self.store.get_bytes(key)
+            from app.replay import export_viser  # viser and the meshes load on the first replay only
+
+            _, data = self.get_episode(ep.id)
+            out = export_viser(EpisodeRecording.from_bytes(data))
+            self.store.put_bytes(key, out)
+            return out
+
+    def get_episode(self, episode_id: int) -> tuple[RecordedEpisode, bytes]:
+        ep = self.get_episode_row(episode_id)
         if not self.store.exists(ep.artifact_key):
             raise NotFound(f"episode {episode_id}'s recording is missing from the artifact store")
         return ep, self.store.get_bytes(ep.artifact_key)

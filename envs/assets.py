@@ -80,8 +80,20 @@ def peg_urdf(geometry: PegHoleGeometry, offset_xy_m: tuple[float, float] = (0.0,
     return _write_urdf("peg", link)
 
 
-def hole_urdf(geometry: PegHoleGeometry) -> Path:
-    """Path of a Panda URDF with the hole fixed to its end-effector, opening along the end-effector z."""
+@dataclasses.dataclass(frozen=True)
+class HoleShape:
+    """One solid of the hole, in the hole link's frame: a ``cylinder`` (size = radius, length) or a ``box``
+    (size = x, y, z), centred at ``xyz``, turned by ``yaw`` about z."""
+
+    kind: str
+    xyz: tuple[float, float, float]
+    yaw: float
+    size: tuple[float, ...]
+
+
+def hole_shapes(geometry: PegHoleGeometry) -> list[HoleShape]:
+    """The hole as solids: a bottom disc (z from 0 to the bottom thickness) and a ring of wall boxes above it.
+    The simulation's URDF and the 3D replay are built from this one list."""
     g = geometry
     r_in = g.hole_inner_radius_m
     t = g.wall_thickness_m
@@ -90,21 +102,26 @@ def hole_urdf(geometry: PegHoleGeometry) -> Path:
     seg_len = 2.0 * (r_in + t) * math.tan(math.pi / n)
     z_wall = g.bottom_thickness_m + g.hole_depth_m / 2
     r_out = r_in + t
-    shapes = [
-        (
-            f'<origin xyz="0 0 {g.bottom_thickness_m / 2:.6f}"/>',
-            f'<cylinder radius="{r_out:.6f}" length="{g.bottom_thickness_m:.6f}"/>',
-        )
-    ]
+    shapes = [HoleShape("cylinder", (0.0, 0.0, g.bottom_thickness_m / 2), 0.0, (r_out, g.bottom_thickness_m))]
     for i in range(n):
         a = 2.0 * math.pi * i / n
         rc = r_in + t / 2
-        shapes.append(
-            (
-                f'<origin xyz="{rc * math.cos(a):.7f} {rc * math.sin(a):.7f} {z_wall:.6f}" rpy="0 0 {a:.7f}"/>',
-                f'<box size="{t:.6f} {seg_len:.6f} {g.hole_depth_m:.6f}"/>',
-            )
-        )
+        shapes.append(HoleShape("box", (rc * math.cos(a), rc * math.sin(a), z_wall), a, (t, seg_len, g.hole_depth_m)))
+    return shapes
+
+
+def hole_urdf(geometry: PegHoleGeometry) -> Path:
+    """Path of a Panda URDF with the hole fixed to its end-effector, opening along the end-effector z."""
+    g = geometry
+    r_out = g.hole_inner_radius_m + g.wall_thickness_m
+    shapes = []
+    for sh in hole_shapes(g):
+        x, y, z = sh.xyz
+        if sh.kind == "cylinder":
+            shapes.append((f'<origin xyz="{x:.7f} {y:.7f} {z:.6f}"/>', f'<cylinder radius="{sh.size[0]:.6f}" length="{sh.size[1]:.6f}"/>'))
+        else:
+            shapes.append((f'<origin xyz="{x:.7f} {y:.7f} {z:.6f}" rpy="0 0 {sh.yaw:.7f}"/>',
+                           f'<box size="{sh.size[0]:.6f} {sh.size[1]:.6f} {sh.size[2]:.6f}"/>'))
     body = "".join(
         f"""
     <visual>{origin}<geometry>{geom}</geometry><material name="hole_blue"><color rgba="0.2 0.4 0.9 1"/></material></visual>

@@ -47,7 +47,7 @@ wait_for() {  # wait_for PATH TIMEOUT_S: poll until status is finished; prints t
 }
 
 echo "smoke: dualarm serve on $BASE (data in $TMP)"
-DUALARM_DATA_DIR="$TMP/data" DUALARM_PORT=$PORT DUALARM_WORKERS=1 DUALARM_HEARTBEAT_S=1 DUALARM_POLL_S=0.5 \
+DUALARM_DATA_DIR="$TMP/data" DUALARM_PORT=$PORT DUALARM_VISER_PORT=0 DUALARM_WORKERS=1 DUALARM_HEARTBEAT_S=1 DUALARM_POLL_S=0.5 \
   "$DUALARM" serve > "$TMP/server.log" 2>&1 &
 SERVER_PID=$!
 for _ in $(seq 1 60); do

@@ -55,7 +55,7 @@ class Server:
 def server(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("ui")
     port = _free_port()
-    env = {**os.environ, "DUALARM_DATA_DIR": str(tmp / "data"), "DUALARM_PORT": str(port), "DUALARM_WORKERS": "1",
+    env = {**os.environ, "DUALARM_DATA_DIR": str(tmp / "data"), "DUALARM_PORT": str(port), "DUALARM_WORKERS": "1", "DUALARM_VISER_PORT": "0",
            "DUALARM_HEARTBEAT_S": "0.5", "DUALARM_POLL_S": "0.2"}
     log = open(tmp / "server.log", "w")
     proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve"], env=env, stdout=log, stderr=subprocess.STDOUT)
