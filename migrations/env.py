@@ -1,6 +1,7 @@
 """Alembic environment: runs migrations on the engine ``storage.db.make_engine`` makes (SQLite pragmas included)."""
 
 from alembic import context
+from sqlalchemy import text
 
 from storage.db import is_sqlite, make_engine
 from storage.models import Base
@@ -22,6 +23,11 @@ def run_migrations_online() -> None:
             # SQLite cannot ALTER most things: batch mode rebuilds the table instead.
             context.configure(connection=connection, target_metadata=Base.metadata, render_as_batch=is_sqlite(url))
             with context.begin_transaction():
+                if connection.dialect.name == "postgresql":
+                    # Several processes (API, workers on many machines) start at once and each applies the
+                    # migrations: one at a time, the others then find the schema at head. SQLite needs no such
+                    # lock: its BEGIN IMMEDIATE already lets one writer in at a time.
+                    connection.execute(text("SELECT pg_advisory_xact_lock(727274)"))
                 context.run_migrations()
     finally:
         engine.dispose()

@@ -17,3 +17,49 @@ def make_env():
     yield _make
     for env in made:
         env.close()
+
+
+# --- databases: every queue test runs on SQLite and on a real PostgreSQL ------------------------------
+import os  # noqa: E402
+import uuid  # noqa: E402
+
+POSTGRES_ADMIN_URL = os.environ.get("DUALARM_TEST_POSTGRES_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/test")
+POSTGRES_HINT = (
+    "no PostgreSQL reachable at DUALARM_TEST_POSTGRES_URL (default postgresql+psycopg://postgres@127.0.0.1:5432/test); "
+    "point it at a server where this user may CREATE DATABASE to run the PostgreSQL tests"
+)
+
+
+def _postgres_database():
+    """Create a fresh database on the server; yields its URL; drops it afterwards."""
+    from sqlalchemy import create_engine, text
+    from sqlalchemy.engine import make_url
+
+    admin = create_engine(POSTGRES_ADMIN_URL, isolation_level="AUTOCOMMIT")
+    try:
+        with admin.connect() as c:
+            c.execute(text("SELECT 1"))
+    except Exception as exc:  # noqa: BLE001 - any failure to reach the server
+        admin.dispose()
+        if os.environ.get("DUALARM_REQUIRE_POSTGRES"):
+            pytest.fail(f"DUALARM_REQUIRE_POSTGRES is set but {POSTGRES_HINT} ({type(exc).__name__}: {exc})")
+        pytest.skip(POSTGRES_HINT)
+    name = f"dualarm_test_{uuid.uuid4().hex[:12]}"
+    with admin.connect() as c:
+        c.execute(text(f'CREATE DATABASE "{name}"'))
+    try:
+        yield make_url(POSTGRES_ADMIN_URL).set(database=name).render_as_string(hide_password=False)
+    finally:
+        with admin.connect() as c:
+            c.execute(text(f"SELECT pg_terminate_backend(pid) FROM pg_stat_activity WHERE datname = '{name}' AND pid <> pg_backend_pid()"))
+            c.execute(text(f'DROP DATABASE IF EXISTS "{name}"'))
+        admin.dispose()
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def database_url(request, tmp_path):
+    """A new, empty database per test: a SQLite file, or a database created (and dropped) on PostgreSQL."""
+    if request.param == "sqlite":
+        yield f"sqlite:///{tmp_path / 'dualarm.db'}"
+    else:
+        yield from _postgres_database()

@@ -21,8 +21,8 @@ SMOKE = {"action_space": "cartesian_impedance", "clearance_mm": 2.0, "seed": 0, 
 
 
 @pytest.fixture
-def db(tmp_path):
-    database = Database(f"sqlite:///{tmp_path / 'q.db'}")
+def db(database_url):
+    database = Database(database_url)
     yield database
     database.dispose()
 
@@ -31,20 +31,29 @@ def _jobs(db, n, **kw):
     return [queue.enqueue(db, "train", {"n": i}, **kw).id for i in range(n)]
 
 
-def test_migrations_upgrade_downgrade_upgrade(tmp_path):
-    url = f"sqlite:///{tmp_path / 'm.db'}"
-    upgrade(url)
+def _tables(url) -> set[str]:
+    from sqlalchemy import inspect
+
     d = Database(url, migrate=False)
-    with d.engine.connect() as c:
-        tables = {r[0] for r in c.exec_driver_sql("SELECT name FROM sqlite_master WHERE type='table'")}
-        assert c.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
-        assert c.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
-    assert {"jobs", "metric_points", "evaluation_episodes", "recorded_episodes", "artifacts", "workers"} <= tables
+    try:
+        return set(inspect(d.engine).get_table_names())
+    finally:
+        d.dispose()
+
+
+def test_migrations_upgrade_downgrade_upgrade(database_url):
+    url = database_url
+    upgrade(url)
+    tables = _tables(url)
+    assert {"jobs", "sweeps", "metric_points", "evaluation_episodes", "recorded_episodes", "artifacts", "workers"} <= tables
+    d = Database(url, migrate=False)
+    if d.backend == "sqlite":
+        with d.engine.connect() as c:
+            assert c.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
+            assert c.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
     d.dispose()
     downgrade(url)
-    with Database(url, migrate=False).engine.connect() as c:
-        left = {r[0] for r in c.exec_driver_sql("SELECT name FROM sqlite_master WHERE type='table'")}
-    assert left == {"alembic_version"}
+    assert _tables(url) == {"alembic_version"}
     upgrade(url)
     d = Database(url, migrate=False)
     assert queue.enqueue(d, "train", {}).status == "queued"
@@ -89,7 +98,7 @@ def _drain(url, name, out_path, barrier):
     d.dispose()
 
 
-def test_four_processes_claim_every_job_exactly_once(db, tmp_path):
+def test_four_processes_claim_every_job_exactly_once(db, tmp_path):  # on SQLite: no "database is locked"
     ids = _jobs(db, 120)
     ctx = mp.get_context("spawn")
     barrier = ctx.Barrier(4)
@@ -110,6 +119,26 @@ def test_four_processes_claim_every_job_exactly_once(db, tmp_path):
     assert {(j.status, j.attempts) for j in rows} == {("succeeded", 1)}
     by_worker = {i: f"w{k}" for k, r in enumerate(reports) for i in r["claimed"]}
     assert all(j.result["by"] == by_worker[j.id] for j in rows)
+
+
+def test_eight_processes_two_hundred_jobs(db, tmp_path):
+    """The scale-out claim: 8 consumers, 200 jobs, every job claimed once (SKIP LOCKED on PostgreSQL)."""
+    ids = _jobs(db, 200)
+    ctx = mp.get_context("spawn")
+    barrier = ctx.Barrier(8)
+    outs = [tmp_path / f"c{i}.json" for i in range(8)]
+    procs = [ctx.Process(target=_drain, args=(db.url, f"c{i}", outs[i], barrier)) for i in range(8)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(180)
+        assert p.exitcode == 0
+    reports = [json.loads(o.read_text()) for o in outs]
+    assert [r["errors"] for r in reports] == [[]] * 8
+    claimed = sorted(i for r in reports for i in r["claimed"])
+    assert claimed == ids
+    with db.read() as s:
+        assert {(j.status, j.attempts) for j in s.scalars(select(Job))} == {("succeeded", 1)}
 
 
 def test_expired_lease_is_reclaimed_and_the_old_owner_is_shut_out(db):

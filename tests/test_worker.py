@@ -23,17 +23,18 @@ pytestmark = pytest.mark.slow
 
 
 @pytest.fixture
-def service(tmp_path):
-    """A data dir with its database; ``start_worker`` runs `dualarm worker` processes against it."""
+def service(tmp_path, database_url):
+    """A data dir and a database (SQLite or PostgreSQL); ``start_worker`` runs `dualarm worker` processes on them."""
     env = {
         **os.environ,
         "DUALARM_DATA_DIR": str(tmp_path / "data"),
+        "DUALARM_DATABASE_URL": database_url,
         "DUALARM_HEARTBEAT_S": "0.5",
         "DUALARM_LEASE_S": "4",
         "DUALARM_POLL_S": "0.2",
         "DUALARM_RETRY_BACKOFF_S": "0",
     }
-    db = Database(f"sqlite:///{(tmp_path / 'data' / 'dualarm.db').resolve()}")
+    db = Database(database_url)
     procs, logs = [], []
 
     class Service:
