@@ -98,47 +98,37 @@ def _drain(url, name, out_path, barrier):
     d.dispose()
 
 
-def test_four_processes_claim_every_job_exactly_once(db, tmp_path):  # on SQLite: no "database is locked"
-    ids = _jobs(db, 120)
+def _drain_with(db, tmp_path, n_jobs: int, n_procs: int) -> tuple[list[int], list[dict]]:
+    """``n_procs`` spawned consumers drain ``n_jobs`` jobs; asserts every job claimed exactly once, no errors."""
+    ids = _jobs(db, n_jobs)
     ctx = mp.get_context("spawn")
-    barrier = ctx.Barrier(4)
-    outs = [tmp_path / f"w{i}.json" for i in range(4)]
-    procs = [ctx.Process(target=_drain, args=(db.url, f"w{i}", outs[i], barrier)) for i in range(4)]
-    for p in procs:
-        p.start()
-    for p in procs:
-        p.join(120)
-        assert p.exitcode == 0
-    reports = [json.loads(o.read_text()) for o in outs]
-    assert [r["errors"] for r in reports] == [[], [], [], []]
-    claimed = [i for r in reports for i in r["claimed"]]
-    assert sorted(claimed) == ids  # every job, none twice
-    assert sum(1 for r in reports if r["claimed"]) >= 2  # they really ran side by side
-    with db.read() as s:
-        rows = s.scalars(select(Job)).all()
-    assert {(j.status, j.attempts) for j in rows} == {("succeeded", 1)}
-    by_worker = {i: f"w{k}" for k, r in enumerate(reports) for i in r["claimed"]}
-    assert all(j.result["by"] == by_worker[j.id] for j in rows)
-
-
-def test_eight_processes_two_hundred_jobs(db, tmp_path):
-    """The scale-out claim: 8 consumers, 200 jobs, every job claimed once (SKIP LOCKED on PostgreSQL)."""
-    ids = _jobs(db, 200)
-    ctx = mp.get_context("spawn")
-    barrier = ctx.Barrier(8)
-    outs = [tmp_path / f"c{i}.json" for i in range(8)]
-    procs = [ctx.Process(target=_drain, args=(db.url, f"c{i}", outs[i], barrier)) for i in range(8)]
+    barrier = ctx.Barrier(n_procs)
+    outs = [tmp_path / f"w{i}.json" for i in range(n_procs)]
+    procs = [ctx.Process(target=_drain, args=(db.url, f"w{i}", outs[i], barrier)) for i in range(n_procs)]
     for p in procs:
         p.start()
     for p in procs:
         p.join(180)
         assert p.exitcode == 0
     reports = [json.loads(o.read_text()) for o in outs]
-    assert [r["errors"] for r in reports] == [[]] * 8
-    claimed = sorted(i for r in reports for i in r["claimed"])
-    assert claimed == ids
+    assert [r["errors"] for r in reports] == [[]] * n_procs  # on SQLite: no "database is locked"
+    assert sorted(i for r in reports for i in r["claimed"]) == ids  # every job, none twice
+    assert sum(1 for r in reports if r["claimed"]) >= 2  # they really ran side by side
     with db.read() as s:
-        assert {(j.status, j.attempts) for j in s.scalars(select(Job))} == {("succeeded", 1)}
+        rows = s.scalars(select(Job)).all()
+    assert {(j.status, j.attempts) for j in rows} == {("succeeded", 1)}
+    by_worker = {i: f"w{k}" for k, r in enumerate(reports) for i in r["claimed"]}
+    assert all(j.result["by"] == by_worker[j.id] for j in rows)
+    return ids, reports
+
+
+def test_four_processes_claim_every_job_exactly_once(db, tmp_path):
+    _drain_with(db, tmp_path, 120, 4)
+
+
+def test_eight_processes_two_hundred_jobs(db, tmp_path):
+    """The scale-out claim: 8 consumers, 200 jobs (SKIP LOCKED on PostgreSQL)."""
+    _drain_with(db, tmp_path, 200, 8)
 
 
 def test_expired_lease_is_reclaimed_and_the_old_owner_is_shut_out(db):
