@@ -174,9 +174,17 @@ def _worker(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    from sqlalchemy.engine import make_url
+    from sqlalchemy.exc import SQLAlchemyError
+
     worker = Worker(options)
     worker.install_signal_handlers()
-    return worker.run()
+    try:
+        return worker.run()
+    except SQLAlchemyError as exc:
+        where = make_url(settings.resolved_database_url).render_as_string(hide_password=True)
+        print(f"error: the database at {where} cannot be used: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 2
 
 
 def _serve(args: argparse.Namespace) -> int:
