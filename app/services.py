@@ -101,7 +101,8 @@ class Services:
         order = desc(column) if sort.startswith("-") else asc(column)
         with self.db.read() as s:
             total = s.scalar(select(func.count()).select_from(Job).where(and_(*where)))
-            rows = s.scalars(select(Job).where(and_(*where)).order_by(order, desc(Job.id)).limit(limit).offset(offset)).all()
+            tie = () if key == "id" else (desc(Job.id),)  # a stable order for pages
+            rows = s.scalars(select(Job).where(and_(*where)).order_by(order, *tie).limit(limit).offset(offset)).all()
         return list(rows), int(total)
 
     def cancel(self, job_id: int, kind: str) -> Job:

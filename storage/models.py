@@ -84,6 +84,7 @@ class Job(Base):
         Index("ix_jobs_run_id", "run_id"),
         Index("ix_jobs_sweep_id", "sweep_id"),
         Index("ix_jobs_kind_created", "kind", "created_at"),
+        Index("ix_jobs_kind_id", "kind", "id"),  # the runs page's default order (newest first) without a sort
         Index("ix_jobs_kind_action_space", "kind", "action_space"),
     )
 
