@@ -68,6 +68,13 @@ def episode_out(ep, trajectory=None) -> EpisodeOut:
     )
 
 
+def app_from_env() -> FastAPI:
+    """The app from the DUALARM_* environment (uvicorn's factory in each of several API processes)."""
+    from app.settings import get_settings
+
+    return create_app(get_settings())
+
+
 def create_app(settings: Settings) -> FastAPI:
     state: dict = {}
 

@@ -76,7 +76,16 @@ def serve(settings: Settings) -> int:
              len(workers), settings.data_dir.resolve(), settings.host, settings.port,
              f"; live 3D replay on http://{settings.host}:{settings.viser_port}/" if replay else "")
     try:
-        uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info")
+        if settings.api_processes > 1:
+            # Several API processes: each builds the app from the environment, so hand it these settings.
+            for name, value in settings.model_dump().items():
+                if value is not None:
+                    os.environ[f"DUALARM_{name.upper()}"] = str(value)
+            os.environ["DUALARM_DATABASE_URL"] = settings.resolved_database_url
+            uvicorn.run("app.main:app_from_env", factory=True, host=settings.host, port=settings.port,
+                        workers=settings.api_processes, log_level="info")
+        else:
+            uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info")
     finally:
         if replay is not None:
             stop_workers([replay], grace_s=10)

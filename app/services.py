@@ -138,16 +138,29 @@ class Services:
 
     # --- metrics ---------------------------------------------------------------------------------
 
-    def metric_names(self, run_id: int) -> list[dict]:
-        self.get_job(run_id, "train")
+    def metric_names(self, run_id: int, run: Job | None = None) -> list[dict]:
+        """The run's series and their point counts (a scan of its points: cached per run state, see below)."""
+        run = run or self.get_job(run_id, "train")
+        key = ("names", run_id, run.updated_at)
+        with self._cache_lock:
+            if key in self._curve_cache:
+                return self._curve_cache[key]
         with self.db.read() as s:
             rows = s.execute(
                 select(MetricPoint.name, func.count()).where(MetricPoint.job_id == run_id).group_by(MetricPoint.name)
             ).all()
-        return [{"name": n, "points": c} for n, c in sorted(rows)]
+        out = [{"name": n, "points": c} for n, c in sorted(rows)]
+        self._remember(key, out)
+        return out
 
-    def resolve_metric(self, run_id: int, name: str) -> str:
-        names = [m["name"] for m in self.metric_names(run_id)]
+    def _remember(self, key, value) -> None:
+        with self._cache_lock:
+            self._curve_cache[key] = value
+            while len(self._curve_cache) > 512:
+                self._curve_cache.popitem(last=False)
+
+    def resolve_metric(self, run_id: int, name: str, run: Job | None = None) -> str:
+        names = [m["name"] for m in self.metric_names(run_id, run)]
         if name in names:
             return name
         matches = [n for n in names if n.split("/", 1)[-1] == name]
@@ -161,7 +174,7 @@ class Services:
         """The series downsampled on the server: the x range cut into ``max_points`` buckets; per bucket the
         last point (x and value) and the min and max of its values, so peaks survive."""
         run = self.get_job(run_id, "train")
-        name = self.resolve_metric(run_id, name)
+        name = self.resolve_metric(run_id, name, run)
         # Every write of points also bumps the run's updated_at (the metric sink writes both in one
         # transaction), so (run, updated_at) identifies the series' content: a cache hit costs one row read.
         key = (run_id, name, max_points, x, run.updated_at)
@@ -179,10 +192,7 @@ class Services:
             else:
                 points = self._bucketed(s, base, xcol, lo, hi, max_points)
         out = {"run_id": run_id, "name": name, "x": x, "total_points": n, "points": points, "downsampled": n > max_points}
-        with self._cache_lock:
-            self._curve_cache[key] = out
-            while len(self._curve_cache) > 256:
-                self._curve_cache.popitem(last=False)
+        self._remember(key, out)
         return out
 
     @staticmethod

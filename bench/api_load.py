@@ -120,43 +120,61 @@ def main() -> None:
     parser.add_argument("--points", type=int, default=100_000)
     parser.add_argument("--clients", type=int, default=50)
     parser.add_argument("--seconds", type=float, default=10.0)
+    parser.add_argument("--processes", default="1,2", help="API processes (DUALARM_API_PROCESSES) to measure, in turn")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         url = f"sqlite:///{Path(tmp) / 'dualarm.db'}"
         t0 = time.perf_counter()
         big = seed_database(url, args.runs, args.points)
         print(f"seeded {args.runs} runs and {args.points} metric points of run {big} in {time.perf_counter() - t0:.1f} s")
-        port = free_port()
-        env = {**os.environ, "DUALARM_DATA_DIR": tmp, "DUALARM_PORT": str(port), "DUALARM_WORKERS": "0"}
-        start = time.perf_counter()
-        server = subprocess.Popen([sys.executable, "-m", "app.cli", "serve"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        for processes in [int(p) for p in args.processes.split(",")]:
+            measure(args, tmp, big, processes)
+
+
+def measure(args, tmp: str, big: int, processes: int) -> None:
+    port = free_port()
+    env = {**os.environ, "DUALARM_DATA_DIR": tmp, "DUALARM_PORT": str(port), "DUALARM_WORKERS": "0", "DUALARM_VISER_PORT": "0",
+           "DUALARM_API_PROCESSES": str(processes)}
+    server = subprocess.Popen([sys.executable, "-m", "app.cli", "serve"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        startup = wait_healthy(port)
+        print(f"--- {processes} API process(es): start-up (process start to a healthy answer) {startup:.2f} s; RSS of serve {rss_mib(server.pid)[0]:.0f} MiB")
+        print(f"{args.clients} clients, {args.seconds:.0f} s per endpoint, {os.cpu_count()} cpus shared by clients and server")
+        print(f"{'endpoint':<70}{'req/s':>8}{'p50 ms':>9}{'p99 ms':>9}{'errors':>8}")
+        for path in ("/api/health", "/api/runs?limit=50",
+                     "/api/runs?limit=50&status=succeeded&action_space=joint_position&sort=-latest_success_rate",
+                     f"/api/runs/{big}/metrics?name=eval/success_rate&max_points=500"):
+            lat, errors = load(port, path, args.clients, args.seconds)
+            lat_ms = np.array(lat) * 1000
+            print(f"{path:<70}{len(lat) / args.seconds:>8.0f}{np.percentile(lat_ms, 50):>9.1f}{np.percentile(lat_ms, 99):>9.1f}{errors:>8}")
+        pids = [server.pid, *children(server.pid)]
+        peaks = [rss_mib(p)[1] for p in pids]
+        print(f"peak RSS per server process after the load: {', '.join(f'{p:.0f}' for p in peaks)} MiB (goal < 250 MB each): "
+              f"{'met' if max(peaks) * 1.048576 < 250 else 'NOT met'}")
+        # the uncached cost of one downsampling query over the 100k points (a new max_points each time)
+        times = []
+        for mp_ in range(400, 420):
+            c = http.client.HTTPConnection("127.0.0.1", port, timeout=30)
+            t = time.perf_counter()
+            c.request("GET", f"/api/runs/{big}/metrics?name=eval/success_rate&max_points={mp_}")
+            c.getresponse().read()
+            times.append((time.perf_counter() - t) * 1000)
+            c.close()
+        print(f"downsampling 100k points uncached (one client): median {np.median(times):.1f} ms")
+    finally:
+        server.terminate()
+        server.wait()
+
+
+def children(pid: int) -> list[int]:
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
         try:
-            startup = wait_healthy(port)
-            print(f"server start-up (process start to a healthy answer): {startup:.2f} s; RSS {rss_mib(server.pid)[0]:.0f} MiB")
-            print(f"{args.clients} clients, {args.seconds:.0f} s per endpoint, {os.cpu_count()} cpus shared by clients and server")
-            print(f"{'endpoint':<70}{'req/s':>8}{'p50 ms':>9}{'p99 ms':>9}{'errors':>8}")
-            for path in ("/api/runs?limit=50",
-                         "/api/runs?limit=50&status=succeeded&action_space=joint_position&sort=-latest_success_rate",
-                         f"/api/runs/{big}/metrics?name=eval/success_rate&max_points=500"):
-                lat, errors = load(port, path, args.clients, args.seconds)
-                lat_ms = np.array(lat) * 1000
-                print(f"{path:<70}{len(lat) / args.seconds:>8.0f}{np.percentile(lat_ms, 50):>9.1f}{np.percentile(lat_ms, 99):>9.1f}{errors:>8}")
-            rss, peak = rss_mib(server.pid)
-            print(f"server RSS after the load {rss:.0f} MiB, peak {peak:.0f} MiB (goal < 250 MB): {'met' if peak * 1.048576 < 250 else 'NOT met'}")
-            # the uncached cost of one downsampling query over the 100k points (a new max_points each time)
-            times = []
-            for mp_ in range(400, 420):
-                c = http.client.HTTPConnection("127.0.0.1", port, timeout=30)
-                t = time.perf_counter()
-                c.request("GET", f"/api/runs/{big}/metrics?name=eval/success_rate&max_points={mp_}")
-                c.getresponse().read()
-                times.append((time.perf_counter() - t) * 1000)
-                c.close()
-            print(f"downsampling 100k points uncached (one client): median {np.median(times):.1f} ms")
-        finally:
-            server.terminate()
-            server.wait()
-        del start
+            if int(stat.read_text().rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(stat.parent.name))
+        except (OSError, ValueError):
+            pass
+    return out
 
 
 if __name__ == "__main__":
