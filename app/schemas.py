@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import datetime as dt
-from typing import Any, Generic, Literal, TypeVar
+from typing import Annotated, Any, Generic, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -42,7 +42,7 @@ class SweepCreate(BaseModel):
 
     name: str | None = Field(default=None, max_length=200)
     base: dict[str, Any] = Field(description="training config keys shared by every run (action_space, preset, ...)")
-    grid: dict[str, list[Any]] = Field(
+    grid: dict[str, Annotated[list[Any], Field(max_length=1000)]] = Field(
         description="per key, the values to combine, e.g. {\"action_space\": [...], \"clearance_mm\": [2, 0.5], \"seed\": [0, 1]}",
         min_length=1, max_length=8,
     )

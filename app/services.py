@@ -4,6 +4,7 @@ no torch or SB3 (the API process stays small)."""
 from __future__ import annotations
 
 import csv
+import math
 import io
 import itertools
 import threading
@@ -266,7 +267,7 @@ class Services:
     def episode_viser(self, episode_id: int) -> bytes:
         """The episode's `.viser` recording: made on the first request, then kept in the artifact store."""
         ep = self.get_episode_row(episode_id)
-        key = f"replays/episode{episode_id}.viser"
+        key = f"{ep.artifact_key}.viser"  # beside the recording: deleted with it (SQLite may reuse a deleted id)
         if self.store.exists(key):
             return self.store.get_bytes(key)
         with self._viser_lock:
@@ -296,7 +297,7 @@ class Services:
                 raise BadRequest(["body", "grid", key], "each grid key needs at least one value", values)
             if key in base:
                 raise BadRequest(["body", "grid", key], f"{key!r} is both in base and in grid: give it in one of them", key)
-        size = int(np.prod([len(v) for v in grid.values()])) if grid else 1
+        size = math.prod(len(v) for v in grid.values())  # exact integers: numpy's int64 product can wrap
         if size > self.max_sweep_runs:
             raise BadRequest(["body", "grid"], f"the grid makes {size} runs; at most {self.max_sweep_runs} are allowed (DUALARM_MAX_SWEEP_RUNS)", size)
         keys = list(grid)
@@ -333,7 +334,11 @@ class Services:
             groups.setdefault(tuple(run.config.get(k) for k in group_keys), []).append(run)
         series = {}
         for run in runs:
-            metric = self.resolve_metric(run.id, name)
+            try:
+                metric = self.resolve_metric(run.id, name)
+            except BadRequest:  # a run that has points, but none of this series yet: an empty series
+                series[run.id] = (np.zeros(0), np.zeros(0))
+                continue
             with self.db.read() as s:
                 rows = s.execute(select(getattr(MetricPoint, x), MetricPoint.value)
                                  .where(MetricPoint.job_id == run.id, MetricPoint.name == metric)

@@ -25,8 +25,8 @@ def run_migrations_online() -> None:
             with context.begin_transaction():
                 if connection.dialect.name == "postgresql":
                     # Several processes (API, workers on many machines) start at once and each applies the
-                    # migrations: one at a time, the others then find the schema at head. SQLite needs no such
-                    # lock: its BEGIN IMMEDIATE already lets one writer in at a time.
+                    # migrations: one at a time, the others then find the schema at head. (SQLite: a lock
+                    # file around the whole upgrade, in storage.db.upgrade.)
                     connection.execute(text("SELECT pg_advisory_xact_lock(727274)"))
                 context.run_migrations()
     finally:

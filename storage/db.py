@@ -75,9 +75,21 @@ def upgrade(url: str, revision: str = "head") -> None:
     """Apply migrations up to ``revision`` (what ``dualarm serve`` / ``dualarm worker`` do on start)."""
     from alembic import command
 
-    if is_sqlite(url):
-        make_engine(url).dispose()  # creates the file's folder; WAL is set on the first connection
-    command.upgrade(alembic_config(url), revision)
+    if not is_sqlite(url):
+        command.upgrade(alembic_config(url), revision)  # PostgreSQL: migrations/env.py takes an advisory lock
+        return
+    make_engine(url).dispose()  # creates the file's folder; WAL is set on the first connection
+    database = make_url(url).database
+    if not database or database == ":memory:":
+        command.upgrade(alembic_config(url), revision)
+        return
+    # Alembic reads the schema's version once and commits after each migration, so two processes starting
+    # together on a new file could both apply one: one at a time, through a lock file beside the database.
+    import fcntl
+
+    with open(f"{database}.migrate.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        command.upgrade(alembic_config(url), revision)
 
 
 def downgrade(url: str, revision: str = "base") -> None:

@@ -118,7 +118,7 @@ def claim(db: Database, worker_id: str, lease_s: float, kinds: Iterable[str] | N
     now = utcnow()
     with db.transaction() as s:
         _expire_leases(s, now)
-        pick = select(Job.id).where(Job.status == "queued", Job.available_at <= now)
+        pick = select(Job.id).where(Job.status == "queued", Job.available_at <= now, Job.cancel_requested.is_(False))
         if kinds is not None:
             pick = pick.where(Job.kind.in_(list(kinds)))
         pick = pick.order_by(Job.priority.desc(), Job.id).limit(1)
@@ -185,10 +185,17 @@ def mark_cancelled(db: Database, job_id: int, worker_id: str, result: dict[str, 
     return _finish(db, job_id, worker_id, status="cancelled", result=result, finished_at=utcnow())
 
 
+def _queued_unless_cancelled():
+    """Where a job would go back to the queue: ``cancelled`` instead if cancel was asked meanwhile."""
+    return case((Job.cancel_requested, "cancelled"), else_="queued")
+
+
 def requeue(db: Database, job_id: int, worker_id: str) -> bool:
     """Give a running job back (a worker's warm or cold stop): queued, claimable at once, and the attempt
-    not counted against its retries (the job did not fail)."""
-    return _finish(db, job_id, worker_id, status="queued", worker_id=None, attempts=Job.attempts - 1, available_at=utcnow())
+    not counted against its retries (the job did not fail). A job whose cancel was asked ends cancelled."""
+    now = utcnow()
+    return _finish(db, job_id, worker_id, status=_queued_unless_cancelled(), worker_id=None, attempts=Job.attempts - 1,
+                   available_at=now, finished_at=case((Job.cancel_requested, now), else_=None))
 
 
 def fail(db: Database, job_id: int, worker_id: str, error: str, *, retry: bool = True, backoff_s: float = 30.0) -> str | None:
@@ -203,9 +210,9 @@ def fail(db: Database, job_id: int, worker_id: str, error: str, *, retry: bool =
     now = utcnow()
     if retry and attempts < max_attempts:
         delay = min(BACKOFF_CAP_S, backoff_s * 2 ** max(0, attempts - 1))
-        ok = _finish(db, job_id, worker_id, status="queued", worker_id=None, error=error,
-                     available_at=now + dt.timedelta(seconds=delay))
-        return "queued" if ok else None
+        ok = _finish(db, job_id, worker_id, status=_queued_unless_cancelled(), worker_id=None, error=error,
+                     available_at=now + dt.timedelta(seconds=delay), finished_at=case((Job.cancel_requested, now), else_=None))
+        return get_job(db, job_id).status if ok else None
     ok = _finish(db, job_id, worker_id, status="failed", error=error, finished_at=now)
     return "failed" if ok else None
 
@@ -216,6 +223,7 @@ def cancel(db: Database, job_id: int) -> str:
     Raises ``JobFinished`` for a finished job and ``JobNotFound`` for an unknown id."""
     now = utcnow()
     with db.transaction() as s:
+        _expire_leases(s, now)  # a dead worker's job must not stay "running" (and uncancellable) until a claim
         job = s.get(Job, job_id)
         if job is None:
             raise JobNotFound(f"no job with id {job_id}")

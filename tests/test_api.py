@@ -170,6 +170,10 @@ def test_sweeps_grid_limits_and_grouped_curves(fresh):
     too_big = {**body, "grid": {"seed": list(range(300))}}
     r = fresh.post("/api/sweeps", json=too_big)
     assert r.status_code == 422 and "300 runs" in r.json()["detail"][0]["msg"]
+    huge = {**body, "base": {}, "grid": {k: list(range(250)) for k in ("seed", "clearance_mm", "initial_offset", "disturbance_n",
+                                                               "peg_offset_mm", "action_space", "preset", "cartesian_orientation")}}
+    r = fresh.post("/api/sweeps", json=huge)  # 250^8 runs: must not wrap around to a small (or negative) number
+    assert r.status_code == 422 and "15258789062500000000 runs" in r.json()["detail"][0]["msg"]
     r = fresh.post("/api/sweeps", json={**body, "grid": {"colour": ["red"]}})
     assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "grid", "colour"]
     r = fresh.post("/api/sweeps", json={**body, "grid": {"clearance_mm": [2, 50]}, "base": {"preset": "smoke", "action_space": "joint_position", "seed": 0}})

@@ -252,3 +252,23 @@ def test_metric_sink_batches_and_never_stores_a_point_twice(db):
     sink.write([Point("train/episode_length", 30.0, 4001, 4001, 1.0)])
     with pytest.raises(IntegrityError):
         sink.flush()  # the same point again is a bug, not silently dropped
+
+
+def test_a_cancel_asked_while_a_job_stops_or_fails_is_not_lost(db):
+    a, b = _jobs(db, 2)
+    queue.claim(db, "w", 60)
+    queue.cancel(db, a)  # asked while it runs...
+    assert queue.requeue(db, a, "w")  # ...and its worker stops warm at the same time
+    job = queue.get_job(db, a)
+    assert job.status == "cancelled" and job.finished_at is not None
+    queue.claim(db, "w", 60)
+    queue.cancel(db, b)
+    assert queue.fail(db, b, "w", "RuntimeError: crashed while stopping", backoff_s=0) == "cancelled"
+    assert queue.claim(db, "w", 60) is None
+
+
+def test_cancel_of_a_job_whose_worker_died_does_not_wait_for_a_claim(db):
+    (job_id,) = _jobs(db, 1)
+    queue.claim(db, "dead-worker", lease_s=0.1)
+    time.sleep(0.2)
+    assert queue.cancel(db, job_id) == "cancelled"  # the lapsed lease is returned first, then cancelled at once

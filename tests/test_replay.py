@@ -101,7 +101,7 @@ def test_replay_link_serves_viser_client_and_a_cached_recording(stored, recordin
         assert page.status_code == 200 and page.headers["content-type"].startswith("text/html") and b"<script" in page.content
         first = c.get(f"/api/episodes/{ids[0]}/replay.viser")
         assert first.status_code == 200 and first.headers["content-type"] == "application/octet-stream"
-        assert store.exists(f"replays/episode{ids[0]}.viser")  # cached for the next request
+        assert store.exists(f"evaluations/{ev_id}/episodes/setting20_episode0.npz.viser")  # cached beside the recording
         again = c.get(f"/api/episodes/{ids[0]}/replay.viser")
         assert again.content == first.content
         for path in ("/replay/9999", "/api/episodes/9999/replay.viser"):
@@ -209,13 +209,20 @@ def test_replay_page_renders_a_webgl_scene_in_chromium(stored, tmp_path):
         while time.monotonic() < end and not driver.execute_script("return document.querySelector('canvas') !== null"):
             time.sleep(0.5)
         assert driver.execute_script("const c = document.querySelector('canvas'); return !!(c && (c.getContext('webgl2') || c.getContext('webgl') || true));")
-        time.sleep(6)  # the recording loads and the first frames draw
+        # The first request makes the .viser (seconds; longer on a busy machine), then the client loads and
+        # draws it: look until the 3D view shows the scene, for up to 90 s.
         path = tmp_path / "replay.png"
-        driver.save_screenshot(str(path))
-        img = Image.open(io.BytesIO(path.read_bytes())).convert("RGB")
-        w, h = img.size
-        centre = img.crop((w // 4, h // 4, 3 * w // 4, 3 * h // 4))  # the 3D view, away from panels and timeline
-        colours = centre.getcolors(maxcolors=1 << 20) or []
+        colours: list = []
+        end = time.monotonic() + 90
+        while time.monotonic() < end:
+            time.sleep(2)
+            driver.save_screenshot(str(path))
+            img = Image.open(io.BytesIO(path.read_bytes())).convert("RGB")
+            w, h = img.size
+            centre = img.crop((w // 4, h // 4, 3 * w // 4, 3 * h // 4))  # the 3D view, away from panels and timeline
+            colours = centre.getcolors(maxcolors=1 << 20) or []
+            if len(colours) > 50:
+                break
         assert len(colours) > 50, f"the 3D view is (nearly) one colour: {len(colours)} colours; screenshot {path}"
     finally:
         if driver is not None:

@@ -87,14 +87,24 @@ class Worker:
             while self.stop_level == 0:
                 if o.max_jobs is not None and self.jobs_done >= o.max_jobs:
                     break
-                job = self._safe(lambda: queue.claim(self.db, self.id, o.lease_s, o.kinds))
+                try:
+                    job = queue.claim(self.db, self.id, o.lease_s, o.kinds)
+                except Exception as exc:  # noqa: BLE001 - a locked or unreachable database: try again, never "idle"
+                    log.error("worker %s: claim failed: %s: %s", self.id, type(exc).__name__, exc)
+                    self._sleep(o.poll_s)
+                    continue
                 if job is None:
                     if o.exit_when_idle:
                         break
                     self._safe(lambda: queue.worker_heartbeat(self.db, self.id, "idle", None))
                     self._sleep(o.poll_s)
                     continue
-                self.execute(job)
+                try:
+                    self.execute(job)
+                except Exception as exc:  # noqa: BLE001 - e.g. the job process could not be started (EAGAIN, ENOMEM)
+                    log.exception("worker %s: job %d could not be run", self.id, job.id)
+                    self._safe(lambda: queue.fail(self.db, job.id, self.id, f"the worker could not run the job: {type(exc).__name__}: {exc}",
+                                                  backoff_s=o.retry_backoff_s))
                 self.jobs_done += 1
         finally:
             self._safe(lambda: queue.worker_heartbeat(self.db, self.id, "stopped", None))
@@ -132,6 +142,7 @@ class Worker:
         sender.close()
         reason = None  # why we asked the child to stop: "cancel" | "shutdown" | "lost"
         outcome = None
+        renewed = time.monotonic()  # the last time the lease was renewed
         while True:
             if receiver.poll(o.heartbeat_s):
                 try:
@@ -143,9 +154,13 @@ class Worker:
                 break
             lease = self._safe(lambda: queue.heartbeat(self.db, job.id, self.id, o.lease_s))
             self._safe(lambda: queue.worker_heartbeat(self.db, self.id, "stopping" if self.stop_level else "busy", job.id))
-            if lease is not None and not lease.held:
-                # Another worker may own it now: stop at once, never write beside the new owner.
-                log.error("worker %s: lost the lease of job %d; killing its process", self.id, job.id)
+            if lease is not None and lease.held:
+                renewed = time.monotonic()
+            unrenewed = time.monotonic() - renewed > o.lease_s - o.heartbeat_s  # it may expire before the next try
+            if (lease is not None and not lease.held) or unrenewed:
+                # Another worker may own it (or soon): stop at once, never write beside the new owner.
+                log.error("worker %s: %s the lease of job %d; killing its process", self.id,
+                          "lost" if lease is not None else "could not renew", job.id)
                 reason = "lost"
                 child.kill()
                 break
@@ -161,6 +176,12 @@ class Worker:
                 reason = "shutdown"
                 child.kill()
                 break
+        if outcome is None and reason != "lost":
+            try:
+                if receiver.poll(0.5):  # the child may have sent its outcome just before it exited
+                    outcome = receiver.recv()
+            except (EOFError, OSError):
+                pass
         child.join(timeout=30)
         if child.is_alive():
             child.kill()
