@@ -60,6 +60,10 @@ def stop_workers(procs: list[subprocess.Popen], grace_s: float = WORKER_STOP_GRA
                 p.wait()
 
 
+def _exit_on_sigterm(signum, frame) -> None:
+    raise SystemExit(0)
+
+
 def serve(settings: Settings) -> int:
     import uvicorn
 
@@ -70,6 +74,9 @@ def serve(settings: Settings) -> int:
     logging.getLogger("alembic").setLevel(logging.WARNING)
     settings.data_dir.mkdir(parents=True, exist_ok=True)
     upgrade(settings.resolved_database_url)
+    # uvicorn re-raises the signal that stopped it once it has shut down; SIGTERM's default action would then
+    # end this process before the `finally` below stops the workers and the replay server: exit normally instead.
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)
     workers = start_workers(settings, settings.workers)
     replay = start_replay(settings)
     log.info("dualarm: %d embedded worker(s); data in %s; http://%s:%d/ (API docs at /docs)%s",
