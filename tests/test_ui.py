@@ -136,7 +136,9 @@ def test_submit_a_run_through_the_form_then_table_and_live_curve(server, browser
     assert all(0.0 <= v <= 1.0 for v in data[1])
     lengths = chart_data(browser, "run-train/episode_length")
     assert lengths[0] == [30 * k for k in range(1, 11)] and set(lengths[1]) == {30}
-    assert "succeeded" in browser.find_element(By.ID, "run-summary").text
+    # the page refreshes itself every few seconds: it shows the end without a reload
+    wait_js(browser, "return document.querySelector('#run-summary').innerText.includes('succeeded')", timeout=20,
+            what="the run page to show succeeded")
     assert browser.find_element(By.ID, "model-link").get_attribute("href").endswith(f"/api/runs/{run_id}/model")
     shot(browser, tmp_path, "run")
 
