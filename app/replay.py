@@ -21,6 +21,7 @@ import yourdfpy
 
 from envs.assets import PegHoleGeometry, hole_shapes
 from envs.recording import EpisodeRecording
+from envs.rotations import quat_to_matrix
 
 PANDA_URDF = Path(pybullet_data.getDataPath()) / "franka_panda" / "panda.urdf"
 EE_LINK_NAME = "panda_grasptarget"  # the env's end-effector link (EE_LINK)
@@ -43,15 +44,6 @@ def xyzw_to_wxyz(q) -> np.ndarray:
     return np.array([q[3], q[0], q[1], q[2]])
 
 
-def _quat_matrix_wxyz(q) -> np.ndarray:
-    w, x, y, z = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
-
-
 def arm_cfg(q7) -> np.ndarray:
     """The 8 actuated joints of panda.urdf (7 arm joints, finger 1; finger 2 mimics it)."""
     return np.concatenate([np.asarray(q7, dtype=np.float64), [FINGER_OPENING_M]])
@@ -64,7 +56,7 @@ def forward_ee_poses(recording: EpisodeRecording, robots: list[yourdfpy.URDF] | 
     out = np.zeros((len(recording.q), 2, 4, 4))
     for arm, meta in enumerate(recording.meta["arms"]):
         base = np.eye(4)
-        base[:3, :3] = _quat_matrix_wxyz(xyzw_to_wxyz(meta["base_quat"]))
+        base[:3, :3] = quat_to_matrix(meta["base_quat"])
         base[:3, 3] = meta["base_position"]
         for k, q in enumerate(recording.q[:, arm]):
             robots[arm].update_cfg(arm_cfg(q))
@@ -82,7 +74,6 @@ class EpisodeScene:
         self.rec = recording
         self.prefix = prefix
         scene = target.scene
-        self.nodes = []
         self.floor = scene.add_grid(f"{prefix}/floor", width=3.0, height=3.0, cell_size=0.1, section_size=0.5, position=(0.0, 0.0, 0.0))
         self.arm_frames, self.urdfs = [], []
         for arm, meta in enumerate(recording.meta["arms"]):
@@ -203,7 +194,6 @@ class ReplayServer:
         play = gui.add_checkbox("play", initial_value=False)
         speed = gui.add_slider("speed", min=0.1, max=4.0, step=0.1, initial_value=1.0)
         info = gui.add_markdown("Pick a run, an evaluation and an episode.")
-        self.clients[client.client_id].gui = (slider, info)
 
         def on_run(_=None):
             run_id = _leading_id(run_dd.value)

@@ -63,3 +63,26 @@ def database_url(request, tmp_path):
         yield f"sqlite:///{tmp_path / 'dualarm.db'}"
     else:
         yield from _postgres_database()
+
+
+# --- live servers ------------------------------------------------------------------------------------
+def free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_healthy(port: int, timeout: float = 30.0) -> None:
+    """Wait until a `dualarm serve` on ``port`` answers /api/health (or give up after ``timeout``)."""
+    import time
+    import urllib.request
+
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        try:
+            urllib.request.urlopen(f"http://127.0.0.1:{port}/api/health", timeout=1)
+            return
+        except OSError:
+            time.sleep(0.25)

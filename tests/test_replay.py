@@ -15,14 +15,16 @@ from fastapi.testclient import TestClient
 from sqlalchemy import insert
 
 from app.main import create_app
-from app.replay import EE_LINK_NAME, ReplayServer, _quat_matrix_wxyz, forward_ee_poses, xyzw_to_wxyz
+from app.replay import EE_LINK_NAME, ReplayServer, forward_ee_poses
 from app.services import Services
 from app.settings import Settings
 from envs.oracle import InsertionOracle
 from envs.recording import EpisodeRecording
+from envs.rotations import quat_to_matrix
 from storage.artifacts import LocalArtifactStore
 from storage.db import Database
 from storage.models import RecordedEpisode
+from tests.conftest import free_port, wait_healthy
 from worker.jobs import enqueue_evaluation, enqueue_training
 
 pytestmark = pytest.mark.slow
@@ -76,7 +78,7 @@ def test_replayed_end_effectors_are_where_the_simulated_ones_were(recording):
     assert pos_err.max() < 1e-3  # 1 mm at every frame, both arms
     for k in range(len(recording.q)):
         for arm in range(2):
-            r_sim = _quat_matrix_wxyz(xyzw_to_wxyz(recording.ee_pose[k, arm, 3:]))
+            r_sim = quat_to_matrix(recording.ee_pose[k, arm, 3:])
             angle = np.arccos(np.clip((np.trace(r_sim.T @ fk[k, arm, :3, :3]) - 1) / 2, -1.0, 1.0))
             assert angle < 0.01, (k, arm, angle)
     # and the arms really move: the check is not comparing a still pose with itself
@@ -174,19 +176,15 @@ def messages_position(messages, name):
 
 @pytest.mark.skipif(not (shutil.which("chromium") and shutil.which("chromedriver")), reason="needs Debian's chromium and chromium-driver (make test installs them where apt works)")
 def test_replay_page_renders_a_webgl_scene_in_chromium(stored, tmp_path):
-    import socket
     import subprocess
     import sys
-    import urllib.request
 
     from PIL import Image
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service
 
     settings, db, store, run_id, ev_id, ids = stored
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     env = {**__import__("os").environ, "DUALARM_DATA_DIR": str(settings.data_dir), "DUALARM_PORT": str(port),
            "DUALARM_WORKERS": "0", "DUALARM_VISER_PORT": "0"}
     server = subprocess.Popen([sys.executable, "-m", "app.cli", "serve"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -197,12 +195,7 @@ def test_replay_page_renders_a_webgl_scene_in_chromium(stored, tmp_path):
         options.add_argument(arg)
     driver = None
     try:
-        for _ in range(120):
-            try:
-                urllib.request.urlopen(f"http://127.0.0.1:{port}/api/health", timeout=1)
-                break
-            except OSError:
-                time.sleep(0.25)
+        wait_healthy(port)
         driver = webdriver.Chrome(service=Service(shutil.which("chromedriver")), options=options)
         driver.get(f"http://127.0.0.1:{port}/replay/{ids[0]}")
         end = time.monotonic() + 60

@@ -3,36 +3,25 @@ SIGTERM (a process manager, docker stop)."""
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
-import urllib.request
 
 import pytest
 
+from tests.conftest import free_port, wait_healthy
 from tests.test_worker import alive, children_of
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
 def test_serve_stops_everything_it_started(tmp_path, signum):
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        viser_port = s.getsockname()[1]
+    port, viser_port = free_port(), free_port()
     env = {**os.environ, "DUALARM_DATA_DIR": str(tmp_path), "DUALARM_PORT": str(port), "DUALARM_WORKERS": "1",
            "DUALARM_VISER_PORT": str(viser_port)}
     proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        for _ in range(120):
-            try:
-                urllib.request.urlopen(f"http://127.0.0.1:{port}/api/health", timeout=1)
-                break
-            except OSError:
-                time.sleep(0.25)
+        wait_healthy(port)
         kids = children_of(proc.pid)
         assert len(kids) >= 2  # the embedded worker and the live replay server
         proc.send_signal(signum)

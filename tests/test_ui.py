@@ -6,7 +6,6 @@ them where apt works)."""
 import json
 import os
 import shutil
-import socket
 import subprocess
 import sys
 import time
@@ -15,6 +14,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.conftest import free_port, wait_healthy
+
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 DRIVER = shutil.which("chromedriver")
 pytestmark = [
@@ -22,12 +23,6 @@ pytestmark = [
     pytest.mark.skipif(not (CHROMIUM and DRIVER), reason="needs Debian's chromium and chromium-driver (apt-get install chromium chromium-driver; make test does it where apt works)"),
 ]
 SMOKE = {"action_space": "cartesian_impedance", "clearance_mm": 2, "seed": 0, "preset": "smoke"}
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Server:
@@ -54,18 +49,13 @@ class Server:
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("ui")
-    port = _free_port()
+    port = free_port()
     env = {**os.environ, "DUALARM_DATA_DIR": str(tmp / "data"), "DUALARM_PORT": str(port), "DUALARM_WORKERS": "1", "DUALARM_VISER_PORT": "0",
            "DUALARM_HEARTBEAT_S": "0.5", "DUALARM_POLL_S": "0.2"}
     log = open(tmp / "server.log", "w")
     proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve"], env=env, stdout=log, stderr=subprocess.STDOUT)
     base = f"http://127.0.0.1:{port}"
-    for _ in range(120):
-        try:
-            urllib.request.urlopen(base + "/api/health", timeout=1)
-            break
-        except OSError:
-            time.sleep(0.25)
+    wait_healthy(port)
     yield Server(base)
     proc.send_signal(2)
     proc.wait(timeout=60)
