@@ -101,13 +101,14 @@ def downgrade(url: str, revision: str = "base") -> None:
 class Database:
     """An engine and its session factory for one URL (one per process)."""
 
-    def __init__(self, url: str, *, migrate: bool = True) -> None:
+    def __init__(self, url: str, *, migrate: bool = True, **engine_kwargs) -> None:
         self.url = url
         if migrate:
             upgrade(url)
-        self.engine = make_engine(url)
+        self.engine = make_engine(url, **engine_kwargs)
         self.sessions = make_sessionmaker(self.engine)  # write transactions (BEGIN IMMEDIATE on SQLite)
-        self.read_sessions = make_sessionmaker(self.engine.execution_options(**{READ_ONLY: True}))
+        self.read_engine = self.engine.execution_options(**{READ_ONLY: True})
+        self.read_sessions = make_sessionmaker(self.read_engine)
 
     def transaction(self):
         """A write transaction: commits at the end, rolls back on error."""
@@ -116,6 +117,10 @@ class Database:
     def read(self) -> Session:
         """A session for reads only (deferred transaction on SQLite: it never waits for a writer)."""
         return self.read_sessions()
+
+    def read_connection(self):
+        """A Core connection for reads only (cheaper than a session for a single small query)."""
+        return self.read_engine.connect()
 
     @property
     def backend(self) -> str:

@@ -4,10 +4,11 @@ validation before enqueue, and the batched metric sink."""
 import datetime as dt
 import json
 import multiprocessing as mp
+import threading
 import time
 
 import pytest
-from sqlalchemy import func, select, update
+from sqlalchemy import delete, func, insert, select, update
 from sqlalchemy.exc import IntegrityError
 
 from storage import queue
@@ -272,3 +273,84 @@ def test_cancel_of_a_job_whose_worker_died_does_not_wait_for_a_claim(db):
     queue.claim(db, "dead-worker", lease_s=0.1)
     time.sleep(0.2)
     assert queue.cancel(db, job_id) == "cancelled"  # the lapsed lease is returned first, then cancelled at once
+
+
+def _revision(db) -> int:
+    with db.read() as s:
+        return queue.jobs_revision(s)
+
+
+def test_every_change_of_a_job_bumps_the_jobs_revision(db):
+    """Migration 0003's triggers: the counter the API's runs-page cache trusts moves with every insert,
+    update and delete of a job row, whoever makes it, and only then."""
+    r = _revision(db)
+    assert queue.current_jobs_revision(db) == r
+    job = queue.enqueue(db, "train", {}).id
+    assert _revision(db) == r + 1
+    queue.claim(db, "w", 60)
+    assert _revision(db) == r + 2
+    queue.heartbeat(db, job, "w", 60)
+    assert _revision(db) == r + 3
+    with db.transaction() as s:
+        s.execute(insert(MetricPoint).values(job_id=job, name="x", env_steps=1, epoch=1, wall_time_s=0.0, value=1.0))
+    assert _revision(db) == r + 3  # another table
+    with db.transaction() as s:
+        s.execute(insert(Job), [{"kind": "train", "config": {}} for _ in range(3)])
+    assert _revision(db) == r + 6  # one per row
+    with db.transaction() as s:
+        s.execute(update(Job).where(Job.id == -1).values(priority=1))
+    assert _revision(db) == r + 6  # an update of no row
+    with db.transaction() as s:
+        s.execute(delete(Job).where(Job.id == job))
+    assert _revision(db) == r + 7 == queue.current_jobs_revision(db)
+    with pytest.raises(RuntimeError):  # a rolled-back change leaves it alone
+        with db.transaction() as s:
+            s.execute(update(Job).values(priority=2))
+            raise RuntimeError("rolled back")
+    assert _revision(db) == r + 7
+
+
+@pytest.fixture
+def postgres_url():
+    from tests.conftest import _postgres_database
+
+    yield from _postgres_database()
+
+
+def test_the_revision_counter_adds_no_deadlock_on_postgresql(postgres_url):
+    """Two transactions that update different jobs, one of them a second job the other holds: fine without a
+    counter, and fine with it because its trigger is deferred to commit. (With an immediate trigger the first
+    transaction would hold the counter while waiting for the second's row, which waits for the counter.)"""
+    dbs = [Database(postgres_url), Database(postgres_url, migrate=False)]
+    try:
+        one, two = (queue.enqueue(dbs[0], "train", {}).id for _ in range(2))
+        r = _revision(dbs[0])
+        a_has_one, b_has_two = threading.Event(), threading.Event()
+        errors = []
+
+        def b() -> None:
+            try:
+                a_has_one.wait(10)
+                with dbs[1].transaction() as s:
+                    s.execute(update(Job).where(Job.id == two).values(priority=2))
+                    b_has_two.set()
+                    time.sleep(0.5)  # A now waits for this row
+            except Exception as exc:  # noqa: BLE001 - reported below
+                errors.append(exc)
+                b_has_two.set()
+
+        thread = threading.Thread(target=b)
+        thread.start()
+        with dbs[0].transaction() as s:
+            s.execute(update(Job).where(Job.id == one).values(priority=1))
+            a_has_one.set()
+            assert b_has_two.wait(10)
+            s.execute(update(Job).where(Job.id == two).values(priority=3))  # waits for B's commit
+        thread.join(10)
+        assert not errors, errors
+        assert _revision(dbs[0]) == r + 3
+        with dbs[0].read() as s:
+            assert s.get(Job, two).priority == 3
+    finally:
+        for d in dbs:
+            d.dispose()
