@@ -8,46 +8,36 @@ and some of them are local to ``create_app``.)
 
 
 import contextlib
+import functools
 import hmac
 from pathlib import Path
 from typing import Annotated, Literal
 
+import anyio.to_thread
 from fastapi import Depends, FastAPI, HTTPException, Path as PathParam, Query, Request, Response
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, RedirectResponse, StreamingResponse
 from fastapi.staticfiles import StaticFiles
-from pydantic import TypeAdapter
+from starlette.concurrency import run_in_threadpool
 
+from app.flights import SingleFlight
 from app.replay_assets import viser_client_html
 from app.schemas import (
     EpisodeOut, EvaluationCreate, EvaluationEpisodeOut, EvaluationOut, Health, MetricName, MetricSeries, Page,
     RunCreate, RunOut, SweepCreate, SweepOut, WorkerOut,
 )
-from app.services import BadRequest, Conflict, NotFound, Services, X_AXES, run_name
+from app.services import BadRequest, Conflict, NotFound, Services, X_AXES, run_out
 from app.settings import Settings
 from envs.recording import EpisodeRecording
 from storage.artifacts import LocalArtifactStore
 from storage.db import Database
-from storage.models import Job, utcnow
+from storage.models import Job
 from worker.jobs import InvalidJobConfig
 
-_JSON_SERIES = TypeAdapter(dict)
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 JobId = Annotated[int, PathParam(ge=1, le=2**62)]
 STATUSES = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 ACTION_SPACES = Literal["joint_position", "cartesian_impedance", "variable_impedance"]
 PRESETS = Literal["paper", "fast", "smoke"]
-
-
-def run_out(job: Job) -> RunOut:
-    end = job.finished_at or (utcnow() if job.status == "running" else None)
-    return RunOut.model_validate(
-        {
-            **{k: getattr(job, k) for k in RunOut.model_fields if hasattr(job, k) and k not in ("name", "duration_s", "progress")},
-            "name": run_name(job),
-            "progress": job.progress,
-            "duration_s": (end - job.started_at).total_seconds() if job.started_at and end else None,
-        }
-    )
 
 
 def evaluation_out(job: Job, episodes=None) -> EvaluationOut:
@@ -80,8 +70,11 @@ def create_app(settings: Settings) -> FastAPI:
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI):
-        db = Database(settings.resolved_database_url)  # applies migrations
-        state["services"] = Services(
+        # Handlers run in anyio's thread pool: one pooled database connection per thread, so that no request
+        # opens (and closes) a connection of its own under load.
+        anyio.to_thread.current_default_thread_limiter().total_tokens = settings.api_threads
+        db = Database(settings.resolved_database_url, pool_size=settings.api_threads, max_overflow=settings.api_threads)  # migrates
+        state["services"] = app.state.services = Services(
             db, LocalArtifactStore(settings.resolved_artifacts_dir),
             max_sweep_runs=settings.max_sweep_runs, worker_alive_s=max(settings.lease_s, 3 * settings.heartbeat_s),
         )
@@ -96,8 +89,10 @@ def create_app(settings: Settings) -> FastAPI:
     )
 
     app.state.settings = settings
+    flights = SingleFlight()
 
-    def services() -> Services:
+    # Dependencies are ``async def``: a plain ``def`` one would cost each request a trip through the thread pool.
+    async def services() -> Services:
         return state["services"]
 
     def _token_ok(request: Request) -> bool:
@@ -105,12 +100,12 @@ def create_app(settings: Settings) -> FastAPI:
         scheme, _, token = header.partition(" ")
         return scheme.lower() == "bearer" and hmac.compare_digest(token.encode(), settings.api_token.encode())
 
-    def require_write(request: Request) -> None:
+    async def require_write(request: Request) -> None:
         if settings.api_token and not _token_ok(request):
             raise HTTPException(401, "this server needs 'Authorization: Bearer <token>' for writes (DUALARM_API_TOKEN)",
                                 headers={"WWW-Authenticate": "Bearer"})
 
-    def require_read(request: Request) -> None:
+    async def require_read(request: Request) -> None:
         if settings.api_token and settings.read_requires_token and not _token_ok(request):
             raise HTTPException(401, "this server needs 'Authorization: Bearer <token>' for reads (DUALARM_READ_REQUIRES_TOKEN)",
                                 headers={"WWW-Authenticate": "Bearer"})
@@ -143,7 +138,7 @@ def create_app(settings: Settings) -> FastAPI:
         return run_out(svc.create_run(body.train_config(), priority=body.priority, max_attempts=body.max_attempts))
 
     @app.get("/api/runs", response_model=Page[RunOut], dependencies=read, tags=["runs"])
-    def list_runs(
+    async def list_runs(
         svc: Svc,
         status: Annotated[list[STATUSES] | None, Query()] = None,
         action_space: Annotated[list[ACTION_SPACES] | None, Query()] = None,
@@ -154,10 +149,14 @@ def create_app(settings: Settings) -> FastAPI:
         limit: Annotated[int, Query(ge=1, le=500)] = 50,
         offset: Annotated[int, Query(ge=0, le=10**9)] = 0,
     ):
-        rows, total = svc.list_runs(status=status, action_space=action_space, clearance_mm=clearance_mm, preset=preset,
-                                    sweep_id=sweep, sort=sort, limit=limit, offset=offset)
-        page = Page[RunOut](items=[run_out(r) for r in rows], total=total, limit=limit, offset=offset)
-        return Response(page.model_dump_json(), media_type="application/json")  # already validated: no second pass
+        query = dict(status=status, action_space=action_space, clearance_mm=clearance_mm, preset=preset,
+                     sweep_id=sweep, sort=sort, limit=limit, offset=offset)
+        # The cache check is one small read, done here in the event loop; misses of one (query, revision)
+        # share one computation in the thread pool.
+        body, key = svc.cached_runs_page(**query)
+        if body is None:
+            body = await flights.run(key, functools.partial(svc.runs_page, **query))
+        return Response(body, media_type="application/json")  # built from validated RunOut items: no second pass
 
     @app.get("/api/runs/{run_id}", response_model=RunOut, dependencies=read, tags=["runs"])
     def get_run(run_id: JobId, svc: Svc):
@@ -178,7 +177,7 @@ def create_app(settings: Settings) -> FastAPI:
 
     @app.get("/api/runs/{run_id}/metrics", response_model=MetricSeries, dependencies=read, tags=["metrics"],
              responses={200: {"content": {"text/csv": {}}, "description": "JSON series, or CSV with format=csv"}})
-    def metrics(
+    async def metrics(
         run_id: JobId, svc: Svc,
         name: Annotated[str | None, Query(min_length=1, max_length=64, description="e.g. eval/success_rate or success_rate")] = None,
         max_points: Annotated[int, Query(ge=2, le=10_000)] = 500,
@@ -186,11 +185,15 @@ def create_app(settings: Settings) -> FastAPI:
         format: Annotated[Literal["json", "csv"], Query()] = "json",
     ):
         if format == "csv":
-            return StreamingResponse(svc.metric_csv(run_id, name), media_type="text/csv",
+            chunks = await run_in_threadpool(svc.metric_csv, run_id, name)
+            return StreamingResponse(chunks, media_type="text/csv",
                                      headers={"Content-Disposition": f'attachment; filename="run{run_id}_metrics.csv"'})
         if not name:
             raise BadRequest(["query", "name"], "name is required for the JSON series (see /api/runs/{id}/metric-names)")
-        return Response(_JSON_SERIES.dump_json(svc.metric_series(run_id, name, max_points=max_points, x=x)), media_type="application/json")
+        body, key = svc.cached_metric_series(run_id, name, max_points=max_points, x=x)  # as in list_runs
+        if body is None:
+            body = await flights.run(key, functools.partial(svc.metric_series_json, run_id, name, max_points=max_points, x=x))
+        return Response(body, media_type="application/json")
 
     @app.get("/api/runs/{run_id}/model", dependencies=read, tags=["runs"],
              responses={200: {"content": {"application/zip": {}}, "description": "an SB3 zip (SAC.load)"}})
@@ -288,8 +291,8 @@ def create_app(settings: Settings) -> FastAPI:
                 for w in svc.list_workers()]
 
     @app.get("/api/health", response_model=Health, tags=["service"])
-    def health(svc: Svc):
-        h = svc.health()
+    async def health(svc: Svc):
+        h = svc.health()  # one small read: in the event loop
         return JSONResponse(h, status_code=200 if h["status"] == "ok" else 503)
 
     if STATIC_DIR.is_dir():

@@ -12,12 +12,15 @@ from collections import OrderedDict
 from typing import Any, Iterator
 
 import numpy as np
+import orjson
 from sqlalchemy import and_, asc, delete, desc, func, select
 
+from app.schemas import RunOut
 from envs.recording import EpisodeRecording
 from storage import queue
 from storage.artifacts import LocalArtifactStore, evaluation_prefix, run_prefix
 from storage.db import Database
+from storage.queue import current_jobs_revision, jobs_revision
 from storage.models import Artifact, EvaluationEpisode, Job, MetricPoint, RecordedEpisode, Sweep, Worker, utcnow
 from worker.jobs import InvalidJobConfig, enqueue_evaluation, enqueue_training, validate_train_config
 
@@ -27,12 +30,26 @@ GRID_KEYS = ("action_space", "clearance_mm", "seed", "preset", "initial_offset",
              "cartesian_orientation")
 X_AXES = ("env_steps", "epoch")
 MODEL_KEYS = {"final": "model.zip", "latest": "checkpoints/latest/model.zip", "best": "checkpoints/best/model.zip"}
+PAGE_CACHE_SIZE = 64  # runs pages (queries) kept per API process
+CURVE_CACHE_SIZE = 512  # metric series bodies (about 30 kB each at 500 points) and name lists
 
 
 def run_name(job: Job) -> str:
     """A run's display name from its config, e.g. ``cartesian_impedance-2mm-fast-seed0``."""
     c = job.config
     return f"{c.get('action_space')}-{c.get('clearance_mm'):g}mm-{c.get('preset')}-seed{c.get('seed')}"
+
+
+def run_out(job: Job) -> RunOut:
+    end = job.finished_at or (utcnow() if job.status == "running" else None)
+    return RunOut.model_validate(
+        {
+            **{k: getattr(job, k) for k in RunOut.model_fields if hasattr(job, k) and k not in ("name", "duration_s", "progress")},
+            "name": run_name(job),
+            "progress": job.progress,
+            "duration_s": (end - job.started_at).total_seconds() if job.started_at and end else None,
+        }
+    )
 
 
 class NotFound(LookupError):
@@ -70,6 +87,7 @@ class Services:
         self.max_sweep_runs = max_sweep_runs
         self.worker_alive_s = worker_alive_s
         self._curve_cache: OrderedDict[tuple, Any] = OrderedDict()
+        self._page_cache: OrderedDict[tuple, tuple] = OrderedDict()  # runs pages, see runs_page
         self._cache_lock = threading.Lock()
         self._viser_lock = threading.Lock()
 
@@ -87,6 +105,12 @@ class Services:
 
     def list_runs(self, *, status=None, action_space=None, clearance_mm=None, preset=None, sweep_id=None,
                   sort="-id", limit=50, offset=0) -> tuple[list[Job], int]:
+        with self.db.read() as s:
+            return self._runs(s, status=status, action_space=action_space, clearance_mm=clearance_mm, preset=preset,
+                              sweep_id=sweep_id, sort=sort, limit=limit, offset=offset)
+
+    @staticmethod
+    def _runs(s, *, status, action_space, clearance_mm, preset, sweep_id, sort, limit, offset) -> tuple[list[Job], int]:
         where = [Job.kind == "train"]
         for column, value in ((Job.status, status), (Job.action_space, action_space), (Job.preset, preset)):
             if value:
@@ -100,11 +124,64 @@ class Services:
             raise BadRequest(["query", "sort"], f"sort must be one of {list(RUN_SORT_KEYS)}, optionally prefixed by '-' (got {sort!r})", sort)
         column = getattr(Job, key)
         order = desc(column) if sort.startswith("-") else asc(column)
-        with self.db.read() as s:
-            total = s.scalar(select(func.count()).select_from(Job).where(and_(*where)))
-            tie = () if key == "id" else (desc(Job.id),)  # a stable order for pages
-            rows = s.scalars(select(Job).where(and_(*where)).order_by(order, *tie).limit(limit).offset(offset)).all()
+        total = s.scalar(select(func.count()).select_from(Job).where(and_(*where)))
+        tie = () if key == "id" else (desc(Job.id),)  # a stable order for pages
+        rows = s.scalars(select(Job).where(and_(*where)).order_by(order, *tie).limit(limit).offset(offset)).all()
         return list(rows), int(total)
+
+    # The runs page and the metric series are what the UI polls and what scripts fetch in loops, so both are
+    # cached per API process. Each has a fast path (``cached_*``: one primary-key row read and a dictionary
+    # lookup, cheap enough for the event loop) that returns the body, or None on a miss, with the version it
+    # saw; and a full path (``runs_page`` / ``metric_series_json``, for the thread pool) that computes the
+    # body and fills the cache. The routes let concurrent misses of one (query, version) share one computation.
+
+    @staticmethod
+    def _page_key(query: dict) -> tuple:
+        key = query["sort"].lstrip("-")
+        if key not in RUN_SORT_KEYS:
+            raise BadRequest(["query", "sort"], f"sort must be one of {list(RUN_SORT_KEYS)}, optionally prefixed by '-' (got {query['sort']!r})",
+                             query["sort"])
+        return ("runs",) + tuple(tuple(v) if isinstance(v, list) else v for v in query.values())
+
+    def cached_runs_page(self, **query) -> tuple[bytes | None, tuple]:
+        """(``runs_page``'s body if the cache holds it for the jobs table's current revision, else None;
+        the cache key with that revision)."""
+        key = self._page_key(query)
+        revision = current_jobs_revision(self.db)
+        with self._cache_lock:
+            hit = self._page_cache.get(key)
+        body = self._render_page(hit, query) if hit is not None and hit[0] == revision else None
+        return body, key + (revision,)
+
+    def runs_page(self, **query) -> bytes:
+        """The JSON body of ``GET /api/runs`` (the filters of ``list_runs``). Cached per query; an entry is
+        valid while the jobs table's revision (a counter that database triggers bump on every insert, update
+        and delete of a job, migration 0003) has not moved, so a page is never older than the revision read
+        at the start of its request. Only ``duration_s`` of running runs depends on the clock: it is filled
+        in per request."""
+        key = self._page_key(query)
+        with self.db.read() as s:
+            revision = jobs_revision(s)  # first: the rows read below are at least this new
+            rows, total = self._runs(s, **query)
+        items = [run_out(r).model_dump(mode="json") for r in rows]
+        running = [(i, r.started_at) for i, r in enumerate(rows) if r.status == "running" and r.started_at]
+        hit = (revision, items, running, total)
+        with self._cache_lock:
+            self._page_cache[key] = hit
+            self._page_cache.move_to_end(key)
+            while len(self._page_cache) > PAGE_CACHE_SIZE:
+                self._page_cache.popitem(last=False)
+        return self._render_page(hit, query)
+
+    @staticmethod
+    def _render_page(hit: tuple, query: dict) -> bytes:
+        _, items, running, total = hit
+        if running:
+            now = utcnow()
+            items = list(items)  # the cached items stay as they are
+            for i, started_at in running:
+                items[i] = {**items[i], "duration_s": (now - started_at).total_seconds()}
+        return orjson.dumps({"items": items, "total": total, "limit": query["limit"], "offset": query["offset"]})
 
     def cancel(self, job_id: int, kind: str) -> Job:
         self.get_job(job_id, kind)
@@ -157,7 +234,7 @@ class Services:
     def _remember(self, key, value) -> None:
         with self._cache_lock:
             self._curve_cache[key] = value
-            while len(self._curve_cache) > 512:
+            while len(self._curve_cache) > CURVE_CACHE_SIZE:
                 self._curve_cache.popitem(last=False)
 
     def resolve_metric(self, run_id: int, name: str, run: Job | None = None) -> str:
@@ -171,20 +248,31 @@ class Services:
             return name  # no points yet: an empty series
         raise BadRequest(["query", "name"], f"name must be one of {names} (got {name!r})", name)
 
-    def metric_series(self, run_id: int, name: str, *, max_points: int, x: str) -> dict:
-        """The series downsampled on the server: the x range cut into ``max_points`` buckets; per bucket the
-        last point (x and value) and the min and max of its values, so peaks survive."""
+    def cached_metric_series(self, run_id: int, name: str, *, max_points: int, x: str) -> tuple[bytes | None, tuple]:
+        """(``metric_series_json``'s body if the cache holds it for the run's current state, else None; the
+        cache key for that state)."""
+        with self.db.read_connection() as c:
+            row = c.execute(select(Job.kind, Job.updated_at).where(Job.id == run_id)).first()
+        key = ("series", run_id, name, max_points, x, row.updated_at if row is not None and row.kind == "train" else None)
+        if key[-1] is None:
+            return None, key  # the full path answers 404
+        with self._cache_lock:
+            return self._curve_cache.get(key), key
+
+    def metric_series_json(self, run_id: int, name: str, *, max_points: int, x: str) -> bytes:
+        """The series (JSON body) downsampled on the server: the x range cut into ``max_points`` buckets; per
+        bucket the last point (x and value) and the min and max of its values, so peaks survive."""
         run = self.get_job(run_id, "train")
-        name = self.resolve_metric(run_id, name, run)
         # Every write of points also bumps the run's updated_at (the metric sink writes both in one
         # transaction), so (run, updated_at) identifies the series' content: a cache hit costs one row read.
-        key = (run_id, name, max_points, x, run.updated_at)
+        key = ("series", run_id, name, max_points, x, run.updated_at)
         with self._cache_lock:
             if key in self._curve_cache:
                 self._curve_cache.move_to_end(key)
                 return self._curve_cache[key]
+        resolved = self.resolve_metric(run_id, name, run)
         xcol = getattr(MetricPoint, x)
-        base = and_(MetricPoint.job_id == run_id, MetricPoint.name == name)
+        base = and_(MetricPoint.job_id == run_id, MetricPoint.name == resolved)
         with self.db.read() as s:
             n, lo, hi = s.execute(select(func.count(), func.min(xcol), func.max(xcol)).where(base)).one()
             if n <= max_points:
@@ -192,9 +280,10 @@ class Services:
                 points = [{"x": int(r[0]), "value": r[1], "min": r[1], "max": r[1]} for r in rows]
             else:
                 points = self._bucketed(s, base, xcol, lo, hi, max_points)
-        out = {"run_id": run_id, "name": name, "x": x, "total_points": n, "points": points, "downsampled": n > max_points}
-        self._remember(key, out)
-        return out
+        body = orjson.dumps({"run_id": run_id, "name": resolved, "x": x, "total_points": n, "points": points,
+                             "downsampled": n > max_points})
+        self._remember(key, body)
+        return body
 
     @staticmethod
     def _bucketed(s, base, xcol, lo, hi, max_points) -> list[dict]:
@@ -370,9 +459,9 @@ class Services:
 
     def health(self) -> dict:
         try:
-            workers = self.list_workers()
-            db_ok = True
+            with self.db.read_connection() as c:  # Core, not a session: health is polled
+                beats = c.execute(select(Worker.status, Worker.heartbeat_at)).all()
         except Exception as exc:  # noqa: BLE001 - health reports, it does not raise
             return {"status": "error", "database": f"unreachable: {type(exc).__name__}", "workers_alive": 0}
-        alive = sum(self.worker_alive(w) for w in workers)
-        return {"status": "ok" if db_ok else "error", "database": "ok", "backend": self.db.backend, "workers_alive": alive}
+        alive = sum(self.worker_alive(w) for w in beats)
+        return {"status": "ok", "database": "ok", "backend": self.db.backend, "workers_alive": alive}

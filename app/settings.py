@@ -17,6 +17,8 @@ class Settings(BaseSettings):
     port: int = Field(default=8000, ge=1, le=65535)
     workers: int = Field(default=1, ge=0, description="embedded worker processes started by `dualarm serve`")
     api_processes: int = Field(default=1, ge=1, le=64, description="uvicorn processes serving the API (one per core for many clients)")
+    api_threads: int = Field(default=16, ge=1, le=256,
+                             description="threads per API process running request handlers; its database pool keeps as many connections")
     viser_port: int = Field(default=8080, ge=0, le=65535, description="the live 3D replay server's port; 0: none")
     artifacts_dir: Path | None = Field(default=None, description="default: artifacts/ in data_dir")
     lease_s: float = Field(default=60.0, gt=0, description="a running job's lease; a worker renews it every heartbeat_s")

@@ -14,7 +14,7 @@ from sqlalchemy import insert
 
 from app.main import create_app
 from app.settings import Settings
-from storage.models import MetricPoint
+from storage.models import Job, MetricPoint
 from worker.loop import Worker, WorkerOptions
 
 SMOKE = {"action_space": "cartesian_impedance", "clearance_mm": 2.0, "seed": 0, "preset": "smoke"}
@@ -256,3 +256,51 @@ def test_the_api_process_never_imports_torch(tmp_path):
 def test_static_index_is_served(fresh):
     r = fresh.get("/")
     assert r.status_code == 200 and "text/html" in r.headers["content-type"]
+
+
+def test_cached_runs_pages_and_series_follow_every_write(fresh):
+    """The runs page and the metric series are cached per API process; a change made anywhere else (a worker,
+    another API process: here a second connection to the same database) shows on the very next request,
+    and a page with a running run still gets its duration from the clock."""
+    import time
+
+    from storage import queue
+    from storage.db import Database
+
+    svc = fresh.app.state.services
+    computed = []
+    page, series = svc.runs_page, svc.metric_series_json
+    svc.runs_page = lambda **q: computed.append("page") or page(**q)
+    svc.metric_series_json = lambda *a, **k: computed.append("series") or series(*a, **k)
+    ids = [fresh.post("/api/runs", json={**SMOKE, "seed": s}).json()["id"] for s in (0, 1)]
+    first = fresh.get("/api/runs").json()
+    assert fresh.get("/api/runs").json() == first and computed == ["page"]  # the second answer came from the cache
+    other = Database(_db_url(fresh), migrate=False)
+    try:
+        assert queue.claim(other, "elsewhere", 60).id == ids[0]
+        running = {r["id"]: r for r in fresh.get("/api/runs").json()["items"]}[ids[0]]
+        assert running["status"] == "running" and running["worker_id"] == "elsewhere" and computed == ["page"] * 2
+        time.sleep(0.05)
+        later = {r["id"]: r for r in fresh.get("/api/runs").json()["items"]}[ids[0]]
+        assert computed == ["page"] * 2 and later["duration_s"] >= running["duration_s"] + 0.05  # cached, not frozen
+
+        def points(n: int) -> dict:
+            return fresh.get(f"/api/runs/{ids[0]}/metrics", params={"name": "success_rate", "max_points": 100}).json()
+
+        assert points(0)["total_points"] == 0
+        for step in (10, 20):  # what the worker's metric sink does: points and progress in one transaction
+            with other.transaction() as s:
+                s.execute(insert(MetricPoint).values(job_id=ids[0], name="eval/success_rate", env_steps=step, epoch=1,
+                                                     wall_time_s=0.0, value=step / 20))
+                queue.set_progress(s, ids[0], timesteps_done=step)
+            got = points(step)
+            assert got["total_points"] == step // 10 and got["points"][-1] == {"x": step, "value": step / 20, "min": step / 20, "max": step / 20}
+        assert points(20) == got and computed.count("series") == 3
+        assert fresh.get("/api/runs").json()["items"][-1]["timesteps_done"] == 20
+        with other.transaction() as s:  # a delete by someone else
+            s.execute(MetricPoint.__table__.delete())
+            s.execute(Job.__table__.delete().where(Job.id == ids[1]))
+        after = fresh.get("/api/runs").json()
+        assert after["total"] == 1 and [r["id"] for r in after["items"]] == [ids[0]]
+    finally:
+        other.dispose()
