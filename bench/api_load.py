@@ -1,20 +1,31 @@
 """API under load: 10,000 runs in the database, one run with 100,000 metric points, 50 concurrent clients.
 
     .venv/bin/python bench/api_load.py [--runs 10000] [--points 100000] [--clients 50] [--seconds 10]
+                                       [--warmup 1] [--writes-per-s 0,2] [--processes 1,2]
 
 Starts `dualarm serve --workers 0` (a real uvicorn server) on a temporary data dir, measures its start-up time
-(process start to the first healthy answer), then for each endpoint runs the clients (threads, keep-alive
-HTTP/1.1 connections, all on loopback on this same machine) for a bounded time and prints p50 / p99 latency
-and requests/s, and the server's RSS (peak) after the load. The clients share the machine's cores with the
-server: on a 2-core box they take part of its CPU.
+(process start to the first healthy answer), then per endpoint runs the clients for a bounded time and prints
+p50 / p99 latency and requests/s, the CPU the server and the clients used, and the server's peak RSS.
+
+The clients: one asyncio task each, a keep-alive HTTP/1.1 connection each, closed loop (the next request as
+soon as the answer is read), all in this process on loopback. The first ``--warmup`` seconds of each endpoint
+run but are not counted (new connections, the first cache fill). They share the machine's cores with the
+server: on a 2-core box the clients take part of its CPU (printed).
+
+``--writes-per-s``: the same load while a writer changes the long run the way a training worker does (one
+transaction per write: a metric point and the run's progress), invalidating the cached pages and series it
+touches; 0 is a database nobody writes to.
 """
 
 from __future__ import annotations
 
 import argparse
+import asyncio
 import datetime as dt
 import http.client
+import itertools
 import os
+import resource
 import socket
 import subprocess
 import sys
@@ -28,6 +39,7 @@ from sqlalchemy import insert
 
 from storage.db import Database
 from storage.models import Job, MetricPoint
+from storage.queue import set_progress
 from worker.jobs import validate_train_config
 
 STATUSES = ("queued", "running", "succeeded", "failed", "cancelled")
@@ -78,35 +90,83 @@ def wait_healthy(port: int, timeout: float = 60.0) -> float:
     raise RuntimeError("server did not become healthy")
 
 
-def load(port: int, path: str, clients: int, seconds: float) -> tuple[list[float], int]:
-    latencies: list[list[float]] = [[] for _ in range(clients)]
-    errors = [0] * clients
-    stop = time.perf_counter() + seconds
-
-    def client(i: int) -> None:
-        conn = http.client.HTTPConnection("127.0.0.1", port, timeout=30)
-        while time.perf_counter() < stop:
+async def _client(port: int, request: bytes, start_counting: float, stop: float, latencies: list[float], errors: list[str]) -> None:
+    reader, writer = await asyncio.open_connection("127.0.0.1", port)
+    try:
+        while True:
             t0 = time.perf_counter()
-            try:
-                conn.request("GET", path)
-                resp = conn.getresponse()
-                resp.read()
-                if resp.status != 200:
-                    errors[i] += 1
-            except (OSError, http.client.HTTPException):
-                errors[i] += 1
-                conn.close()
-                conn = http.client.HTTPConnection("127.0.0.1", port, timeout=30)
-                continue
-            latencies[i].append(time.perf_counter() - t0)
-        conn.close()
+            if t0 >= stop:
+                return
+            writer.write(request)
+            head = await reader.readuntil(b"\r\n\r\n")
+            lines = head.split(b"\r\n")
+            length = next((int(line.split(b":", 1)[1]) for line in lines if line[:15].lower() == b"content-length:"), None)
+            if length is None:
+                errors.append("a response without Content-Length")
+                return
+            await reader.readexactly(length)
+            if t0 >= start_counting:
+                latencies.append(time.perf_counter() - t0)
+                if not lines[0].startswith(b"HTTP/1.1 200"):
+                    errors.append(lines[0].decode(errors="replace"))
+    finally:
+        writer.close()
 
-    threads = [threading.Thread(target=client, args=(i,)) for i in range(clients)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    return [x for lat in latencies for x in lat], sum(errors)
+
+def load(port: int, path: str, clients: int, seconds: float, warmup: float) -> tuple[list[float], list[str]]:
+    request = f"GET {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\n\r\n".encode()
+    latencies: list[float] = []
+    errors: list[str] = []
+
+    async def run() -> None:
+        begin = time.perf_counter()
+        await asyncio.gather(*(_client(port, request, begin + warmup, begin + warmup + seconds, latencies, errors) for _ in range(clients)))
+
+    asyncio.run(run())
+    return latencies, errors
+
+
+class Writer(threading.Thread):
+    """What a training worker does to the database: a metric point and the run's progress per transaction."""
+
+    steps = itertools.count(10_000_000, 10)  # beyond the seeded points; shared by the writers of all rounds
+
+    def __init__(self, url: str, job_id: int, per_s: float) -> None:
+        super().__init__(daemon=True)
+        self.db, self.job_id, self.period = Database(url, migrate=False), job_id, 1.0 / per_s
+        self.writes = 0
+        self.halt = threading.Event()
+
+    def run(self) -> None:
+        while not self.halt.wait(self.period):
+            step = next(self.steps)
+            with self.db.transaction() as s:
+                s.execute(insert(MetricPoint).values(job_id=self.job_id, name="eval/success_rate", env_steps=step,
+                                                     epoch=step // 10, wall_time_s=0.0, value=0.5))
+                set_progress(s, self.job_id, timesteps_done=step)
+            self.writes += 1
+
+    def stop(self) -> None:
+        self.halt.set()
+        self.join()
+        self.db.dispose()
+
+
+def cpu_s(pids: list[int]) -> float:
+    ticks = os.sysconf("SC_CLK_TCK")
+    total = 0.0
+    for pid in pids:
+        try:
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+            total += (int(fields[11]) + int(fields[12])) / ticks  # utime + stime
+        except (OSError, IndexError):
+            pass
+    return total
+
+
+def own_cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
 
 
 def rss_mib(pid: int) -> tuple[float, float]:
@@ -114,40 +174,83 @@ def rss_mib(pid: int) -> tuple[float, float]:
     return int(fields["VmRSS"].split()[0]) / 1024, int(fields["VmHWM"].split()[0]) / 1024
 
 
+def children(pid: int) -> list[int]:
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            if int(stat.read_text().rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(stat.parent.name))
+        except (OSError, ValueError):
+            pass
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--runs", type=int, default=10_000)
     parser.add_argument("--points", type=int, default=100_000)
     parser.add_argument("--clients", type=int, default=50)
-    parser.add_argument("--seconds", type=float, default=10.0)
+    parser.add_argument("--seconds", type=float, default=10.0, help="counted seconds per endpoint")
+    parser.add_argument("--warmup", type=float, default=1.0, help="uncounted seconds per endpoint before them")
     parser.add_argument("--processes", default="1,2", help="API processes (DUALARM_API_PROCESSES) to measure, in turn")
+    parser.add_argument("--writes-per-s", default="0,2", help="writer rates to measure, in turn (0: no writer)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         url = f"sqlite:///{Path(tmp) / 'dualarm.db'}"
         t0 = time.perf_counter()
         big = seed_database(url, args.runs, args.points)
         print(f"seeded {args.runs} runs and {args.points} metric points of run {big} in {time.perf_counter() - t0:.1f} s")
+        for label, path in endpoints(big).items():
+            print(f"  {label:<24}GET {path}")
+        print(f"{args.clients} clients (asyncio, keep-alive, closed loop), {args.warmup:g} s warm-up + {args.seconds:g} s counted "
+              f"per endpoint; {os.cpu_count()} cpus shared by clients and server; goal p99 < 100 ms")
+        summary = []
         for processes in [int(p) for p in args.processes.split(",")]:
-            measure(args, tmp, big, processes)
+            summary += measure(args, tmp, url, big, processes)
+        print("\nsummary (p99 ms per endpoint):")
+        for processes, rate, path, rps, p99 in summary:
+            print(f"  {processes} process(es), {rate:g} writes/s  {path:<24} {rps:>6.0f} req/s  p99 {p99:6.1f}  "
+                  f"{'met' if p99 < 100 else 'NOT met'}")
 
 
-def measure(args, tmp: str, big: int, processes: int) -> None:
+def endpoints(big: int) -> dict[str, str]:
+    return {"health": "/api/health", "runs": "/api/runs?limit=50",
+            "runs filtered, sorted": "/api/runs?limit=50&status=succeeded&action_space=joint_position&sort=-latest_success_rate",
+            "series 100k -> 500": f"/api/runs/{big}/metrics?name=eval/success_rate&max_points=500"}
+
+
+def measure(args, tmp: str, url: str, big: int, processes: int) -> list[tuple]:
     port = free_port()
     env = {**os.environ, "DUALARM_DATA_DIR": tmp, "DUALARM_PORT": str(port), "DUALARM_WORKERS": "0", "DUALARM_VISER_PORT": "0",
            "DUALARM_API_PROCESSES": str(processes)}
     server = subprocess.Popen([sys.executable, "-m", "app.cli", "serve"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    rows = []
     try:
         startup = wait_healthy(port)
-        print(f"--- {processes} API process(es): start-up (process start to a healthy answer) {startup:.2f} s; RSS of serve {rss_mib(server.pid)[0]:.0f} MiB")
-        print(f"{args.clients} clients, {args.seconds:.0f} s per endpoint, {os.cpu_count()} cpus shared by clients and server")
-        print(f"{'endpoint':<70}{'req/s':>8}{'p50 ms':>9}{'p99 ms':>9}{'errors':>8}")
-        for path in ("/api/health", "/api/runs?limit=50",
-                     "/api/runs?limit=50&status=succeeded&action_space=joint_position&sort=-latest_success_rate",
-                     f"/api/runs/{big}/metrics?name=eval/success_rate&max_points=500"):
-            lat, errors = load(port, path, args.clients, args.seconds)
-            lat_ms = np.array(lat) * 1000
-            print(f"{path:<70}{len(lat) / args.seconds:>8.0f}{np.percentile(lat_ms, 50):>9.1f}{np.percentile(lat_ms, 99):>9.1f}{errors:>8}")
         pids = [server.pid, *children(server.pid)]
+        print(f"\n--- {processes} API process(es): start-up (process start to a healthy answer) {startup:.2f} s; "
+              f"RSS {', '.join(f'{rss_mib(p)[0]:.0f}' for p in pids)} MiB")
+        print(f"{'endpoint':<24}{'writes/s':>9}{'req/s':>8}{'p50 ms':>8}{'p99 ms':>8}{'server cpu':>11}{'client cpu':>11}{'errors':>7}")
+        for rate in [float(r) for r in args.writes_per_s.split(",")]:
+            for label, path in endpoints(big).items():
+                writer = Writer(url, big, rate) if rate > 0 else None
+                if writer:
+                    writer.start()
+                server_cpu, client_cpu, wall = cpu_s(pids), own_cpu_s(), time.perf_counter()
+                lat, errors = load(port, path, args.clients, args.seconds, args.warmup)
+                server_cpu, client_cpu = cpu_s(pids) - server_cpu, own_cpu_s() - client_cpu
+                wall = time.perf_counter() - wall
+                writes = 0
+                if writer:
+                    writer.stop()
+                    writes = writer.writes
+                lat_ms = np.array(lat) * 1000
+                p50, p99 = np.percentile(lat_ms, 50), np.percentile(lat_ms, 99)
+                print(f"{label:<24}{writes / wall:>9.1f}{len(lat) / args.seconds:>8.0f}{p50:>8.1f}{p99:>8.1f}"
+                      f"{server_cpu / wall:>10.0%} {client_cpu / wall:>10.0%}{len(errors):>7}")
+                if errors:
+                    print(f"   first error: {errors[0]}")
+                rows.append((processes, rate, label, len(lat) / args.seconds, p99))
         peaks = [rss_mib(p)[1] for p in pids]
         print(f"peak RSS per server process after the load: {', '.join(f'{p:.0f}' for p in peaks)} MiB (goal < 250 MB each): "
               f"{'met' if max(peaks) * 1.048576 < 250 else 'NOT met'}")
@@ -164,17 +267,7 @@ def measure(args, tmp: str, big: int, processes: int) -> None:
     finally:
         server.terminate()
         server.wait()
-
-
-def children(pid: int) -> list[int]:
-    out = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            if int(stat.read_text().rsplit(")", 1)[1].split()[1]) == pid:
-                out.append(int(stat.parent.name))
-        except (OSError, ValueError):
-            pass
-    return out
+    return rows
 
 
 if __name__ == "__main__":
