@@ -30,6 +30,8 @@ def make_engine(url: str, **kwargs) -> Engine:
         database = make_url(url).database
         if database and database != ":memory:":
             Path(database).parent.mkdir(parents=True, exist_ok=True)
+        else:  # an in-memory database gets SQLAlchemy's one-connection-per-thread pool, which takes no sizes
+            kwargs.pop("pool_size", None), kwargs.pop("max_overflow", None)
         engine = create_engine(url, connect_args={"timeout": SQLITE_BUSY_TIMEOUT_MS / 1000}, **kwargs)
 
         @event.listens_for(engine, "connect")
