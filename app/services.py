@@ -68,6 +68,13 @@ class BadRequest(ValueError):
         self.loc, self.msg, self.value = loc, msg, value
 
 
+def _sort_key(sort: str) -> str:
+    key = sort.lstrip("-")
+    if key not in RUN_SORT_KEYS:
+        raise BadRequest(["query", "sort"], f"sort must be one of {list(RUN_SORT_KEYS)}, optionally prefixed by '-' (got {sort!r})", sort)
+    return key
+
+
 def _csv_chunks(header: list[str], rows, chunk: int = 5000) -> Iterator[str]:
     buf = io.StringIO()
     writer = csv.writer(buf)
@@ -119,9 +126,7 @@ class Services:
             where.append(Job.clearance_mm.in_(clearance_mm))
         if sweep_id is not None:
             where.append(Job.sweep_id == sweep_id)
-        key = sort.lstrip("-")
-        if key not in RUN_SORT_KEYS:
-            raise BadRequest(["query", "sort"], f"sort must be one of {list(RUN_SORT_KEYS)}, optionally prefixed by '-' (got {sort!r})", sort)
+        key = _sort_key(sort)
         column = getattr(Job, key)
         order = desc(column) if sort.startswith("-") else asc(column)
         total = s.scalar(select(func.count()).select_from(Job).where(and_(*where)))
@@ -137,10 +142,7 @@ class Services:
 
     @staticmethod
     def _page_key(query: dict) -> tuple:
-        key = query["sort"].lstrip("-")
-        if key not in RUN_SORT_KEYS:
-            raise BadRequest(["query", "sort"], f"sort must be one of {list(RUN_SORT_KEYS)}, optionally prefixed by '-' (got {query['sort']!r})",
-                             query["sort"])
+        _sort_key(query["sort"])  # a bad sort is a 422 before anything is read
         return ("runs",) + tuple(tuple(v) if isinstance(v, list) else v for v in query.values())
 
     def cached_runs_page(self, **query) -> tuple[bytes | None, tuple]:
@@ -270,11 +272,18 @@ class Services:
             if key in self._curve_cache:
                 self._curve_cache.move_to_end(key)
                 return self._curve_cache[key]
-        resolved = self.resolve_metric(run_id, name, run)
         xcol = getattr(MetricPoint, x)
-        base = and_(MetricPoint.job_id == run_id, MetricPoint.name == resolved)
+        resolved = name
         with self.db.read() as s:
-            n, lo, hi = s.execute(select(func.count(), func.min(xcol), func.max(xcol)).where(base)).one()
+            # A full series name needs no look-up of the run's names (a scan of all its points, 9 ms at 100k,
+            # after every write); a short name ("success_rate") or an unknown one does.
+            n, lo, hi = self._series_stats(s, run_id, resolved, xcol)
+        if n == 0:
+            resolved = self.resolve_metric(run_id, name, run)
+        with self.db.read() as s:
+            base = and_(MetricPoint.job_id == run_id, MetricPoint.name == resolved)
+            if resolved != name:
+                n, lo, hi = self._series_stats(s, run_id, resolved, xcol)
             if n <= max_points:
                 rows = s.execute(select(xcol, MetricPoint.value).where(base).order_by(xcol, MetricPoint.id)).all()
                 points = [{"x": int(r[0]), "value": r[1], "min": r[1], "max": r[1]} for r in rows]
@@ -284,6 +293,11 @@ class Services:
                              "downsampled": n > max_points})
         self._remember(key, body)
         return body
+
+    @staticmethod
+    def _series_stats(s, run_id: int, name: str, xcol) -> tuple[int, Any, Any]:
+        return tuple(s.execute(select(func.count(), func.min(xcol), func.max(xcol))
+                               .where(MetricPoint.job_id == run_id, MetricPoint.name == name)).one())
 
     @staticmethod
     def _bucketed(s, base, xcol, lo, hi, max_points) -> list[dict]:

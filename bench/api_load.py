@@ -195,6 +195,7 @@ def main() -> None:
     parser.add_argument("--processes", default="1,2", help="API processes (DUALARM_API_PROCESSES) to measure, in turn")
     parser.add_argument("--writes-per-s", default="0,2", help="writer rates to measure, in turn (0: no writer)")
     args = parser.parse_args()
+    sys.stdout.reconfigure(line_buffering=True)  # each row as it is measured, also into a pipe or a log
     with tempfile.TemporaryDirectory() as tmp:
         url = f"sqlite:///{Path(tmp) / 'dualarm.db'}"
         t0 = time.perf_counter()

@@ -63,6 +63,8 @@ def test_create_get_list_filter_sort_page(fresh):
     assert fresh.get("/api/runs", params={"status": "running"}).json()["total"] == 0
     both = fresh.get("/api/runs", params=[("action_space", "joint_position"), ("action_space", "cartesian_impedance")]).json()
     assert both["total"] == 6
+    bad = fresh.get("/api/runs", params={"sort": "-colour"})
+    assert bad.status_code == 422 and bad.json()["detail"][0]["loc"] == ["query", "sort"] and "latest_success_rate" in bad.json()["detail"][0]["msg"]
 
 
 @pytest.mark.parametrize(
