@@ -8,6 +8,7 @@ herd of identical queries, and no queue of threads handing a lock (and the GIL) 
 from __future__ import annotations
 
 import asyncio
+import functools
 from typing import Any, Callable, Hashable
 
 from starlette.concurrency import run_in_threadpool
@@ -25,8 +26,13 @@ class SingleFlight:
         if future is None:
             future = asyncio.ensure_future(run_in_threadpool(fn, *args, **kwargs))
             self._running[key] = future
-            future.add_done_callback(lambda _: self._running.pop(key, None))
+            future.add_done_callback(functools.partial(self._done, key))
         return await asyncio.shield(future)
+
+    def _done(self, key: Hashable, future: asyncio.Future) -> None:
+        self._running.pop(key, None)
+        if not future.cancelled():
+            future.exception()  # retrieved, so asyncio logs nothing when every waiter had gone
 
     def __len__(self) -> int:
         return len(self._running)

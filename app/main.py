@@ -70,10 +70,11 @@ def create_app(settings: Settings) -> FastAPI:
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI):
-        # Handlers run in anyio's thread pool: one pooled database connection per thread, so that no request
-        # opens (and closes) a connection of its own under load.
+        # Handlers run in anyio's thread pool with one pooled database connection per thread (no request opens
+        # and closes one of its own under load), plus a few for the event loop's small reads.
         anyio.to_thread.current_default_thread_limiter().total_tokens = settings.api_threads
-        db = Database(settings.resolved_database_url, pool_size=settings.api_threads, max_overflow=settings.api_threads)  # migrates
+        db = Database(settings.resolved_database_url, pool_size=settings.api_threads, max_overflow=4)  # migrates
+        state["inline_reads"] = db.backend == "sqlite"
         state["services"] = app.state.services = Services(
             db, LocalArtifactStore(settings.resolved_artifacts_dir),
             max_sweep_runs=settings.max_sweep_runs, worker_alive_s=max(settings.lease_s, 3 * settings.heartbeat_s),
@@ -90,6 +91,14 @@ def create_app(settings: Settings) -> FastAPI:
 
     app.state.settings = settings
     flights = SingleFlight()
+
+    async def small_read(fn, *args, **kwargs):
+        """One small read (a cache check, health): in the event loop on SQLite, a local file whose reads never
+        wait for a writer under WAL; in the thread pool elsewhere, where a database across the network (or
+        one that is down) must not stall every request of the process."""
+        if state["inline_reads"]:
+            return fn(*args, **kwargs)
+        return await run_in_threadpool(functools.partial(fn, *args, **kwargs))
 
     # Dependencies are ``async def``: a plain ``def`` one would cost each request a trip through the thread pool.
     async def services() -> Services:
@@ -151,9 +160,9 @@ def create_app(settings: Settings) -> FastAPI:
     ):
         query = dict(status=status, action_space=action_space, clearance_mm=clearance_mm, preset=preset,
                      sweep_id=sweep, sort=sort, limit=limit, offset=offset)
-        # The cache check is one small read, done here in the event loop; misses of one (query, revision)
-        # share one computation in the thread pool.
-        body, key = svc.cached_runs_page(**query)
+        # A cache check, then, on a miss, one computation in the thread pool shared by every request that
+        # misses on the same (query, revision).
+        body, key = await small_read(svc.cached_runs_page, **query)
         if body is None:
             body = await flights.run(key, functools.partial(svc.runs_page, **query))
         return Response(body, media_type="application/json")  # built from validated RunOut items: no second pass
@@ -190,7 +199,7 @@ def create_app(settings: Settings) -> FastAPI:
                                      headers={"Content-Disposition": f'attachment; filename="run{run_id}_metrics.csv"'})
         if not name:
             raise BadRequest(["query", "name"], "name is required for the JSON series (see /api/runs/{id}/metric-names)")
-        body, key = svc.cached_metric_series(run_id, name, max_points=max_points, x=x)  # as in list_runs
+        body, key = await small_read(svc.cached_metric_series, run_id, name, max_points=max_points, x=x)  # as in list_runs
         if body is None:
             body = await flights.run(key, functools.partial(svc.metric_series_json, run_id, name, max_points=max_points, x=x))
         return Response(body, media_type="application/json")
@@ -292,7 +301,7 @@ def create_app(settings: Settings) -> FastAPI:
 
     @app.get("/api/health", response_model=Health, tags=["service"])
     async def health(svc: Svc):
-        h = svc.health()  # one small read: in the event loop
+        h = await small_read(svc.health)
         return JSONResponse(h, status_code=200 if h["status"] == "ok" else 503)
 
     if STATIC_DIR.is_dir():

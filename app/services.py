@@ -152,6 +152,8 @@ class Services:
         revision = current_jobs_revision(self.db)
         with self._cache_lock:
             hit = self._page_cache.get(key)
+            if hit is not None:
+                self._page_cache.move_to_end(key)  # least recently used goes first
         body = self._render_page(hit, query) if hit is not None and hit[0] == revision else None
         return body, key + (revision,)
 
@@ -259,7 +261,10 @@ class Services:
         if key[-1] is None:
             return None, key  # the full path answers 404
         with self._cache_lock:
-            return self._curve_cache.get(key), key
+            body = self._curve_cache.get(key)
+            if body is not None:
+                self._curve_cache.move_to_end(key)
+        return body, key
 
     def metric_series_json(self, run_id: int, name: str, *, max_points: int, x: str) -> bytes:
         """The series (JSON body) downsampled on the server: the x range cut into ``max_points`` buckets; per
@@ -273,17 +278,12 @@ class Services:
                 self._curve_cache.move_to_end(key)
                 return self._curve_cache[key]
         xcol = getattr(MetricPoint, x)
-        resolved = name
-        with self.db.read() as s:
-            # A full series name needs no look-up of the run's names (a scan of all its points, 9 ms at 100k,
-            # after every write); a short name ("success_rate") or an unknown one does.
-            n, lo, hi = self._series_stats(s, run_id, resolved, xcol)
-        if n == 0:
-            resolved = self.resolve_metric(run_id, name, run)
-        with self.db.read() as s:
-            base = and_(MetricPoint.job_id == run_id, MetricPoint.name == resolved)
-            if resolved != name:
-                n, lo, hi = self._series_stats(s, run_id, resolved, xcol)
+        # A full series name needs no look-up of the run's names (a scan of all its points, 9 ms at 100k,
+        # after every write); a short name ("success_rate") or an unknown one does.
+        resolved = name if self._has_series(run_id, name) else self.resolve_metric(run_id, name, run)
+        base = and_(MetricPoint.job_id == run_id, MetricPoint.name == resolved)
+        with self.db.read() as s:  # the count, the range and the points from one snapshot
+            n, lo, hi = s.execute(select(func.count(), func.min(xcol), func.max(xcol)).where(base)).one()
             if n <= max_points:
                 rows = s.execute(select(xcol, MetricPoint.value).where(base).order_by(xcol, MetricPoint.id)).all()
                 points = [{"x": int(r[0]), "value": r[1], "min": r[1], "max": r[1]} for r in rows]
@@ -294,10 +294,9 @@ class Services:
         self._remember(key, body)
         return body
 
-    @staticmethod
-    def _series_stats(s, run_id: int, name: str, xcol) -> tuple[int, Any, Any]:
-        return tuple(s.execute(select(func.count(), func.min(xcol), func.max(xcol))
-                               .where(MetricPoint.job_id == run_id, MetricPoint.name == name)).one())
+    def _has_series(self, run_id: int, name: str) -> bool:
+        with self.db.read() as s:
+            return s.scalar(select(MetricPoint.id).where(MetricPoint.job_id == run_id, MetricPoint.name == name).limit(1)) is not None
 
     @staticmethod
     def _bucketed(s, base, xcol, lo, hi, max_points) -> list[dict]:

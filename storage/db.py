@@ -14,6 +14,7 @@ from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
 SQLITE_BUSY_TIMEOUT_MS = 30_000
+PG_CONNECT_TIMEOUT_S = 10
 READ_ONLY = "dualarm_read_only"  # an execution option: this transaction only reads
 MIGRATIONS_DIR = Path(__file__).resolve().parent.parent / "migrations"  # the migrations package
 
@@ -50,6 +51,8 @@ def make_engine(url: str, **kwargs) -> Engine:
             conn.exec_driver_sql("BEGIN" if conn.get_execution_options().get(READ_ONLY) else "BEGIN IMMEDIATE")
 
         return engine
+    if "connect_timeout" not in make_url(url).query:  # fail within seconds, not the OS's TCP timeout, when the server is away
+        kwargs.setdefault("connect_args", {}).setdefault("connect_timeout", PG_CONNECT_TIMEOUT_S)
     return create_engine(url, pool_pre_ping=True, **kwargs)
 
 

@@ -260,7 +260,14 @@ def test_static_index_is_served(fresh):
     assert r.status_code == 200 and "text/html" in r.headers["content-type"]
 
 
-def test_cached_runs_pages_and_series_follow_every_write(fresh):
+@pytest.fixture
+def fresh_on(database_url, tmp_path):
+    """A fresh API on SQLite and on PostgreSQL (where the cache check runs in the thread pool)."""
+    with TestClient(create_app(make_settings(tmp_path, database_url=database_url))) as c:
+        yield c
+
+
+def test_cached_runs_pages_and_series_follow_every_write(fresh_on):
     """The runs page and the metric series are cached per API process; a change made anywhere else (a worker,
     another API process: here a second connection to the same database) shows on the very next request,
     and a page with a running run still gets its duration from the clock."""
@@ -269,6 +276,7 @@ def test_cached_runs_pages_and_series_follow_every_write(fresh):
     from storage import queue
     from storage.db import Database
 
+    fresh = fresh_on
     svc = fresh.app.state.services
     computed = []
     page, series = svc.runs_page, svc.metric_series_json
@@ -286,18 +294,18 @@ def test_cached_runs_pages_and_series_follow_every_write(fresh):
         later = {r["id"]: r for r in fresh.get("/api/runs").json()["items"]}[ids[0]]
         assert computed == ["page"] * 2 and later["duration_s"] >= running["duration_s"] + 0.05  # cached, not frozen
 
-        def points(n: int) -> dict:
+        def points() -> dict:
             return fresh.get(f"/api/runs/{ids[0]}/metrics", params={"name": "success_rate", "max_points": 100}).json()
 
-        assert points(0)["total_points"] == 0
+        assert points()["total_points"] == 0
         for step in (10, 20):  # what the worker's metric sink does: points and progress in one transaction
             with other.transaction() as s:
                 s.execute(insert(MetricPoint).values(job_id=ids[0], name="eval/success_rate", env_steps=step, epoch=1,
                                                      wall_time_s=0.0, value=step / 20))
                 queue.set_progress(s, ids[0], timesteps_done=step)
-            got = points(step)
+            got = points()
             assert got["total_points"] == step // 10 and got["points"][-1] == {"x": step, "value": step / 20, "min": step / 20, "max": step / 20}
-        assert points(20) == got and computed.count("series") == 3
+        assert points() == got and computed.count("series") == 3
         assert fresh.get("/api/runs").json()["items"][-1]["timesteps_done"] == 20
         with other.transaction() as s:  # a delete by someone else
             s.execute(MetricPoint.__table__.delete())

@@ -29,7 +29,7 @@ BUMP = "UPDATE revisions SET n = n + 1 WHERE name = 'jobs'"
 
 
 def create_jobs_triggers() -> None:
-    if op.get_bind().dialect.name == "sqlite":
+    if op.get_context().dialect.name == "sqlite":
         for event in ("insert", "update", "delete"):
             op.execute(f"CREATE TRIGGER jobs_revision_{event} AFTER {event.upper()} ON jobs BEGIN {BUMP}; END")
     else:
@@ -39,7 +39,7 @@ def create_jobs_triggers() -> None:
 
 
 def drop_jobs_triggers() -> None:
-    if op.get_bind().dialect.name == "sqlite":
+    if op.get_context().dialect.name == "sqlite":
         for event in ("insert", "update", "delete"):
             op.execute(f"DROP TRIGGER IF EXISTS jobs_revision_{event}")
     else:
