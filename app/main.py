@@ -17,6 +17,7 @@ import anyio.to_thread
 from fastapi import Depends, FastAPI, HTTPException, Path as PathParam, Query, Request, Response
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, RedirectResponse, StreamingResponse
 from fastapi.staticfiles import StaticFiles
+from sqlalchemy.exc import OperationalError
 from starlette.concurrency import run_in_threadpool
 
 from app.flights import SingleFlight
@@ -134,6 +135,13 @@ def create_app(settings: Settings) -> FastAPI:
     @app.exception_handler(BadRequest)
     async def _bad_request(request, exc):
         return JSONResponse({"detail": [{"loc": exc.loc, "msg": exc.msg, "input": exc.value}]}, status_code=422)
+
+    @app.exception_handler(OperationalError)
+    async def _database_unavailable(request, exc):
+        # The database is away, locked past its timeout, or refusing connections: retry later.
+        reason = str(exc.orig if exc.orig is not None else exc).strip().splitlines()[0][:300]
+        return JSONResponse({"detail": f"the database is unavailable ({type(exc.orig or exc).__name__}: {reason}); try again later"},
+                            status_code=503, headers={"Retry-After": "5"})
 
     @app.exception_handler(InvalidJobConfig)
     async def _invalid_config(request, exc):

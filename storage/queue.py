@@ -14,6 +14,7 @@ import datetime as dt
 from typing import Any, Iterable
 
 from sqlalchemy import case, delete, select, update
+from sqlalchemy.exc import DBAPIError
 from sqlalchemy.orm import Session
 
 from storage.db import Database
@@ -81,6 +82,9 @@ def get_job(db: Database, job_id: int) -> Job:
         return job
 
 
+REVISION_SQL = "SELECT n FROM revisions WHERE name = 'jobs'"
+
+
 def jobs_revision(s: Session) -> int:
     """The jobs table's change counter (migration 0003: triggers bump it on every insert, update and delete
     of a job row). Read it before what you derive from jobs, in the same session: on SQLite one deferred
@@ -90,14 +94,19 @@ def jobs_revision(s: Session) -> int:
 
 def current_jobs_revision(db: Database) -> int:
     """``jobs_revision`` as a read of its own at the lowest cost (one statement on a pooled DBAPI connection,
-    about 10 us on SQLite against 160 us through a Core connection): the API's cache check per request."""
-    conn = db.engine.raw_connection()  # back to the pool on close (a rollback there ends PostgreSQL's transaction)
+    about 10 us on SQLite against 160 us through a Core connection): the API's cache check per request.
+    Errors come as SQLAlchemy's (``OperationalError`` when the database is away), as from every other read."""
+    dbapi = db.engine.dialect.loaded_dbapi
     try:
-        cursor = conn.cursor()
-        cursor.execute("SELECT n FROM revisions WHERE name = 'jobs'")
-        return int(cursor.fetchone()[0])
-    finally:
-        conn.close()
+        conn = db.engine.raw_connection()  # back to the pool on close (a rollback there ends PostgreSQL's transaction)
+        try:
+            cursor = conn.cursor()
+            cursor.execute(REVISION_SQL)
+            return int(cursor.fetchone()[0])
+        finally:
+            conn.close()
+    except dbapi.Error as exc:
+        raise DBAPIError.instance(REVISION_SQL, None, exc, dbapi.Error) from exc
 
 
 def _expire_leases(s: Session, now: dt.datetime) -> None:

@@ -314,3 +314,36 @@ def test_cached_runs_pages_and_series_follow_every_write(fresh_on):
         assert after["total"] == 1 and [r["id"] for r in after["items"]] == [ids[0]]
     finally:
         other.dispose()
+
+
+def test_a_database_that_goes_away_gives_503_and_the_api_recovers(tmp_path):
+    """PostgreSQL stops taking connections under a running API: health says so (503), other requests get a
+    503 that says why, and everything answers again once the database is back."""
+    from sqlalchemy import create_engine, text
+    from sqlalchemy.engine import make_url
+
+    from tests.conftest import POSTGRES_ADMIN_URL, _postgres_database
+
+    databases = _postgres_database()
+    url = next(databases)
+    name = make_url(url).database
+    admin = create_engine(POSTGRES_ADMIN_URL, isolation_level="AUTOCOMMIT")
+    try:
+        with TestClient(create_app(make_settings(tmp_path, database_url=url))) as c:
+            run = c.post("/api/runs", json=SMOKE).json()["id"]
+            assert c.get("/api/health").status_code == 200 and c.get("/api/runs").json()["total"] == 1
+            with admin.connect() as a:
+                a.execute(text(f'ALTER DATABASE "{name}" ALLOW_CONNECTIONS false'))
+                a.execute(text(f"SELECT pg_terminate_backend(pid) FROM pg_stat_activity WHERE datname = '{name}'"))
+            health = c.get("/api/health")
+            assert health.status_code == 503 and health.json()["database"].startswith("unreachable")
+            for path in ("/api/runs", f"/api/runs/{run}", f"/api/runs/{run}/metrics?name=success_rate"):
+                r = c.get(path)
+                assert r.status_code == 503 and "database is unavailable" in r.json()["detail"], (path, r.text)
+            with admin.connect() as a:
+                a.execute(text(f'ALTER DATABASE "{name}" ALLOW_CONNECTIONS true'))
+            assert c.get("/api/health").status_code == 200
+            assert c.get("/api/runs").json()["items"][0]["id"] == run
+    finally:
+        admin.dispose()
+        next(databases, None)  # drops the database
