@@ -75,7 +75,6 @@ def create_app(settings: Settings) -> FastAPI:
         # and closes one of its own under load), plus a few for the event loop's small reads.
         anyio.to_thread.current_default_thread_limiter().total_tokens = settings.api_threads
         db = Database(settings.resolved_database_url, pool_size=settings.api_threads, max_overflow=4)  # migrates
-        state["inline_reads"] = db.backend == "sqlite"
         state["services"] = app.state.services = Services(
             db, LocalArtifactStore(settings.resolved_artifacts_dir),
             max_sweep_runs=settings.max_sweep_runs, worker_alive_s=max(settings.lease_s, 3 * settings.heartbeat_s),
@@ -94,10 +93,10 @@ def create_app(settings: Settings) -> FastAPI:
     flights = SingleFlight()
 
     async def small_read(fn, *args, **kwargs):
-        """One small read (a cache check, health): in the event loop on SQLite, a local file whose reads never
-        wait for a writer under WAL; in the thread pool elsewhere, where a database across the network (or
-        one that is down) must not stall every request of the process."""
-        if state["inline_reads"]:
+        """One small read (a cache check, health): in the event loop where the database's reads are local
+        (SQLite), in the thread pool elsewhere, where a database that is slow or down must not stall every
+        request of the process."""
+        if state["services"].db.local_reads:
             return fn(*args, **kwargs)
         return await run_in_threadpool(functools.partial(fn, *args, **kwargs))
 

@@ -128,6 +128,12 @@ class Database:
         return self.read_engine.connect()
 
     @property
+    def local_reads(self) -> bool:
+        """Whether a small read is safe to make from an event loop: SQLite is a local file whose reads never
+        wait for a writer under WAL; a server across the network can be slow or away."""
+        return is_sqlite(self.engine)
+
+    @property
     def backend(self) -> str:
         return self.engine.url.get_backend_name()
 
