@@ -14,6 +14,7 @@ from typing import Any
 ACTION_SPACES = ("joint_position", "cartesian_impedance", "variable_impedance")
 CONTROLLER_PROFILES = ("sim", "real_safe")
 CARTESIAN_ORIENTATIONS = ("action", "fixed")
+JOINT_TARGETS = ("absolute", "delta")
 
 CLEARANCE_MM_MAX = 10.0
 INITIAL_OFFSET_MAX = 1.0
@@ -39,6 +40,9 @@ class EnvConfig:
     cartesian_orientation: ``action`` (the paper: the policy commands the end-effector rotation too) |
         ``fixed`` (an easier, non-paper setting for Cartesian spaces: each arm's controller holds its
         end-effector pointing at the other arm's base, and the policy commands position only).
+    joint_target: for ``joint_position``: ``absolute`` (the paper: the action is the desired joint
+        configuration, ``q_home + 0.5 rad * a``) | ``delta`` (a change of the current one, ``q + 0.05 rad * a``;
+        not the paper's). Ignored by the Cartesian spaces.
     """
 
     action_space: str = "joint_position"
@@ -50,6 +54,7 @@ class EnvConfig:
     terminate_on_success: bool = True
     record: bool = False
     cartesian_orientation: str = "action"
+    joint_target: str = "absolute"
 
     def __post_init__(self) -> None:
         _check_choice("action_space", self.action_space, ACTION_SPACES)
@@ -61,6 +66,7 @@ class EnvConfig:
         _check_bool("terminate_on_success", self.terminate_on_success)
         _check_bool("record", self.record)
         _check_choice("cartesian_orientation", self.cartesian_orientation, CARTESIAN_ORIENTATIONS)
+        _check_choice("joint_target", self.joint_target, JOINT_TARGETS)
         if self.cartesian_orientation == "fixed" and self.action_space == "joint_position":
             raise ValueError(
                 "cartesian_orientation='fixed' needs action_space 'cartesian_impedance' or 'variable_impedance' "

@@ -108,9 +108,24 @@ assert np.all(CONTROLLER_LIMITS["real_safe"].velocity_limits < PANDA_VELOCITY_LI
 # ---------------------------------------------------------------------------------------------------
 
 
+JOINT_TARGETS = ("absolute", "delta")
+
+
 class JointPositionController:
-    """Action (7,): a change of the desired joint positions, ``q_des = q + dq_max * a`` (rad), clipped to
-    the joint limits; ``q_des`` is fixed at the policy step and tracked at the physics rate.
+    """Action (7,): the desired joint positions, in one of two forms (the env's ``joint_target``):
+
+    - ``absolute`` (the paper's "q_desired inferred by the policy", the default): the action *is* the
+      target, ``q_target = q_home + band * a`` (rad; ``a = 0`` is the home pose, ``a = +-1`` is
+      ``+-target_band_rad`` from it), clipped to the joint limits. The same action means the same
+      configuration from any start.
+    - ``delta`` (this project's first form, not the paper's): a change of the current position,
+      ``q_target = q + dq_max * a``.
+
+    Either way the target the PD law tracks during the policy step is ``q_des = q + clip(q_target - q,
+    +-dq_max)``: the controller moves its set-point toward the target by at most ``dq_max`` per policy
+    step (a motion generator's rate limit; a real Panda rejects set-point jumps), so an absolute target
+    1 rad away is approached over 20 steps instead of being slammed into at full torque. In the delta
+    form the limit never binds. ``q_des`` is fixed at the policy step and tracked at the physics rate.
 
     Gains: constant ``kp = w^2``, ``kv = 2 w`` (critically damped, bandwidth ``w``) in joint-acceleration
     units, weighted by the mass matrix: ``tau = M(q) (kp (q_des - q) - kv q_dot) + tau_g``. Measured with
@@ -121,20 +136,49 @@ class JointPositionController:
     action_dim = 7
     needs_mass = True
     needs_jacobian = False
-    dq_max = 0.05  # rad per policy step
+    dq_max = 0.05  # rad per policy step: the delta form's scale and both forms' set-point rate limit
+    # Half-width of the absolute targets' interval around q_home (rad), clipped to the joint limits. It holds
+    # the +-10% start spread (at most 0.31 rad, joint 6) and the inserted configurations the oracle reaches
+    # (12 of 12 within 1.0 rad but one joint at 1.5; 0.5 rad clipped the oracle to 4 of 6 insertions:
+    # docs/ENVIRONMENT.md); a band around home rather than the joint range, so that a = 0 is the home pose
+    # and one unit of action is ~3x finer.
+    target_band_rad = 1.0
     omega = 25.0  # rad/s, closed-loop bandwidth of each joint
 
-    def __init__(self, q_lower, q_upper, limits: ControllerLimits) -> None:
+    def __init__(self, q_home, q_lower, q_upper, limits: ControllerLimits, joint_target: str = "absolute") -> None:
+        if joint_target not in JOINT_TARGETS:
+            raise ValueError(f"joint_target must be one of {list(JOINT_TARGETS)} (got {joint_target!r})")
         w = self.omega * np.sqrt(limits.stiffness_scale)
         self.kp = w**2
         self.kv = 2.0 * w
+        self.q_home = np.asarray(q_home, dtype=np.float64)
         self.q_lower, self.q_upper = q_lower, q_upper
         self.limits = limits
+        self.joint_target = joint_target
+        self.q_target = None
         self.q_des = None
 
+    def target_from_action(self, action: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """The policy's target ``q_target`` (7,) rad for this action at joint positions ``q``."""
+        if self.joint_target == "absolute":
+            target = self.q_home + self.target_band_rad * np.asarray(action)
+        else:
+            target = q + self.dq_max * np.asarray(action)
+        return np.clip(target, self.q_lower, self.q_upper)
+
+    def action_for_target(self, q_target: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """The action that asks for ``q_target`` (the inverse of ``target_from_action``, clipped to [-1, 1];
+        for the delta form, shrunk along its direction so that it fits)."""
+        if self.joint_target == "absolute":
+            return np.clip((np.asarray(q_target) - self.q_home) / self.target_band_rad, -1.0, 1.0)
+        a = (np.asarray(q_target) - q) / self.dq_max
+        m = float(np.max(np.abs(a)))
+        return a / m if m > 1.0 else a
+
     def set_action(self, action: np.ndarray, state: ArmState) -> dict:
-        self.q_des = np.clip(state.q + self.dq_max * action, self.q_lower, self.q_upper)
-        return {"q_des": self.q_des}
+        self.q_target = self.target_from_action(action, state.q)
+        self.q_des = state.q + np.clip(self.q_target - state.q, -self.dq_max, self.dq_max)
+        return {"q_des": self.q_des, "q_target": self.q_target}
 
     def torque(self, state: ArmState, dyn: ArmDynamics) -> np.ndarray:
         kp = self.kp * dyn.mass
@@ -225,14 +269,17 @@ CONTROLLERS = {
 }
 
 
-def make_controller(action_space: str, *, q_home, q_lower, q_upper, limits: ControllerLimits, fixed_rot=None):
-    """Name -> controller instance for one arm (``fixed_rot``: Cartesian spaces only, see above)."""
+def make_controller(
+    action_space: str, *, q_home, q_lower, q_upper, limits: ControllerLimits, fixed_rot=None, joint_target="absolute"
+):
+    """Name -> controller instance for one arm (``fixed_rot``: Cartesian spaces only; ``joint_target``:
+    joint position only, see above)."""
     if action_space not in CONTROLLERS:
         raise ValueError(f"action_space must be one of {list(CONTROLLERS)} (got {action_space!r})")
     if action_space == "joint_position":
         if fixed_rot is not None:
             raise ValueError("a fixed orientation needs a Cartesian action space")
-        return JointPositionController(q_lower, q_upper, limits)
+        return JointPositionController(q_home, q_lower, q_upper, limits, joint_target)
     return CONTROLLERS[action_space](q_home, limits, fixed_rot)
 
 

@@ -98,6 +98,8 @@ class DualArmPegInHoleEnv(gym.Env):
         self.controllers: tuple = ()
         self._states: list = []
         self._step_count = 0
+        self._max_penetration_m = 0.0
+        self._max_penetration_inserted_m = 0.0
         self._disturbance_force = np.zeros(3)
         self._recorder: EpisodeRecorder | None = None
         self._last_recording: EpisodeRecording | None = None
@@ -130,11 +132,14 @@ class DualArmPegInHoleEnv(gym.Env):
                 make_controller(
                     cfg.action_space, q_home=arm.q_home,
                     q_lower=arm.q_lower, q_upper=arm.q_upper, limits=limits, fixed_rot=fixed_rot,
+                    joint_target=cfg.joint_target,
                 )
             )
         self.controllers = tuple(controllers)
         self._disturbance_force = self.task.sample_disturbance(rng, cfg.disturbance_n)
         self._step_count = 0
+        self._max_penetration_m = 0.0
+        self._max_penetration_inserted_m = 0.0
         self._needs_reset = False
 
         self._states = [arm.read_state() for arm in self.arms]
@@ -164,6 +169,9 @@ class DualArmPegInHoleEnv(gym.Env):
 
         self._states = [arm.read_state() for arm in self.arms]
         obs = self._observation()
+        self._max_penetration_m = max(self._max_penetration_m, penetration)
+        if self.task.is_success(obs["achieved_goal"], self._desired_goal):
+            self._max_penetration_inserted_m = max(self._max_penetration_inserted_m, penetration)
         info = self._info(obs["achieved_goal"], penetration_m=penetration, disturbance_active=disturbed)
         success = info["is_success"]
         reward = float(success)
@@ -232,10 +240,16 @@ class DualArmPegInHoleEnv(gym.Env):
 
     def _info(self, achieved: np.ndarray, penetration_m: float, disturbance_active: bool) -> dict[str, Any]:
         distance = float(self.task.goal_distance(achieved, self._desired_goal))
+        success = bool(self.task.is_success(achieved, self._desired_goal))  # the task's one definition
         return {
-            "is_success": bool(self.task.is_success(achieved, self._desired_goal)),  # the task's one definition
+            "is_success": success,
+            # Inserted now, and no contact so far in the episode sank deeper than the task allows while the
+            # peg was inserted (envs.task.PegInHoleTask.physical): the success that counts at small clearance.
+            "is_physical_success": success and self.task.physical(self._max_penetration_inserted_m),
             "goal_distance_mm": distance * 1000.0,
             "penetration_mm": penetration_m * 1000.0,
+            "max_penetration_mm": self._max_penetration_m * 1000.0,  # deepest contact of the episode so far
+            "max_penetration_inserted_mm": self._max_penetration_inserted_m * 1000.0,  # ... while inserted
             "step": self._step_count,
             "disturbance_active": disturbance_active,
             "disturbance_force_n": tuple(float(f) for f in self._disturbance_force),

@@ -23,10 +23,18 @@ class InsertionOracle:
     standoff_m = 0.015
     insert_step_m = 0.01
 
-    def __init__(self, env, insert: bool = True) -> None:
-        """``insert=False`` stops after the approach: the peg is held coaxial in front of the hole."""
+    def __init__(self, env, insert: bool = True, side_push_steps: int = 0) -> None:
+        """``insert=False`` stops after the approach: the peg is held coaxial in front of the hole.
+        ``side_push_steps > 0``: a probe of contact penetration, not an insertion strategy. Once the peg is
+        inserted, the peg arm pushes it sideways (horizontally, across the hole axis) as hard as its action
+        space allows, for that many steps: the largest lead the controller accepts (Cartesian: ``dp_max``;
+        joint position: every joint's set-point ``dq_max`` along the joint direction that moves the tip
+        sideways fastest, centimetres at the end-effector), then goes on inserting."""
         self.env: DualArmPegInHoleEnv = env.unwrapped
         self.insert = insert
+        self.side_push_steps = side_push_steps
+        self.pushed_steps = 0
+        self.push_lead_mm = 0.0  # the largest end-effector lead per step of the push (first-order, J dq)
         self.phase = "approach"
         self._meeting_pos: np.ndarray | None = None
         self._meeting_rot: np.ndarray | None = None
@@ -43,6 +51,8 @@ class InsertionOracle:
         self._meeting_rot = rotation_aligning(hole_rot[:, 2], towards_peg) @ hole_rot
         self._meeting_pos = 0.5 * (s_peg.ee_pos + s_hole.ee_pos)
         self.phase = "approach"
+        self.pushed_steps = 0
+        self.push_lead_mm = 0.0
 
     def act(self) -> np.ndarray:
         env = self.env
@@ -85,7 +95,25 @@ class InsertionOracle:
             ee_pos_target = target[0] - ee_rot_target @ tool_in_ee_pos
             dx = np.concatenate([ee_pos_target - state.ee_pos, orientation_error(ee_rot_target, ee_rot)])
             actions.append(self._to_action(ctrl, env.arms[arm_index], state, dx, compliant=self.phase == "insert"))
+        if self.pushed_steps < self.side_push_steps and env.task.is_success(env._achieved_goal(), env.task.desired_goal):
+            actions[PEG_ARM] = self._side_push(env.controllers[PEG_ARM], env.arms[PEG_ARM], env._states[PEG_ARM], axis, actions[PEG_ARM])
+            self.pushed_steps += 1
         return np.concatenate(actions).astype(np.float32)
+
+    def _side_push(self, ctrl, arm, state, hole_axis: np.ndarray, action: np.ndarray) -> np.ndarray:
+        side = np.cross(hole_axis, [0.0, 0.0, 1.0])
+        side /= np.linalg.norm(side)
+        if isinstance(ctrl, JointPositionController):
+            jac = arm.dynamics(state.q).jacobian[:3]
+            dq = jac.T @ side
+            dq = ctrl.dq_max * dq / np.max(np.abs(dq))  # the rate limit saturated on the fastest joint
+            self.push_lead_mm = max(self.push_lead_mm, 1000.0 * float(np.linalg.norm(jac @ dq)))
+            # Ask for a target well past the set-point limit, so that the controller moves at its full rate.
+            return ctrl.action_for_target(state.q + 4.0 * dq, state.q)
+        push = action.copy()
+        push[:3] = side  # full-scale lead sideways: dp_max
+        self.push_lead_mm = max(self.push_lead_mm, 1000.0 * ctrl.dp_max)
+        return push
 
     @staticmethod
     def _to_action(ctrl, arm, state, dx: np.ndarray, compliant: bool) -> np.ndarray:
@@ -95,7 +123,7 @@ class InsertionOracle:
             # the home posture in the null space, so the redundant elbow does not drift to a joint limit.
             pinv = jac.T @ np.linalg.inv(jac @ jac.T + 1e-4 * np.eye(6))
             dq = pinv @ dx + (np.eye(7) - pinv @ jac) @ (0.1 * (arm.q_home - state.q))
-            return _scale_into_unit(dq / ctrl.dq_max)
+            return ctrl.action_for_target(state.q + _scale_into_unit(dq / ctrl.dq_max) * ctrl.dq_max, state.q)
         assert isinstance(ctrl, CartesianImpedanceController)
         a = _scale_into_unit(dx[:3] / ctrl.dp_max)
         if ctrl.pose_dim == 6:  # the rotation too (with a fixed orientation the controller holds it)

@@ -50,6 +50,16 @@ class PegInHoleTask:
     def is_success(self, achieved: np.ndarray, desired: np.ndarray) -> np.ndarray:
         return self.goal_distance(achieved, desired) < self.delta_m
 
+    @property
+    def max_physical_penetration_m(self) -> float:
+        """The deepest contact a physical insertion may have: half the clearance (0.25 mm at 0.5 mm). Deeper,
+        the peg went into the wall instead of the hole (a solver artefact that a hard push causes)."""
+        return 0.5 * self.geometry.clearance_mm / 1000.0
+
+    def physical(self, max_penetration_inserted_m: float) -> bool:
+        """Whether an insertion whose deepest contact while inserted was this deep (m) counts as physical."""
+        return max_penetration_inserted_m < self.max_physical_penetration_m
+
     def compute_reward(self, achieved_goal, desired_goal, info=None) -> np.ndarray | float:
         """Sparse reward: 1.0 on success, else 0.0. Stateless and vectorised (HER relabels with it):
         inputs (6,) give a float, inputs (n, 6) give an array (n,). ``info`` is ignored."""

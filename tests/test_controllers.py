@@ -109,7 +109,7 @@ def test_real_safe_profile_scales_stiffness_and_clips_torque():
     safe = ctl.CONTROLLER_LIMITS["real_safe"]
     c = ctl.CartesianImpedanceController(np.zeros(7), safe)
     assert np.allclose(c.kp, 0.5 * ctl.CartesianImpedanceController(np.zeros(7), ctl.CONTROLLER_LIMITS["sim"]).kp)
-    j = ctl.JointPositionController(-np.ones(7) * 3, np.ones(7) * 3, safe)
+    j = ctl.JointPositionController(np.zeros(7), -np.ones(7) * 3, np.ones(7) * 3, safe)
     j.set_action(np.ones(7), _state())
     dyn = ArmDynamics(mass=np.eye(7) * 50.0, jacobian=None, gravity=np.zeros(7))
     tau = j.torque(_state(), dyn)
@@ -117,10 +117,38 @@ def test_real_safe_profile_scales_stiffness_and_clips_torque():
     assert np.any(np.isclose(np.abs(tau), safe.torque_limits))
 
 
-def test_joint_position_action_is_a_clipped_delta():
-    c = ctl.JointPositionController(np.full(7, -0.1), np.full(7, 0.1), ctl.CONTROLLER_LIMITS["sim"])
+def test_joint_position_delta_action_is_a_clipped_change():
+    c = ctl.JointPositionController(np.zeros(7), np.full(7, -0.1), np.full(7, 0.1), ctl.CONTROLLER_LIMITS["sim"], "delta")
     out = c.set_action(np.array([1, -1, -0.5, 0, 0, 0, 0.0]), _state(np.full(7, 0.08)))
     assert np.allclose(out["q_des"], [0.1, 0.08 - c.dq_max, 0.08 - 0.5 * c.dq_max, 0.08, 0.08, 0.08, 0.08])
+
+
+def test_joint_position_absolute_action_is_the_target_around_home_reached_at_a_bounded_rate():
+    home = np.linspace(-0.5, 0.5, 7)
+    c = ctl.JointPositionController(home, np.full(7, -1.2), np.full(7, 1.2), ctl.CONTROLLER_LIMITS["sim"])
+    assert c.joint_target == "absolute"
+    a = np.array([0.0, 0.5, -0.5, 1.0, -1.0, 0.02, -0.03])
+    q = home + np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    out = c.set_action(a, _state(q))
+    # The target: home + band * a, clipped to the limits (joints 4 and 5 hit +-1.2).
+    expected = np.clip(home + c.target_band_rad * a, -1.2, 1.2)
+    assert np.allclose(out["q_target"], expected)
+    # The set-point moves toward it by at most dq_max; targets closer than that are taken exactly.
+    step = out["q_des"] - q
+    assert np.all(np.abs(step) <= c.dq_max + 1e-12)
+    near = np.abs(expected - q) <= c.dq_max
+    assert near[0] and near[5] and near[6] and not near[3]
+    assert np.allclose(out["q_des"][near], expected[near])
+    assert np.allclose(step[~near], c.dq_max * np.sign(expected - q)[~near])
+    # The same action from another position asks for the same target.
+    assert np.allclose(c.set_action(a, _state(q + 0.3))["q_target"], expected)
+    # action_for_target inverts it inside the band.
+    assert np.allclose(c.action_for_target(home + 0.25, q), 0.25 / c.target_band_rad)
+
+
+def test_joint_target_is_validated():
+    with pytest.raises(ValueError, match=r"joint_target must be one of \['absolute', 'delta'\] \(got 'relative'\)"):
+        ctl.JointPositionController(np.zeros(7), -np.ones(7), np.ones(7), ctl.CONTROLLER_LIMITS["sim"], "relative")
 
 
 def test_unknown_controller_name_is_rejected():

@@ -36,6 +36,7 @@ def test_check_env_passes(make_env, action_space):
         ({"controller_profile": "real"}, "controller_profile must be one of ['sim', 'real_safe'] (got 'real')"),
         ({"record": 1}, "record must be true or false (got 1)"),
         ({"clearence_mm": 2}, "unknown option(s) ['clearence_mm']"),
+        ({"joint_target": "relative"}, "joint_target must be one of ['absolute', 'delta'] (got 'relative')"),
     ],
 )
 def test_bad_options_raise_value_error_naming_option_value_and_rule(options, message):
@@ -237,3 +238,48 @@ def test_fixed_cartesian_orientation_is_position_only_and_holds_the_approach_axe
     assert np.dot(hole.ee_rot[:, 2], [-1.0, 0.0, 0.0]) > np.cos(np.radians(1))
     with pytest.raises(ValueError, match="cartesian_orientation='fixed' needs action_space"):
         gym.make(envs.ENV_ID, action_space="joint_position", cartesian_orientation="fixed")
+
+
+def _hold_constant_action(env, seed: int, action: np.ndarray, steps: int) -> np.ndarray:
+    env.reset(seed=seed)
+    for _ in range(steps):
+        env.step(action)
+    return np.stack([s.q for s in env.unwrapped._states])
+
+
+def test_absolute_joint_targets_bring_any_start_to_the_same_configuration(make_env):
+    """The paper's joint position action: q_desired itself. One constant action, two different starts (the
+    +-10% spread): both arms end in the configuration the action names (home + band * a)."""
+    env = make_env(action_space="joint_position", initial_offset=0.1)
+    a_arm = np.array([0.2, -0.1, 0.15, 0.1, -0.2, 0.05, 0.3])
+    action = np.concatenate([a_arm, -a_arm])
+    ends = [_hold_constant_action(env, seed, action, 120) for seed in (1, 2)]
+    u = env.unwrapped
+    band = u.controllers[0].target_band_rad
+    starts = []
+    for seed in (1, 2):
+        env.reset(seed=seed)
+        starts.append(np.stack([s.q for s in u._states]))
+    assert np.abs(starts[0] - starts[1]).max() > 0.05  # really two different starts
+    for end in ends:
+        for arm_index, (arm, a) in enumerate(zip(u.arms, (a_arm, -a_arm))):
+            assert np.allclose(end[arm_index], arm.q_home + band * a, atol=0.01)
+    assert np.abs(ends[0] - ends[1]).max() < 0.01
+
+
+def test_delta_joint_targets_are_an_option_and_depend_on_the_start(make_env):
+    env = make_env(action_space="joint_position", initial_offset=0.1, joint_target="delta")
+    action = np.zeros(14)  # "no change": each arm stays where it starts
+    ends = [_hold_constant_action(env, seed, action, 30) for seed in (1, 2)]
+    assert np.abs(ends[0] - ends[1]).max() > 0.05
+
+
+def test_info_reports_penetration_and_physical_success(make_env):
+    env = make_env(action_space="cartesian_impedance", clearance_mm=0.5)
+    obs, info = env.reset(seed=0)
+    assert info["max_penetration_mm"] == 0.0 and info["max_penetration_inserted_mm"] == 0.0
+    assert info["is_physical_success"] is False
+    for _ in range(5):
+        obs, _, _, _, info = env.step(np.zeros(12))
+    assert info["max_penetration_mm"] >= info["penetration_mm"] >= 0.0
+    assert info["is_physical_success"] == (info["is_success"] and info["max_penetration_inserted_mm"] < 0.25)

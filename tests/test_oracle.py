@@ -84,3 +84,41 @@ def test_oracle_inserts_with_a_fixed_orientation_at_half_a_millimetre(make_env, 
     _, _, info, deepest_mm, _ = run_oracle(env, seed=2)
     assert info["is_success"]
     assert deepest_mm < 0.25
+
+
+def _pushed(make_env, action_space: str, seed: int, push_steps: int):
+    env = make_env(action_space=action_space, clearance_mm=0.5, terminate_on_success=False)
+    env.reset(seed=seed)
+    oracle = InsertionOracle(env, side_push_steps=push_steps)
+    oracle.reset()
+    inserted_steps = 0
+    for _ in range(400):
+        _, _, _, _, info = env.step(oracle.act())
+        inserted_steps += info["is_success"]
+    return info, oracle, inserted_steps
+
+
+def test_hardest_joint_position_push_at_half_a_millimetre_is_caught_by_the_physical_rule(make_env):
+    """The penetration probe (scripts/penetration_probe.py) as a test. Joint position control's hardest push:
+    every set-point at its rate limit along the direction that moves the peg sideways, a lead of centimetres
+    at the end-effector. It sinks the peg deeper into the wall than half the clearance (measured 0.33 mm on
+    seed 1): still 'inserted' by the goal distance, but not a physical success. The same episode inserted
+    gently is one."""
+    gentle, _, _ = _pushed(make_env, "joint_position", seed=1, push_steps=0)
+    assert gentle["is_success"] and gentle["is_physical_success"]
+    assert gentle["max_penetration_inserted_mm"] < 0.05
+    pushed, oracle, inserted_steps = _pushed(make_env, "joint_position", seed=1, push_steps=30)
+    assert oracle.pushed_steps == 30 and oracle.push_lead_mm > 30.0  # centimetres per step
+    assert inserted_steps > 100
+    assert pushed["max_penetration_inserted_mm"] > 0.25  # deeper than half of the 0.5 mm clearance
+    assert pushed["max_penetration_mm"] >= pushed["max_penetration_inserted_mm"]
+    assert pushed["is_success"] and not pushed["is_physical_success"]
+
+
+def test_hardest_cartesian_push_at_half_a_millimetre_stays_physical(make_env):
+    """Cartesian impedance's largest lead (10 mm) pushing sideways in the hole: the contact gives way by
+    hundredths of a millimetre (measured 0.014-0.023 mm), well inside the rule."""
+    pushed, oracle, _ = _pushed(make_env, "cartesian_impedance", seed=1, push_steps=30)
+    assert oracle.pushed_steps == 30 and abs(oracle.push_lead_mm - 10.0) < 1e-9
+    assert 0.0 < pushed["max_penetration_inserted_mm"] < 0.25
+    assert pushed["is_physical_success"]
