@@ -21,6 +21,10 @@ def add_run_config_args(p: argparse.ArgumentParser) -> None:
         "--cartesian-orientation", default="action", choices=["action", "fixed"],
         help="fixed: the controller holds the approach axis and the policy commands position only (easier; not the paper)",
     )
+    p.add_argument(
+        "--joint-target", default="absolute", choices=["absolute", "delta"],
+        help="joint_position: the action is the desired configuration (absolute, the paper) or a change of it (delta)",
+    )
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a preset value, e.g. --set learning_rate=3e-4")
 
 
@@ -48,6 +52,7 @@ def run_config_from_args(args: argparse.Namespace) -> dict:
         "disturbance_n": args.disturbance_n,
         "peg_offset_mm": args.peg_offset_mm,
         "cartesian_orientation": args.cartesian_orientation,
+        "joint_target": args.joint_target,
         "overrides": parse_overrides(args.set or []),
     }
     if args.total_timesteps is not None:

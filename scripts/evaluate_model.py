@@ -32,7 +32,8 @@ def main() -> None:
     record = json.loads((args.run / "config.json").read_text())
     cfg, preset = record["config"], record["preset"]
     options = {
-        k: cfg[k] for k in ("action_space", "clearance_mm", "initial_offset", "disturbance_n", "peg_offset_mm", "cartesian_orientation") if k in cfg
+        k: cfg[k] for k in ("action_space", "clearance_mm", "initial_offset", "disturbance_n", "peg_offset_mm", "cartesian_orientation",
+                  "joint_target") if k in cfg
     }
     options["terminate_on_success"] = preset["env"]["terminate_on_success"]
     for pair in args.set:

@@ -43,7 +43,7 @@ class Counters:
 class TrainingHooks(BaseCallback):
     """One callback for all hooks, so their order is fixed and they share the counters.
 
-    ``evaluate(model) -> (success_rate, mean_episode_length)``; ``save_checkpoint(model, counters, best)``;
+    ``evaluate(model) -> EvalOutcome``; ``save_checkpoint(model, counters, best)``;
     ``stop_requested()`` is asked every step; ``on_progress(env_steps, total)`` after every episode.
     """
 
@@ -124,19 +124,22 @@ class TrainingHooks(BaseCallback):
 
     def run_evaluation(self) -> None:
         c = self.counters
-        success_rate, mean_length = self.evaluate(self.model)
-        self.last_success_rate = success_rate
+        outcome: EvalOutcome = self.evaluate(self.model)
+        self.last_success_rate = outcome.success_rate
         c.last_eval_epoch = c.epoch
         self._sync_counters()
         self.sink.write(
             [
-                self._point("eval/success_rate", success_rate),
-                self._point("eval/mean_episode_length", mean_length),
+                self._point("eval/success_rate", outcome.success_rate),
+                self._point("eval/physical_success_rate", outcome.physical_success_rate),
+                self._point("eval/max_penetration_mm", outcome.max_penetration_mm),
+                self._point("eval/mean_episode_length", outcome.mean_episode_length),
                 self._point("train/gradient_steps", c.gradient_steps),
             ]
         )
-        if success_rate > c.best_success_rate:
-            c.best_success_rate = success_rate
+        # The best checkpoint is the best by the success that counts: inserted, held and physical.
+        if outcome.physical_success_rate > c.best_success_rate:
+            c.best_success_rate = outcome.physical_success_rate
             self.save_checkpoint(self.model, c, best=True)
 
     def checkpoint(self) -> None:
@@ -152,10 +155,22 @@ class TrainingHooks(BaseCallback):
         self.sink.flush()
 
 
-def evaluate_policy_success(model, env, episodes: int, seed: int) -> tuple[float, float]:
-    """Success rate (success at the episode's last step) and mean episode length over ``episodes``
-    episodes with deterministic actions, on ``env`` (a separate env, seeded per evaluation)."""
-    successes, lengths = [], []
+@dataclasses.dataclass(frozen=True)
+class EvalOutcome:
+    """One training-time evaluation. ``success_rate``: inserted at the episode's last step;
+    ``physical_success_rate``: that, and no contact deeper than the task allows while inserted
+    (``info["is_physical_success"]``); ``max_penetration_mm``: the deepest contact of any episode."""
+
+    success_rate: float
+    mean_episode_length: float
+    physical_success_rate: float
+    max_penetration_mm: float
+
+
+def evaluate_policy_success(model, env, episodes: int, seed: int) -> EvalOutcome:
+    """Success rates and mean episode length over ``episodes`` episodes with deterministic actions, on ``env``
+    (a separate env, seeded per evaluation)."""
+    successes, physical, penetrations, lengths = [], [], [], []
     for episode in range(episodes):
         obs, info = env.reset(seed=seed + episode)
         terminated = truncated = False
@@ -165,5 +180,10 @@ def evaluate_policy_success(model, env, episodes: int, seed: int) -> tuple[float
             obs, _, terminated, truncated, info = env.step(action)
             steps += 1
         successes.append(bool(info["is_success"]))
+        physical.append(bool(info["is_physical_success"]))
+        penetrations.append(float(info["max_penetration_mm"]))
         lengths.append(steps)
-    return float(np.mean(successes)), float(np.mean(lengths))
+    return EvalOutcome(
+        success_rate=float(np.mean(successes)), mean_episode_length=float(np.mean(lengths)),
+        physical_success_rate=float(np.mean(physical)), max_penetration_mm=float(np.max(penetrations)),
+    )

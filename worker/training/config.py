@@ -136,6 +136,9 @@ class TrainConfig(_Strict):
     disturbance_n: float = Field(default=0.0, ge=0.0, le=1000.0, description="training-time disturbance force, N")
     peg_offset_mm: float = Field(default=0.0, ge=0.0, le=50.0, description="training-time peg offset, mm")
     cartesian_orientation: Literal["action", "fixed"] = "action"
+    joint_target: Literal["absolute", "delta"] = Field(
+        default="absolute", description="joint_position: the action is q_desired (absolute, the paper) or a change of q (delta)"
+    )
     overrides: SacOverrides = SacOverrides()
 
     @model_validator(mode="after")
@@ -150,6 +153,7 @@ class TrainConfig(_Strict):
             disturbance_n=self.disturbance_n,
             peg_offset_mm=self.peg_offset_mm,
             cartesian_orientation=self.cartesian_orientation,
+            joint_target=self.joint_target,
         )
         self.resolved_preset()  # the overrides must make a valid preset
         return self
@@ -186,6 +190,7 @@ class TrainConfig(_Strict):
             "disturbance_n": self.disturbance_n,
             "peg_offset_mm": self.peg_offset_mm,
             "cartesian_orientation": self.cartesian_orientation,
+            "joint_target": self.joint_target,
             "terminate_on_success": preset.env.terminate_on_success,
         }
 
