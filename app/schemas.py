@@ -119,6 +119,10 @@ class EvaluationEpisodeOut(_Out):
     first_success_step: int | None
     final_goal_distance_mm: float
     ee_offset_mm: float | None
+    physical_success: bool | None = Field(
+        None, description="inserted at the last step with no contact deeper than half the clearance while inserted")
+    max_penetration_mm: float | None = Field(None, description="the episode's deepest contact penetration")
+    max_penetration_inserted_mm: float | None = Field(None, description="the deepest while the peg was inserted")
     recorded_episode_id: int | None
 
 

@@ -160,8 +160,10 @@ class DualArmPegInHoleEnv(gym.Env):
             raise ValueError(f"action must be finite (got {a.tolist()})")
         a = np.clip(a, -1.0, 1.0)
         d = self._arm_action_dim
-        for arm_index, (ctrl, state) in enumerate(zip(self.controllers, self._states)):
+        targets = [
             ctrl.set_action(a[arm_index * d : (arm_index + 1) * d], state)
+            for arm_index, (ctrl, state) in enumerate(zip(self.controllers, self._states))
+        ]
 
         disturbed = bool(self.task.disturbance_active(self._step_count)) and self.episode_config.disturbance_n > 0
         penetration = self._simulate(self.sim.profile.physics_steps(self._step_count), disturbed)
@@ -181,6 +183,7 @@ class DualArmPegInHoleEnv(gym.Env):
             self._recorder.add_step(
                 action=a, reward=reward, success=success, disturbance_active=disturbed,
                 penetration_mm=penetration * 1000.0,
+                q_target=np.stack([t.get("q_target", np.full(7, np.nan)) for t in targets]),
             )
             self._last_recording = None
         if terminated:

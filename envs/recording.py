@@ -16,10 +16,12 @@ from typing import Any
 import numpy as np
 
 FORMAT = "dualarm.episode"
-VERSION = 1
+VERSION = 2
+READABLE_VERSIONS = (1, 2)  # version 1 had no q_target: it reads back as NaN
 
 FRAME_FIELDS = {"q": (2, 7), "ee_pose": (2, 7), "peg_pose": (7,), "hole_pose": (7,)}
-STEP_FIELDS = {"action": None, "reward": (), "success": (), "disturbance_active": (), "penetration_mm": ()}
+STEP_FIELDS = {"action": None, "reward": (), "success": (), "disturbance_active": (), "penetration_mm": (),
+               "q_target": (2, 7)}
 _BOOL_FIELDS = {"success", "disturbance_active"}
 
 
@@ -35,6 +37,9 @@ class EpisodeRecording:
     success: np.ndarray  # (T,) bool
     disturbance_active: np.ndarray  # (T,) bool
     penetration_mm: np.ndarray  # (T,) deepest contact penetration during the step
+    # (T, 2, 7) rad: joint position control's target q_desired per arm as the policy set it (before the
+    # controller's rate limit); NaN for the Cartesian spaces and in version-1 recordings.
+    q_target: np.ndarray
     version: int = VERSION
 
     @property
@@ -69,9 +74,13 @@ class EpisodeRecording:
             header = json.loads(npz["header"].tobytes().decode())
             if header.get("format") != FORMAT:
                 raise ValueError(f"not a dualarm episode recording (format {header.get('format')!r})")
-            if header.get("version") != VERSION:
-                raise ValueError(f"episode recording version {header.get('version')!r} not supported (this reads {VERSION})")
-            arrays = {name: npz[name] for name in (*FRAME_FIELDS, *STEP_FIELDS)}
+            if header.get("version") not in READABLE_VERSIONS:
+                raise ValueError(
+                    f"episode recording version {header.get('version')!r} not supported (this reads {list(READABLE_VERSIONS)})"
+                )
+            arrays = {name: npz[name] for name in (*FRAME_FIELDS, *STEP_FIELDS) if name in npz.files}
+        if "q_target" not in arrays:  # version 1
+            arrays["q_target"] = np.full((arrays["action"].shape[0], 2, 7), np.nan, dtype=np.float32)
         rec = cls(meta=header["meta"], version=header["version"], **arrays)
         rec.validate()
         return rec
@@ -95,7 +104,12 @@ class EpisodeRecording:
         out: dict[str, Any] = {"format": FORMAT, "version": self.version, "meta": self.meta}
         for name in (*FRAME_FIELDS, *STEP_FIELDS):
             arr = getattr(self, name)
-            out[name] = arr.astype(bool).tolist() if name in _BOOL_FIELDS else np.round(arr.astype(np.float64), 6).tolist()
+            if name in _BOOL_FIELDS:
+                out[name] = arr.astype(bool).tolist()
+            elif name == "q_target" and np.isnan(arr).all():
+                out[name] = None  # not joint position control (JSON has no NaN)
+            else:
+                out[name] = np.round(arr.astype(np.float64), 6).tolist()
         return out
 
 
@@ -124,5 +138,6 @@ class EpisodeRecorder:
             "success": np.array(self.steps["success"], dtype=np.bool_),
             "disturbance_active": np.array(self.steps["disturbance_active"], dtype=np.bool_),
             "penetration_mm": np.array(self.steps["penetration_mm"], dtype=np.float32),
+            "q_target": np.array(self.steps["q_target"], dtype=np.float32).reshape(-1, 2, 7),
         }
         return EpisodeRecording(meta=dict(self.meta), **frames, **steps)

@@ -141,6 +141,10 @@ class EvaluationEpisode(Base):
     first_success_step: Mapped[int | None] = mapped_column(Integer, default=None)
     final_goal_distance_mm: Mapped[float] = mapped_column(Float)
     ee_offset_mm: Mapped[float | None] = mapped_column(Float, default=None)
+    # Migration 0004; NULL on rows stored before it.
+    physical_success: Mapped[bool | None] = mapped_column(Boolean, default=None)
+    max_penetration_mm: Mapped[float | None] = mapped_column(Float, default=None)
+    max_penetration_inserted_mm: Mapped[float | None] = mapped_column(Float, default=None)
     recorded_episode_id: Mapped[int | None] = mapped_column(ForeignKey("recorded_episodes.id", ondelete="SET NULL"), default=None)
 
     __table_args__ = (UniqueConstraint("job_id", "setting", "episode", name="uq_evaluation_episodes_job_setting_episode"),)

@@ -201,11 +201,19 @@ def test_sweeps_grid_limits_and_grouped_curves(fresh):
     assert jp["mean"][2] == pytest.approx(0.6) and jp["std"][2] == pytest.approx(0.2)
 
 
+def ev_clearance(client, run_id: int) -> float:
+    return client.get(f"/api/runs/{run_id}").json()["config"]["clearance_mm"]
+
+
 def test_evaluations_and_episodes(client, finished):
     _, run_id, ev_id = finished
     ev = client.get(f"/api/evaluations/{ev_id}").json()
     assert ev["status"] == "succeeded" and ev["run_id"] == run_id and ev["episodes_done"] == 4 and ev["progress"] == 1.0
     assert [s["setting"] for s in ev["summary"]] == [0.0, 25.0] and len(ev["episodes"]) == 4
+    for e in ev["episodes"]:  # penetration and the physical rule per episode
+        assert e["max_penetration_mm"] >= e["max_penetration_inserted_mm"] >= 0.0
+        assert e["physical_success"] is (e["success"] and e["max_penetration_inserted_mm"] < 0.5 * ev_clearance(client, run_id))
+    assert all(s["physical_success_rate"] is not None and s["max_penetration_mm"] is not None for s in ev["summary"])
     assert [e["id"] for e in client.get(f"/api/runs/{run_id}/evaluations").json()] == [ev_id]
     episodes = client.get(f"/api/runs/{run_id}/episodes").json()
     assert len(episodes) == 2 and all(e["replay_url"] == f"/replay/{e['id']}" for e in episodes)

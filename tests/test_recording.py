@@ -35,14 +35,21 @@ def test_recording_holds_every_step(recorded):
     assert rec.meta["config"]["action_space"] == "joint_position"
     assert np.isclose(np.linalg.norm(rec.meta["disturbance_force_n"]), 5.0)
     assert rec.meta["seed"] == 1 and rec.meta["arms"][0]["tool"] == "peg"
+    # The policy's joint targets (absolute: home + band * action, per arm), before the rate limit.
+    ctrl = env.unwrapped.controllers[0]
+    for arm_index, arm in enumerate(env.unwrapped.arms):
+        expected = np.clip(arm.q_home + ctrl.target_band_rad * rec.action[:, 7 * arm_index : 7 * (arm_index + 1)],
+                           arm.q_lower, arm.q_upper)
+        assert np.allclose(rec.q_target[:, arm_index], expected, atol=1e-5)
 
 
 def test_bytes_round_trip_is_exact_and_compact(recorded):
     _, rec, steps, _ = recorded
     data = rec.to_bytes()
     back = EpisodeRecording.from_bytes(data)
-    assert back.meta == rec.meta and back.version == 1
-    for name in ("q", "ee_pose", "peg_pose", "hole_pose", "action", "reward", "success", "disturbance_active", "penetration_mm"):
+    assert back.meta == rec.meta and back.version == 2
+    for name in ("q", "ee_pose", "peg_pose", "hole_pose", "action", "reward", "success", "disturbance_active", "penetration_mm",
+                 "q_target"):
         assert np.array_equal(getattr(back, name), getattr(rec, name)), name
     assert len(data) < 400 * steps  # float32, compressed: a few hundred bytes per step at most
 
@@ -50,15 +57,37 @@ def test_bytes_round_trip_is_exact_and_compact(recorded):
 def test_dict_form_is_json(recorded):
     _, rec, steps, _ = recorded
     d = json.loads(json.dumps(rec.to_dict()))
-    assert d["format"] == "dualarm.episode" and d["version"] == 1
+    assert d["format"] == "dualarm.episode" and d["version"] == 2
     assert len(d["q"]) == steps + 1 and d["success"][-1] is True
+    assert len(d["q_target"]) == steps and len(d["q_target"][0]) == 2
+
+
+def test_cartesian_recordings_have_no_joint_targets(make_env):
+    env = make_env(action_space="cartesian_impedance")
+    env.reset(seed=0, options={"record": True})
+    env.step(env.action_space.sample())
+    rec = env.unwrapped.recording()
+    assert np.isnan(rec.q_target).all() and rec.to_dict()["q_target"] is None
+
+
+def test_version_1_recordings_still_read(recorded):
+    _, rec, steps, _ = recorded
+    data = rec.to_bytes()
+    with np.load(io.BytesIO(data)) as npz:  # rewrite as version 1: no q_target
+        arrays = {k: npz[k] for k in npz.files if k not in ("header", "q_target")}
+        header = json.loads(npz["header"].tobytes().decode())
+    buf = io.BytesIO()
+    np.savez(buf, header=np.frombuffer(json.dumps({**header, "version": 1}).encode(), dtype=np.uint8), **arrays)
+    back = EpisodeRecording.from_bytes(buf.getvalue())
+    assert back.version == 1 and back.q_target.shape == (steps, 2, 7) and np.isnan(back.q_target).all()
+    assert np.array_equal(back.action, rec.action)
 
 
 def test_unknown_versions_and_formats_are_refused(recorded):
     _, rec, _, _ = recorded
-    rec_v2 = EpisodeRecording(**{**rec.__dict__, "version": 2})
-    with pytest.raises(ValueError, match="version 2 not supported"):
-        EpisodeRecording.from_bytes(rec_v2.to_bytes())
+    rec_v3 = EpisodeRecording(**{**rec.__dict__, "version": 3})
+    with pytest.raises(ValueError, match=r"version 3 not supported \(this reads \[1, 2\]\)"):
+        EpisodeRecording.from_bytes(rec_v3.to_bytes())
     buf = io.BytesIO()
     np.savez(buf, header=np.frombuffer(json.dumps({"format": "other"}).encode(), dtype=np.uint8))
     with pytest.raises(ValueError, match="not a dualarm episode recording"):

@@ -176,6 +176,13 @@ def test_episode_view_shows_actions_distance_and_the_disturbance_window(server, 
     wait_js(browser, f"return document.querySelector('[data-evaluation-id=\"{ev['id']}\"]') && window.dualarmCharts['eval-{ev['id']}-success']",
             what="the evaluation's charts")
     episode_id = int(wait_js(browser, "const r = document.querySelector('tr[data-episode-id]'); return r && r.dataset.episodeId;"))
+    # Every episode of the evaluation, with its penetration and physical success, opens under the summary.
+    browser.execute_script(f"document.querySelector('details.evaluation-episodes[data-evaluation-id=\"{ev['id']}\"]').open = true")
+    cells = wait_js(browser, "const r = document.querySelector('tr.evaluation-episode'); return r && [...r.cells].map((c) => c.textContent);",
+                    what="the evaluation's episode rows")
+    stored = server.call("GET", f"/api/evaluations/{ev['id']}")["episodes"][0]
+    assert cells[5] == ("yes" if stored["physical_success"] else "no")
+    assert float(cells[8]) == pytest.approx(stored["max_penetration_mm"], abs=1e-3)
     replay = browser.execute_script("return document.querySelector('tr[data-episode-id] a.replay').getAttribute('href')")
     assert replay == f"/replay/{episode_id}"
     shot(browser, tmp_path, "run-with-evaluation")
@@ -183,6 +190,9 @@ def test_episode_view_shows_actions_distance_and_the_disturbance_window(server, 
     wait_js(browser, "return window.dualarmCharts['episode-distance'] && window.dualarmCharts['episode-actions-1']", what="the episode charts")
     actions = chart_data(browser, "episode-actions-0")
     assert len(actions) == 1 + 7 and len(actions[0]) == 30  # time + the peg arm's 7 desired joint positions
+    # ... which are the policy's recorded targets q_desired, not a formula of the action.
+    q_target = server.call("GET", f"/api/episodes/{episode_id}")["trajectory"]["q_target"]
+    assert actions[1] == pytest.approx([row[0][0] for row in q_target], abs=1e-5)
     distance = chart_data(browser, "episode-distance")
     assert len(distance[0]) == 31 and all(d > 0 for d in distance[1])
     shot(browser, tmp_path, "episode")

@@ -133,6 +133,12 @@ def test_training_and_evaluation_jobs_end_to_end(service):
         episodes = s.scalars(select(EvaluationEpisode).where(EvaluationEpisode.job_id == evaluation.id)).all()
         recorded = s.scalars(select(RecordedEpisode).where(RecordedEpisode.job_id == evaluation.id)).all()
     assert len(episodes) == 4 and {ep.seed for ep in episodes} == {0, 1}
+    # Penetration and the physical rule are stored with every episode (migration 0004).
+    for ep in episodes:
+        assert ep.max_penetration_mm is not None and ep.max_penetration_mm >= ep.max_penetration_inserted_mm >= 0.0
+        assert ep.physical_success == (ep.success and ep.max_penetration_inserted_mm < 0.5 * SMOKE["clearance_mm"])
+    assert all(row["max_penetration_mm"] == max(ep.max_penetration_mm for ep in episodes if ep.setting == setting)
+               for setting, row in summary.items())
     assert len(recorded) == 2 and {r.setting for r in recorded} == {0.0, 30.0}  # the first episode of each setting
     linked = {ep.recorded_episode_id for ep in episodes if ep.recorded_episode_id}
     assert linked == {r.id for r in recorded}

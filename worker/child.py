@@ -220,7 +220,8 @@ def run_evaluation(db: Database, store: LocalArtifactStore, args: ChildArgs, sto
                 if recording is not None:
                     rec_key = f"{prefix}/episodes/setting{result.setting:g}_episode{result.episode}.npz"
                     size = store.put_bytes(rec_key, recording.to_bytes())
-                    meta = {**recording.meta, "evaluation_kind": config.kind, "setting": result.setting}
+                    meta = {**recording.meta, "evaluation_kind": config.kind, "setting": result.setting,
+                            "physical_success": result.physical_success, "max_penetration_mm": result.max_penetration_mm}
                     recorded_id = s.execute(
                         insert(RecordedEpisode).values(
                             job_id=args.job_id, run_id=config.run_id, setting=result.setting, episode=result.episode,
@@ -245,5 +246,6 @@ def _row_result(row: EvaluationEpisode):
     return EpisodeResult(
         setting=row.setting, episode=row.episode, seed=row.seed, success=row.success, episode_length=row.episode_length,
         first_success_step=row.first_success_step, final_goal_distance_mm=row.final_goal_distance_mm,
-        ee_offset_mm=row.ee_offset_mm,
+        ee_offset_mm=row.ee_offset_mm, physical_success=row.physical_success, max_penetration_mm=row.max_penetration_mm,
+        max_penetration_inserted_mm=row.max_penetration_inserted_mm,
     )

@@ -199,10 +199,20 @@ async function runView(id) {
       <div class="card" data-evaluation-id="${e.id}">
         <b>#${e.id} ${esc(e.config.kind)}</b> ${statusBadge(e.status)} ${progressBar(e.progress)} ${e.episodes_done}/${e.episodes_total} episodes
         ${e.error ? `<pre class="error-box">${esc(e.error)}</pre>` : ""}
-        ${e.summary ? `<table><thead><tr><th>setting</th><th>episodes</th><th>success</th><th>mean length</th><th>mean first success</th><th>mean EE offset (mm)</th></tr></thead><tbody>
-          ${e.summary.map((s) => `<tr><td>${s.setting}</td><td>${s.episodes}</td><td>${fmt(s.success_rate)}</td><td>${fmt(s.mean_episode_length, 0)}</td><td>${fmt(s.mean_first_success_step, 0)}</td><td>${fmt(s.mean_ee_offset_mm, 1)}</td></tr>`).join("")}
-        </tbody></table><div class="charts"><div class="chart" id="eval-${e.id}-success"></div><div class="chart" id="eval-${e.id}-length"></div></div>` : ""}
+        ${e.summary ? `<table><thead><tr><th>setting</th><th>episodes</th><th>success</th><th title="inserted, and no contact deeper than half the clearance while inserted">physical success</th><th>mean length</th><th>mean first success</th><th>mean EE offset (mm)</th><th>max penetration (mm)</th></tr></thead><tbody>
+          ${e.summary.map((s) => `<tr><td>${s.setting}</td><td>${s.episodes}</td><td>${fmt(s.success_rate)}</td><td>${fmt(s.physical_success_rate)}</td><td>${fmt(s.mean_episode_length, 0)}</td><td>${fmt(s.mean_first_success_step, 0)}</td><td>${fmt(s.mean_ee_offset_mm, 1)}</td><td>${fmt(s.max_penetration_mm, 3)}</td></tr>`).join("")}
+        </tbody></table>
+        <details class="evaluation-episodes" data-evaluation-id="${e.id}"><summary>every episode</summary><div class="episode-rows"></div></details><div class="charts"><div class="chart" id="eval-${e.id}-success"></div><div class="chart" id="eval-${e.id}-length"></div></div>` : ""}
       </div>`).join("");
+    for (const d of el.querySelectorAll("details.evaluation-episodes")) {
+      d.addEventListener("toggle", async () => {
+        if (!d.open || d.dataset.loaded) return;
+        const full = await api.get(`/api/evaluations/${d.dataset.evaluationId}`);
+        d.dataset.loaded = "1";
+        d.querySelector(".episode-rows").innerHTML = `<table><thead><tr><th>setting</th><th>episode</th><th>seed</th><th>steps</th><th>inserted</th><th>physical</th><th>first success</th><th>final distance (mm)</th><th>max penetration (mm)</th><th>while inserted (mm)</th></tr></thead><tbody>
+          ${full.episodes.map((x) => `<tr class="evaluation-episode"><td>${x.setting}</td><td>${x.episode}</td><td>${x.seed}</td><td>${x.episode_length}</td><td>${x.success ? "yes" : "no"}</td><td>${x.physical_success === null ? "-" : x.physical_success ? "yes" : "no"}</td><td>${x.first_success_step ?? "-"}</td><td>${fmt(x.final_goal_distance_mm, 1)}</td><td>${fmt(x.max_penetration_mm, 3)}</td><td>${fmt(x.max_penetration_inserted_mm, 3)}</td></tr>`).join("")}</tbody></table>`;
+      });
+    }
     for (const e of evals) {
       if (!e.summary || !e.summary.length) continue;
       const unit = e.config.kind === "disturbance" ? "force (N)" : e.config.kind === "peg_offset" ? "peg offset (mm)" : "setting";
@@ -218,8 +228,8 @@ async function runView(id) {
     const eps = await api.get(`/api/runs/${id}/episodes`);
     const el = root.querySelector("#episodes");
     if (!el) return;
-    el.innerHTML = eps.length ? `<table><thead><tr><th>id</th><th>evaluation</th><th>setting</th><th>episode</th><th>steps</th><th>success</th><th></th></tr></thead><tbody>
-      ${eps.map((e) => `<tr data-episode-id="${e.id}"><td><a href="#/episodes/${e.id}">${e.id}</a></td><td>#${e.evaluation_id} ${esc(e.meta.evaluation_kind || "")}</td><td>${e.setting}</td><td>${e.episode}</td><td>${e.n_steps}</td><td>${e.success ? "yes" : "no"}</td>
+    el.innerHTML = eps.length ? `<table><thead><tr><th>id</th><th>evaluation</th><th>setting</th><th>episode</th><th>steps</th><th>success</th><th>physical</th><th>max penetration (mm)</th><th></th></tr></thead><tbody>
+      ${eps.map((e) => `<tr data-episode-id="${e.id}"><td><a href="#/episodes/${e.id}">${e.id}</a></td><td>#${e.evaluation_id} ${esc(e.meta.evaluation_kind || "")}</td><td>${e.setting}</td><td>${e.episode}</td><td>${e.n_steps}</td><td>${e.success ? "yes" : "no"}</td><td>${e.meta.physical_success == null ? "-" : e.meta.physical_success ? "yes" : "no"}</td><td>${fmt(e.meta.max_penetration_mm, 3)}</td>
         <td><a href="#/episodes/${e.id}">actions</a> · <a class="replay" href="${e.replay_url}" target="_blank" rel="noopener">replay in 3D</a></td></tr>`).join("")}</tbody></table>` : `<p class="muted">none (evaluate with record &gt; 0)</p>`;
   }
 
@@ -250,27 +260,34 @@ async function episodeView(id) {
     if (!on && start !== null) { shade.push([start * dt, k * dt]); start = null; }
   });
   if (start !== null) shade.push([start * dt, steps * dt]);
+  // Joint position control: the policy's target q_desired as recorded (version 2); recordings made before it
+  // (version 1, delta targets only) give it as q + 0.05 rad * action.
+  const jp = space === "joint_position";
+  const jointTitle = !jp ? "actions" : t.q_target ? "desired joint positions q_desired (the policy's targets)" : "desired joint positions: q + 0.05 rad · action";
+  const penetration = ep.meta.max_penetration_mm;
   root.innerHTML = `
     <h1>Episode ${id}</h1>
     <div class="card"><dl class="kv">
       <dt>run</dt><dd><a href="#/runs/${ep.run_id}">run ${ep.run_id}</a>, evaluation #${ep.evaluation_id} (${esc(ep.meta.evaluation_kind || "")}, setting ${ep.setting})</dd>
       <dt>outcome</dt><dd>${ep.success ? "inserted" : "not inserted"} after ${ep.n_steps} steps (${(ep.n_steps * dt).toFixed(2)} s)</dd>
-      <dt>action space</dt><dd>${esc(space)}</dd>
+      <dt>physical</dt><dd id="ep-physical">${ep.meta.physical_success === undefined || ep.meta.physical_success === null ? "not recorded" : ep.meta.physical_success ? "yes" : "no"}${penetration === undefined || penetration === null ? "" : `; deepest contact penetration ${fmt(penetration, 3)} mm`}</dd>
+      <dt>action space</dt><dd>${esc(space)}${jp && ep.meta.config.joint_target ? ` (${esc(ep.meta.config.joint_target)} targets)` : ""}</dd>
       <dt>replay</dt><dd><a class="replay" href="${ep.replay_url}" target="_blank" rel="noopener">replay in 3D</a></dd>
     </dl></div>
     <div class="charts">
-      <div class="chart card"><h3>${space === "joint_position" ? "desired joint positions: q + 0.05 rad · action (peg arm)" : "actions (peg arm)"}</h3><div id="ep-actions-0"></div></div>
-      <div class="chart card"><h3>${space === "joint_position" ? "desired joint positions: q + 0.05 rad · action (hole arm)" : "actions (hole arm)"}</h3><div id="ep-actions-1"></div></div>
+      <div class="chart card"><h3>${jointTitle} (peg arm)</h3><div id="ep-actions-0"></div></div>
+      <div class="chart card"><h3>${jointTitle} (hole arm)</h3><div id="ep-actions-1"></div></div>
       <div class="chart card"><h3>goal distance (mm)${shade.length ? ", disturbance shaded" : ""}</h3><div id="ep-distance"></div></div>
     </div>`;
   const per = t.action[0] ? t.action[0].length / 2 : 0;
   for (const arm of [0, 1]) {
     const series = [];
     for (let j = 0; j < per; j++) {
-      const points = t.action.map((a, k) => [k * dt, space === "joint_position" ? t.q[k][arm][j] + 0.05 * a[arm * per + j] : a[arm * per + j]]);
-      series.push({ label: `${space === "joint_position" ? "q_des" : "a"}${j + 1}`, points });
+      const value = !jp ? (a, k) => a[arm * per + j] : t.q_target ? (a, k) => t.q_target[k][arm][j] : (a, k) => t.q[k][arm][j] + 0.05 * a[arm * per + j];
+      const points = t.action.map((a, k) => [k * dt, value(a, k)]);
+      series.push({ label: `${jp ? "q_des" : "a"}${j + 1}`, points });
     }
-    lineChart(root.querySelector(`#ep-actions-${arm}`), `episode-actions-${arm}`, { xLabel: "time (s)", yLabel: space === "joint_position" ? "rad" : "action", series, shade });
+    lineChart(root.querySelector(`#ep-actions-${arm}`), `episode-actions-${arm}`, { xLabel: "time (s)", yLabel: jp ? "rad" : "action", series, shade });
   }
   lineChart(root.querySelector("#ep-distance"), "episode-distance", { xLabel: "time (s)", yLabel: "mm", shade,
     series: [{ label: "goal distance", points: t.goal_distance_mm.map((d, k) => [k * dt, d]) }] });

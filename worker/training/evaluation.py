@@ -2,6 +2,8 @@
 
 Kinds (one env setting per value, ``episodes`` episodes each, deterministic actions):
 - ``standard``: the run's own env (no disturbance, no peg offset); one setting, 0.
+Every episode reports its deepest contact penetration and whether its success was physical (no contact
+deeper than half the clearance while inserted: ``info["is_physical_success"]``, docs/ENVIRONMENT.md).
 - ``disturbance``: an external force of each magnitude (N) on the peg during steps [10, 40) (the paper's
   Fig. 7/8). Each episode also reports how far the push moved the peg arm's end-effector: the largest
   distance between its path and the path of the same episode (same seed) without the force.
@@ -84,6 +86,11 @@ class EpisodeResult:
     first_success_step: int | None
     final_goal_distance_mm: float
     ee_offset_mm: float | None  # disturbance only
+    # Inserted at the last step, and no contact sank deeper than half the clearance while inserted (the
+    # success that counts; at 2 mm nearly always the same as ``success``). None on rows stored before it.
+    physical_success: bool | None = None
+    max_penetration_mm: float | None = None  # the deepest contact of the episode
+    max_penetration_inserted_mm: float | None = None  # ... while the peg was inserted
 
 
 def episode_options(kind: str, setting: float) -> dict:
@@ -144,7 +151,9 @@ def evaluate(
             result = EpisodeResult(
                 setting=setting, episode=episode, seed=seed, success=bool(info["is_success"]), episode_length=steps,
                 first_success_step=first_success, final_goal_distance_mm=float(info["goal_distance_mm"]),
-                ee_offset_mm=ee_offset,
+                ee_offset_mm=ee_offset, physical_success=bool(info["is_physical_success"]),
+                max_penetration_mm=float(info["max_penetration_mm"]),
+                max_penetration_inserted_mm=float(info["max_penetration_inserted_mm"]),
             )
             on_episode(result, recording if keep else None)
     return True
@@ -157,18 +166,24 @@ def _path_offset_mm(path: np.ndarray, reference: np.ndarray) -> float:
 
 
 def summarize(results: list[EpisodeResult], kind: str) -> list[dict]:
-    """Per setting: episodes, success rate, mean episode length (and mean first-success step), mean
-    end-effector offset (disturbance)."""
+    """Per setting: episodes, success rate and physical success rate, mean episode length (and mean
+    first-success step), mean end-effector offset (disturbance), the deepest penetration (of any episode, and
+    of the successes while inserted). Rows stored before penetration was recorded count as unknown (None)."""
     out = []
     for setting in sorted({r.setting for r in results}):
         rs = [r for r in results if r.setting == setting]
         firsts = [r.first_success_step for r in rs if r.first_success_step is not None]
         offsets = [r.ee_offset_mm for r in rs if r.ee_offset_mm is not None]
+        known = [r for r in rs if r.physical_success is not None]
+        inserted_pen = [r.max_penetration_inserted_mm for r in known if r.success]
         out.append(
             {
                 "setting": setting,
                 "episodes": len(rs),
                 "success_rate": float(np.mean([r.success for r in rs])),
+                "physical_success_rate": float(np.mean([r.physical_success for r in known])) if known else None,
+                "max_penetration_mm": float(max(r.max_penetration_mm for r in known)) if known else None,
+                "max_penetration_successes_mm": float(max(inserted_pen)) if inserted_pen else None,
                 "mean_episode_length": float(np.mean([r.episode_length for r in rs])),
                 "mean_first_success_step": float(np.mean(firsts)) if firsts else None,
                 "mean_final_goal_distance_mm": float(np.mean([r.final_goal_distance_mm for r in rs])),
