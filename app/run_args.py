@@ -25,6 +25,10 @@ def add_run_config_args(p: argparse.ArgumentParser) -> None:
         "--joint-target", default="absolute", choices=["absolute", "delta"],
         help="joint_position: the action is the desired configuration (absolute, the paper) or a change of it (delta)",
     )
+    p.add_argument(
+        "--demonstrations", type=int, default=0, metavar="N",
+        help="put N episodes of the scripted oracle into the replay buffer before training (default 0: the plain recipe)",
+    )
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a preset value, e.g. --set learning_rate=3e-4")
 
 
@@ -53,6 +57,7 @@ def run_config_from_args(args: argparse.Namespace) -> dict:
         "peg_offset_mm": args.peg_offset_mm,
         "cartesian_orientation": args.cartesian_orientation,
         "joint_target": args.joint_target,
+        "demonstrations": args.demonstrations,
         "overrides": parse_overrides(args.set or []),
     }
     if args.total_timesteps is not None:

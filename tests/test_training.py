@@ -237,3 +237,34 @@ def test_cli_train_stops_on_sigterm_with_a_checkpoint_and_resumes(tmp_path):
     resumed = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, env=env, timeout=300)
     assert resumed.returncode == 0, resumed.stderr
     assert "done: 3000 env steps" in resumed.stdout
+
+
+def test_oracle_demonstrations_go_into_the_her_buffer_as_whole_episodes():
+    from worker.training.demonstrations import add_oracle_demonstrations
+
+    config = TrainConfig(**SMOKE, overrides={"max_episode_steps": 250, "learning_starts": 251, "buffer_size": 1000})
+    preset = config.resolved_preset()
+    env = make_env(config, preset)
+    try:
+        model = build_model(config, preset, env, "cpu")
+        stats = add_oracle_demonstrations(model, env, episodes=2, seed=0)
+        buf = model.replay_buffer
+        assert stats.episodes == 2 and stats.env_steps == 500 and stats.successes == 2  # the oracle inserts and holds
+        assert buf.pos == 500 and list(buf.ep_length[:500, 0]) == [250] * 500  # two closed episodes HER can sample
+        assert buf.rewards[:500, 0].sum() > 0 and buf.rewards[249, 0] == 1.0  # each ends inserted
+        assert buf.timeouts[249, 0] and buf.timeouts[499, 0]  # time-limit ends, not terminal states
+        assert float(abs(buf.actions[:500]).max()) <= 1.0
+        batch = buf.sample(64)  # relabelled by HER without error
+        assert batch.rewards.shape == (64, 1)
+    finally:
+        env.close()
+
+
+def test_a_run_with_demonstrations_reports_them_apart_from_its_env_steps(tmp_path):
+    sink = ListSink()
+    result = train(TrainConfig(**SMOKE, demonstrations=1), tmp_path / "run", sink=sink)
+    assert result.env_steps == 300  # the run's own steps only
+    demo = {p.name: p.value for p in sink.points if p.name.startswith("train/demonstration")}
+    assert demo == {"train/demonstration_env_steps": 30.0, "train/demonstration_successes": 0.0}
+    with pytest.raises(ValidationError, match="demonstrations"):
+        TrainConfig(**SMOKE, demonstrations=-1)

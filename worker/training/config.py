@@ -139,6 +139,10 @@ class TrainConfig(_Strict):
     joint_target: Literal["absolute", "delta"] = Field(
         default="absolute", description="joint_position: the action is q_desired (absolute, the paper) or a change of q (delta)"
     )
+    demonstrations: int = Field(
+        default=0, ge=0, le=1000,
+        description="oracle episodes put into the replay buffer before training (DDPGfD-style; 0: none, the plain recipe)",
+    )
     overrides: SacOverrides = SacOverrides()
 
     @model_validator(mode="after")

@@ -27,7 +27,8 @@ from stable_baselines3 import SAC, HerReplayBuffer
 import envs
 from worker.training.callbacks import Counters, TrainingHooks, evaluate_policy_success
 from worker.training.config import Preset, TrainConfig
-from worker.training.sinks import JsonlFileSink, MetricSink
+from worker.training.demonstrations import add_oracle_demonstrations
+from worker.training.sinks import JsonlFileSink, MetricPoint, MetricSink
 
 EVAL_SEED_OFFSET = 1_000_000  # evaluation starts never coincide with training starts
 
@@ -123,6 +124,10 @@ def train(
             model = build_model(config, preset, env, device)
             counters = Counters()
             resumed = False
+            if config.demonstrations:
+                stats = add_oracle_demonstrations(model, eval_env, config.demonstrations, config.seed)
+                sink.write([MetricPoint("train/demonstration_env_steps", float(stats.env_steps), 0, 0, 0.0),
+                            MetricPoint("train/demonstration_successes", float(stats.successes), 0, 0, 0.0)])
 
         budget = preset.budget
         if budget.total_timesteps is not None:
