@@ -19,11 +19,14 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--clearances", type=float, nargs="+", default=[2.0, 0.5])
     parser.add_argument("--profile", default="sim", choices=envs.CONTROLLER_PROFILES)
+    parser.add_argument("--action-spaces", nargs="+", default=list(envs.ACTION_SPACES), choices=envs.ACTION_SPACES)
+    parser.add_argument("--joint-target", default="absolute", choices=["absolute", "delta"], help="joint_position's action form")
     args = parser.parse_args()
     print(f"{'action_space':<22}{'clearance mm':>13}{'inserted':>10}{'steps min/median/max':>22}{'deepest penetration mm':>24}{'wall s':>8}")
-    for action_space in envs.ACTION_SPACES:
+    for action_space in args.action_spaces:
         for clearance in args.clearances:
-            env = gym.make(envs.ENV_ID, action_space=action_space, clearance_mm=clearance, controller_profile=args.profile)
+            env = gym.make(envs.ENV_ID, action_space=action_space, clearance_mm=clearance, controller_profile=args.profile,
+                           joint_target=args.joint_target)
             oracle = InsertionOracle(env)
             steps, deepest, inserted = [], 0.0, 0
             start = time.perf_counter()

@@ -1,0 +1,173 @@
+"""The learning report of sweeps, from a running service: per-run tables, CSVs and the learning-curve figure.
+
+For every run of the given sweeps (through the REST API, so it works while they train):
+- writes its evaluation series (``eval/*`` and the training-episode successes) as CSV under ``--out``;
+- prints one markdown row: env steps and wall minutes to the first evaluation at >= ``--target`` (physical
+  success), the best evaluation and where, the last, the share of evaluations at >= target after the first
+  crossing ("held"), and the 50-episode evaluations of its best and final models where they exist;
+- plots success vs env steps per action space, mean +- std over the seeds, one panel per clearance (the
+  paper's learning-curve figure), to ``--out/learning_curves.png``.
+
+    .venv/bin/python scripts/report_sweep.py 1 [2 ...] --url http://127.0.0.1:8765 --out docs/results/session4
+
+Needs matplotlib for the figure (``pip install -e '.[plot]'``); without it the tables and CSVs still come.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import urllib.request
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+SERIES = ("eval/success_rate", "eval/physical_success_rate", "eval/max_penetration_mm", "eval/mean_episode_length")
+
+
+def get(url: str, raw: bool = False):
+    with urllib.request.urlopen(url, timeout=60) as resp:
+        body = resp.read()
+    return body.decode() if raw else json.loads(body)
+
+
+def run_series(base: str, run_id: int) -> dict[str, list[tuple[int, float, float]]]:
+    """name -> [(env_steps, value, wall_time_s)] from the full CSV of the run's series."""
+    out: dict[str, list] = defaultdict(list)
+    for row in csv.DictReader(io.StringIO(get(f"{base}/api/runs/{run_id}/metrics?format=csv", raw=True))):
+        out[row["name"]].append((int(row["env_steps"]), float(row["value"]), float(row["wall_time_s"])))
+    return out
+
+
+def summarize(series: dict, target: float) -> dict:
+    evals = series.get("eval/physical_success_rate") or series.get("eval/success_rate") or []
+    inserted = dict((s, v) for s, v, _ in series.get("eval/success_rate", []))
+    if not evals:
+        return {"evals": 0}
+    steps = np.array([s for s, _, _ in evals])
+    values = np.array([v for _, v, _ in evals])
+    walls = np.array([w for _, _, w in evals])
+    crossing = np.flatnonzero(values >= target)
+    first = int(crossing[0]) if len(crossing) else None
+    best = int(np.argmax(values))
+    train = series.get("train/episode_success", [])
+    return {
+        "evals": len(evals),
+        "env_steps": int(steps[-1]),
+        "wall_min": float(walls[-1]) / 60.0,
+        "first_steps": int(steps[first]) if first is not None else None,
+        "first_wall_min": float(walls[first]) / 60.0 if first is not None else None,
+        "held": float(np.mean(values[first:] >= target)) if first is not None else None,
+        "best": float(values[best]),
+        "best_steps": int(steps[best]),
+        "best_inserted": inserted.get(int(steps[best])),
+        "last": float(values[-1]),
+        "first_train_insertion": next((s for s, v, _ in train if v > 0), None),
+        "train_insertions": int(sum(v for _, v, _ in train)),
+        "max_penetration_mm": max((v for _, v, _ in series.get("eval/max_penetration_mm", [])), default=None),
+    }
+
+
+def fresh_evaluations(base: str, run_id: int) -> dict[str, dict]:
+    """The 50-episode ``standard`` evaluations of the run's best and final models (the latest of each)."""
+    out = {}
+    for ev in get(f"{base}/api/runs/{run_id}/evaluations"):
+        cfg = ev["config"]
+        if ev["status"] == "succeeded" and cfg["kind"] == "standard" and ev.get("summary"):
+            out[cfg.get("model", "auto")] = {**ev["summary"][0], "evaluation_id": ev["id"]}
+    return out
+
+
+def write_csv(path: Path, series: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["name", "env_steps", "value", "wall_time_s"])
+        for name in (*SERIES, "train/episode_success"):
+            for s, v, t in series.get(name, []):
+                w.writerow([name, s, f"{v:.6g}", f"{t:.1f}"])
+
+
+def fmt(v, spec: str = ".2f", none: str = "-") -> str:
+    return none if v is None else format(v, spec)
+
+
+def plot(groups: dict, out: Path, target: float) -> None:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("(no matplotlib: no figure; pip install -e '.[plot]')")
+        return
+    clearances = sorted({c for _, c in groups})
+    fig, axes = plt.subplots(1, len(clearances), figsize=(6.5 * len(clearances), 4.2), squeeze=False)
+    for ax, clearance in zip(axes[0], clearances):
+        for (space, c), runs in sorted(groups.items()):
+            if c != clearance:
+                continue
+            grid = sorted({s for r in runs for s, _, _ in r})
+            curves = np.full((len(runs), len(grid)), np.nan)
+            for i, r in enumerate(runs):
+                xs = [s for s, _, _ in r]
+                ys = [v for _, v, _ in r]
+                inside = [g for g in grid if g <= xs[-1]]
+                curves[i, : len(inside)] = np.interp(inside, xs, ys)
+            mean, std = np.nanmean(curves, axis=0), np.nanstd(curves, axis=0)
+            x = np.array(grid) / 1000.0
+            line = ax.plot(x, mean, label=f"{space} ({len(runs)} seeds)")[0]
+            ax.fill_between(x, mean - std, mean + std, color=line.get_color(), alpha=0.2)
+        ax.axhline(target, color="grey", lw=0.8, ls="--")
+        ax.set(title=f"{clearance:g} mm clearance", xlabel="env steps (thousands)", ylabel="eval physical success rate",
+               ylim=(-0.03, 1.03))
+        ax.legend(loc="upper left", fontsize=8)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    print(f"figure: {out}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("sweeps", nargs="+", type=int)
+    parser.add_argument("--url", default="http://127.0.0.1:8000")
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--target", type=float, default=0.9)
+    args = parser.parse_args()
+    groups: dict[tuple[str, float], list] = defaultdict(list)
+    print("| run | action space | clearance | seed | recipe | env steps | wall min | first >= target (env steps, wall min) | "
+          "best (at) | last | held | best / final, 50 fresh episodes (physical) | max penetration mm | first training insertion |")
+    print("|" + "---|" * 14)
+    for sweep_id in args.sweeps:
+        sweep = get(f"{args.url}/api/sweeps/{sweep_id}")
+        for run_id in sweep["run_ids"]:
+            run = get(f"{args.url}/api/runs/{run_id}")
+            cfg = run["config"]
+            series = run_series(args.url, run_id)
+            write_csv(args.out / f"run{run_id}_{run['name']}.csv", series)
+            s = summarize(series, args.target)
+            if not s["evals"]:
+                print(f"| {run_id} | {cfg['action_space']} | {cfg['clearance_mm']:g} | {cfg['seed']} | | {run['status']}, no evaluation yet |")
+                continue
+            groups[(cfg["action_space"], cfg["clearance_mm"])].append(
+                series.get("eval/physical_success_rate") or series["eval/success_rate"])
+            recipe = sweep["name"] or f"sweep {sweep_id}"
+            fresh = fresh_evaluations(args.url, run_id)
+            cells = " / ".join(
+                f"{fmt(fresh[m].get('success_rate'))} ({fmt(fresh[m].get('physical_success_rate'))})" if m in fresh else "-"
+                for m in ("best", "final")
+            )
+            first = f"{s['first_steps']}, {s['first_wall_min']:.1f}" if s["first_steps"] is not None else "not reached"
+            print(f"| {run_id} | {cfg['action_space']} | {cfg['clearance_mm']:g} | {cfg['seed']} | {recipe} | {s['env_steps']} "
+                  f"({run['status']}) | {s['wall_min']:.1f} | {first} | {s['best']:.2f} ({s['best_steps']}) | {s['last']:.2f} | "
+                  f"{fmt(s['held'])} | {cells} | {fmt(s['max_penetration_mm'], '.3f')} | {s['first_train_insertion'] or 'none'} "
+                  f"({s['train_insertions']} episodes) |")
+    plot(groups, args.out / "learning_curves.png", args.target)
+
+
+if __name__ == "__main__":
+    main()
