@@ -268,3 +268,17 @@ def test_a_run_with_demonstrations_reports_them_apart_from_its_env_steps(tmp_pat
     assert demo == {"train/demonstration_env_steps": 30.0, "train/demonstration_successes": 0.0}
     with pytest.raises(ValidationError, match="demonstrations"):
         TrainConfig(**SMOKE, demonstrations=-1)
+
+
+def test_a_run_stored_before_a_config_field_existed_still_resumes(tmp_path):
+    """A field added to TrainConfig with a default (here: demonstrations) must not make an older run directory
+    look like another run's; a real difference still does."""
+    config = TrainConfig(**SMOKE, epochs=2)
+    train(config, tmp_path / "run")
+    path = tmp_path / "run" / "config.json"
+    record = json.loads(path.read_text())
+    del record["config"]["demonstrations"]
+    path.write_text(json.dumps(record))
+    assert train(config, tmp_path / "run", resume=True).epochs == 2
+    with pytest.raises(ValueError, match="another config"):
+        train(TrainConfig(**SMOKE, epochs=2, demonstrations=1), tmp_path / "run", resume=True)

@@ -261,7 +261,14 @@ def _write_or_check_config(run_dir: Path, config: TrainConfig, preset: Preset, r
     record = {"config": config.model_dump(), "preset": preset.model_dump()}
     if path.exists():
         existing = json.loads(path.read_text())
-        if existing["config"] != record["config"] or existing["preset"] != record["preset"]:
+        # Read the stored config through today's models, so that a field added since (with its default, e.g.
+        # joint_target or demonstrations) does not make a run started before it look like another run.
+        try:
+            stored = {"config": TrainConfig.model_validate(existing["config"]).model_dump(),
+                      "preset": Preset.model_validate(existing["preset"]).model_dump()}
+        except ValueError:
+            stored = existing
+        if stored["config"] != record["config"] or stored["preset"] != record["preset"]:
             raise ValueError(f"run directory {run_dir} holds a run with another config; use a new directory")
         if not resume:
             raise ValueError(f"run directory {run_dir} already holds a run; resume it or use a new directory")
