@@ -29,6 +29,10 @@ def add_run_config_args(p: argparse.ArgumentParser) -> None:
         "--demonstrations", type=int, default=0, metavar="N",
         help="put N episodes of the scripted oracle into the replay buffer before training (default 0: the plain recipe)",
     )
+    p.add_argument(
+        "--curriculum", default="none", choices=["none", "start_spread"],
+        help="start_spread: train from a narrow start spread widened as training succeeds (evaluation: the full spread)",
+    )
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a preset value, e.g. --set learning_rate=3e-4")
 
 
@@ -58,6 +62,7 @@ def run_config_from_args(args: argparse.Namespace) -> dict:
         "cartesian_orientation": args.cartesian_orientation,
         "joint_target": args.joint_target,
         "demonstrations": args.demonstrations,
+        "curriculum": args.curriculum,
         "overrides": parse_overrides(args.set or []),
     }
     if args.total_timesteps is not None:

@@ -27,7 +27,8 @@ from worker.jobs import InvalidJobConfig, enqueue_evaluation, enqueue_training, 
 RUN_SORT_KEYS = ("id", "created_at", "started_at", "finished_at", "status", "action_space", "clearance_mm", "seed",
                  "preset", "latest_success_rate", "timesteps_done")
 GRID_KEYS = ("action_space", "clearance_mm", "seed", "preset", "initial_offset", "disturbance_n", "peg_offset_mm",
-             "cartesian_orientation", "joint_target", "demonstrations")
+             "cartesian_orientation", "joint_target", "demonstrations",
+             "curriculum")
 X_AXES = ("env_steps", "epoch")
 MODEL_KEYS = {"final": "model.zip", "latest": "checkpoints/latest/model.zip", "best": "checkpoints/best/model.zip"}
 PAGE_CACHE_SIZE = 64  # runs pages (queries) kept per API process

@@ -282,3 +282,69 @@ def test_a_run_stored_before_a_config_field_existed_still_resumes(tmp_path):
     assert train(config, tmp_path / "run", resume=True).epochs == 2
     with pytest.raises(ValueError, match="another config"):
         train(TrainConfig(**SMOKE, epochs=2, demonstrations=1), tmp_path / "run", resume=True)
+
+
+class _Episodes(__import__("gymnasium").Env):
+    """One-step episodes whose success the test sets (a unit test of the curriculum's rule only)."""
+
+    observation_space = __import__("gymnasium").spaces.Discrete(1)
+    action_space = __import__("gymnasium").spaces.Discrete(1)
+
+    def __init__(self):
+        self.success = False
+        self.offsets = []
+
+    def reset(self, *, seed=None, options=None):
+        self.offsets.append(options["initial_offset"])
+        return 0, {}
+
+    def step(self, action):
+        return 0, 0.0, False, True, {"is_success": self.success}
+
+
+def test_start_spread_curriculum_widens_on_success_and_narrows_on_failure():
+    from worker.training import curriculum as cur
+
+    inner = _Episodes()
+    env = cur.StartSpreadCurriculum(inner, target=0.03)
+
+    def episodes(n, success):
+        inner.success = success
+        for _ in range(n):
+            env.reset()
+            _, _, _, _, info = env.step(0)
+        return info
+
+    assert episodes(cur.WINDOW - 1, True)["curriculum_initial_offset"] == cur.START  # not a whole window yet
+    episodes(1, True)
+    assert env.offset == cur.START + cur.STEP
+    episodes(3 * cur.WINDOW, True)
+    assert env.offset == 0.03  # never past the target
+    episodes(cur.WINDOW, False)
+    assert env.offset == 0.02
+    episodes(cur.WINDOW // 4, True)
+    episodes(cur.WINDOW - cur.WINDOW // 4, False)  # a quarter inserted: between the thresholds, no change
+    assert env.offset == 0.02
+    assert set(inner.offsets) == {0.01, 0.02, 0.03}  # each reset asked the env for the current spread
+
+
+def test_a_curriculum_run_trains_from_the_narrow_spread_and_resumes_where_it_was(tmp_path):
+    config = TrainConfig(**SMOKE, epochs=4, curriculum="start_spread", initial_offset=0.1)
+    sink = ListSink()
+    train(config, tmp_path / "run", sink=sink)
+    spreads = [p.value for p in sink.points if p.name == "train/curriculum_initial_offset"]
+    assert spreads == [0.01] * 4  # one per training episode; no window of 20 yet
+    latest = tmp_path / "run" / "checkpoints" / "latest" / "counters.json"
+    counters = Counters.load(latest)
+    assert counters.curriculum_offset == 0.01
+    counters.curriculum_offset = 0.07  # as if it had widened
+    counters.save(latest)
+    # Resume with a longer budget (the budget is part of the stored config: rewrite it as a longer run's).
+    config2 = TrainConfig(**SMOKE, epochs=6, curriculum="start_spread", initial_offset=0.1)
+    record = json.loads((tmp_path / "run" / "config.json").read_text())
+    record["config"] = config2.model_dump()
+    record["preset"] = config2.resolved_preset().model_dump()
+    (tmp_path / "run" / "config.json").write_text(json.dumps(record))
+    sink = ListSink()
+    train(config2, tmp_path / "run", sink=sink, resume=True)
+    assert [p.value for p in sink.points if p.name == "train/curriculum_initial_offset"] == [0.07, 0.07]

@@ -31,6 +31,7 @@ class Counters:
     best_success_rate: float = -1.0
     last_eval_epoch: int = 0
     last_checkpoint_epoch: int = 0
+    curriculum_offset: float | None = None  # the start spread of a curriculum run (worker.training.curriculum)
 
     def save(self, path: Path) -> None:
         path.write_text(json.dumps(dataclasses.asdict(self), indent=1))
@@ -102,6 +103,8 @@ class TrainingHooks(BaseCallback):
             ]
             if "goal_distance_mm" in info:  # how close the episode ended: progress before the first success
                 points.append(self._point("train/final_goal_distance_mm", info["goal_distance_mm"]))
+            if "curriculum_initial_offset" in info:
+                points.append(self._point("train/curriculum_initial_offset", info["curriculum_initial_offset"]))
             self.sink.write(points)
             self._episode_length = 0
             if self.on_progress is not None:

@@ -143,6 +143,10 @@ class TrainConfig(_Strict):
         default=0, ge=0, le=1000,
         description="oracle episodes put into the replay buffer before training (DDPGfD-style; 0: none, the plain recipe)",
     )
+    curriculum: Literal["none", "start_spread"] = Field(
+        default="none",
+        description="start_spread: train from a narrow start spread, widened to initial_offset as training succeeds (evaluation: the full spread)",
+    )
     overrides: SacOverrides = SacOverrides()
 
     @model_validator(mode="after")

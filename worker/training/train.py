@@ -27,6 +27,7 @@ from stable_baselines3 import SAC, HerReplayBuffer
 import envs
 from worker.training.callbacks import Counters, TrainingHooks, evaluate_policy_success
 from worker.training.config import Preset, TrainConfig
+from worker.training.curriculum import StartSpreadCurriculum
 from worker.training.demonstrations import add_oracle_demonstrations
 from worker.training.sinks import JsonlFileSink, MetricPoint, MetricSink
 
@@ -110,7 +111,10 @@ def train(
     sink = sink if sink is not None else JsonlFileSink(run_dir / "metrics.jsonl")
 
     env = make_env(config, preset)
-    eval_env = make_env(config, preset)
+    curriculum = None
+    if config.curriculum == "start_spread":
+        env = curriculum = StartSpreadCurriculum(env, target=config.initial_offset)
+    eval_env = make_env(config, preset)  # evaluation: always the run's own, full start spread
     try:
         if resume and (latest / "model.zip").exists():
             model, counters = _load_checkpoint(latest, env, device)
@@ -129,6 +133,8 @@ def train(
                 sink.write([MetricPoint("train/demonstration_env_steps", float(stats.env_steps), 0, 0, 0.0),
                             MetricPoint("train/demonstration_successes", float(stats.successes), 0, 0, 0.0)])
 
+        if curriculum is not None and counters.curriculum_offset is not None:
+            curriculum.offset = counters.curriculum_offset  # resumed: where the curriculum was
         budget = preset.budget
         if budget.total_timesteps is not None:
             remaining = max(0, budget.total_timesteps - model.num_timesteps)
@@ -142,6 +148,8 @@ def train(
             return evaluate_policy_success(m, eval_env, preset.eval.episodes, eval_seed)
 
         def save_checkpoint(m, c, best):
+            if curriculum is not None:
+                c.curriculum_offset = curriculum.offset
             _save_checkpoint(run_dir, m, c, best)
 
         hooks = TrainingHooks(

@@ -1,0 +1,53 @@
+"""A sampling-based curriculum over the start spread (a training option, off by default).
+
+After IndustReal (Tang et al., 2023): training starts from a narrow spread of start poses and widens it as
+the training success rate rises (narrowing it again when the rate falls), up to the run's ``initial_offset``.
+Only training episodes are affected: evaluation always samples the run's own, full spread.
+
+Rule: the spread (``initial_offset`` of the env, a fraction of each joint's home value) starts at ``START``;
+after every ``WINDOW`` training episodes at the current spread, it grows by ``STEP`` if at least
+``RAISE_ABOVE`` of them ended inserted, and shrinks by ``STEP`` if at most ``LOWER_BELOW`` did (never below
+``START`` nor above the target). The spread in use is in every training episode's info
+(``curriculum_initial_offset``; the metric ``train/curriculum_initial_offset``) and in checkpoints.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+
+START = 0.01
+STEP = 0.01
+WINDOW = 20
+RAISE_ABOVE = 0.5
+LOWER_BELOW = 0.1
+
+
+class StartSpreadCurriculum(gym.Wrapper):
+    def __init__(self, env: gym.Env, target: float, offset: float | None = None) -> None:
+        super().__init__(env)
+        self.target = float(target)
+        self.offset = min(self.target, START if offset is None else float(offset))
+        self._window: list[bool] = []
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        return self.env.reset(seed=seed, options={**(options or {}), "initial_offset": self.offset})
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        info = {**info, "curriculum_initial_offset": self.offset}
+        if terminated or truncated:
+            self._record(bool(info["is_success"]))
+        return obs, reward, terminated, truncated, info
+
+    def _record(self, success: bool) -> None:
+        self._window.append(success)
+        if len(self._window) < WINDOW:
+            return
+        rate = sum(self._window) / len(self._window)
+        self._window = []
+        if rate >= RAISE_ABOVE:
+            self.offset = min(self.target, round(self.offset + STEP, 6))
+        elif rate <= LOWER_BELOW:
+            self.offset = max(min(START, self.target), round(self.offset - STEP, 6))
