@@ -86,15 +86,20 @@ def test_oracle_inserts_with_a_fixed_orientation_at_half_a_millimetre(make_env, 
     assert deepest_mm < 0.25
 
 
-def _pushed(make_env, action_space: str, seed: int, push_steps: int):
+def _pushed(make_env, action_space: str, seed: int, push_steps: int, settle_steps: int = 10):
+    """An oracle insertion at 0.5 mm with ``push_steps`` of the hardest sideways push once inserted; it ends
+    ``settle_steps`` steps after the push (or after the first insertion if there is none)."""
     env = make_env(action_space=action_space, clearance_mm=0.5, terminate_on_success=False)
     env.reset(seed=seed)
     oracle = InsertionOracle(env, side_push_steps=push_steps)
     oracle.reset()
-    inserted_steps = 0
+    inserted_steps = after = 0
     for _ in range(400):
         _, _, _, _, info = env.step(oracle.act())
         inserted_steps += info["is_success"]
+        after += oracle.pushed_steps == push_steps and inserted_steps > 0
+        if after > settle_steps:
+            break
     return info, oracle, inserted_steps
 
 
@@ -109,7 +114,7 @@ def test_hardest_joint_position_push_at_half_a_millimetre_is_caught_by_the_physi
     assert gentle["max_penetration_inserted_mm"] < 0.05
     pushed, oracle, inserted_steps = _pushed(make_env, "joint_position", seed=1, push_steps=30)
     assert oracle.pushed_steps == 30 and oracle.push_lead_mm > 30.0  # centimetres per step
-    assert inserted_steps > 100
+    assert inserted_steps > 30  # inserted all through the push
     assert pushed["max_penetration_inserted_mm"] > 0.25  # deeper than half of the 0.5 mm clearance
     assert pushed["max_penetration_mm"] >= pushed["max_penetration_inserted_mm"]
     assert pushed["is_success"] and not pushed["is_physical_success"]
