@@ -177,8 +177,11 @@ def _worker(args: argparse.Namespace) -> int:
     from sqlalchemy.engine import make_url
     from sqlalchemy.exc import SQLAlchemyError
 
+    from app.supervision import watch_supervisor
+
     worker = Worker(options)
     worker.install_signal_handlers()
+    watch_supervisor(lambda: worker.cold_stop("the dualarm serve that started this worker is gone"))
     try:
         return worker.run()
     except SQLAlchemyError as exc:
@@ -217,11 +220,19 @@ def _replay(args: argparse.Namespace) -> int:
     db = Database(settings.resolved_database_url)
     services = Services(db, LocalArtifactStore(settings.resolved_artifacts_dir), max_sweep_runs=settings.max_sweep_runs,
                         worker_alive_s=settings.lease_s)
-    server = ReplayServer(services, host=args.host or settings.host, port=port)
+    from app.supervision import PortInUse, watch_supervisor
+
+    try:
+        server = ReplayServer(services, host=args.host or settings.host, port=port)
+    except PortInUse as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        db.dispose()
+        return 2
     print(f"replay: viser on http://{args.host or settings.host}:{server.port}/ (Ctrl-C stops it)", flush=True)
     done = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: done.set())
     signal.signal(signal.SIGTERM, lambda *_: done.set())
+    watch_supervisor(done.set)
     done.wait()
     server.stop()
     db.dispose()

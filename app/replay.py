@@ -19,6 +19,7 @@ import numpy as np
 import pybullet_data
 import yourdfpy
 
+from app.supervision import PortInUse
 from envs.assets import PegHoleGeometry, hole_shapes
 from envs.recording import EpisodeRecording
 from envs.rotations import quat_to_matrix
@@ -169,6 +170,13 @@ class ReplayServer:
 
         self.services = services
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        if port != 0 and self.server.get_port() != port:
+            # viser moves to the next free port when the one asked for is taken: the URLs the service prints and
+            # links would then be wrong. Refuse instead.
+            taken = self.server.get_port()
+            self.server.stop()
+            raise PortInUse(f"port {port} on {host} is taken (viser would have moved to {taken}); free it or choose "
+                            "another with DUALARM_VISER_PORT (0: no live replay server)")
         self.clients: dict[int, _ClientState] = {}
         self._stop = threading.Event()
         self.server.on_client_connect(self._on_connect)

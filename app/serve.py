@@ -1,7 +1,8 @@
 """``dualarm serve``: the whole single-machine service on its embedded defaults.
 
-Applies migrations, starts ``DUALARM_WORKERS`` worker processes (each ``dualarm worker``, in its own session so a
-terminal's Ctrl-C reaches only this process) and the live replay server (``dualarm replay`` on
+Refuses to start if its API or replay port is taken. Applies migrations, starts ``DUALARM_WORKERS`` worker
+processes (each ``dualarm worker``, in its own session so a terminal's Ctrl-C reaches only this process, and
+ending when this process ends, however it ends: ``app/supervision.py``) and the live replay server (``dualarm replay`` on
 ``DUALARM_VISER_PORT``; 0: none), and serves the FastAPI app with uvicorn on ``DUALARM_HOST``:
 ``DUALARM_PORT``. Ctrl-C / SIGTERM: uvicorn stops, then every worker gets one SIGTERM (a warm stop: its job
 checkpoints and goes back to the queue), and after ``WORKER_STOP_GRACE_S`` a second one (cold), then a kill.
@@ -17,15 +18,20 @@ import sys
 import time
 
 from app.settings import Settings
+from app.supervision import PortInUse, check_port_free, supervised_env
 
 log = logging.getLogger("dualarm.serve")
 WORKER_STOP_GRACE_S = 60.0
 
 
+def _child_env(settings: Settings) -> dict[str, str]:
+    return supervised_env({**os.environ, "DUALARM_DATA_DIR": str(settings.data_dir.resolve()),
+                           "DUALARM_DATABASE_URL": settings.resolved_database_url,
+                           "DUALARM_ARTIFACTS_DIR": str(settings.resolved_artifacts_dir)})
+
+
 def start_workers(settings: Settings, n: int) -> list[subprocess.Popen]:
-    env = {**os.environ, "DUALARM_DATA_DIR": str(settings.data_dir.resolve()),
-           "DUALARM_DATABASE_URL": settings.resolved_database_url,
-           "DUALARM_ARTIFACTS_DIR": str(settings.resolved_artifacts_dir)}
+    env = _child_env(settings)
     return [
         subprocess.Popen([sys.executable, "-m", "app.cli", "worker"], env=env, start_new_session=True)
         for _ in range(n)
@@ -35,9 +41,7 @@ def start_workers(settings: Settings, n: int) -> list[subprocess.Popen]:
 def start_replay(settings: Settings) -> subprocess.Popen | None:
     if settings.viser_port == 0:
         return None
-    env = {**os.environ, "DUALARM_DATA_DIR": str(settings.data_dir.resolve()),
-           "DUALARM_DATABASE_URL": settings.resolved_database_url,
-           "DUALARM_ARTIFACTS_DIR": str(settings.resolved_artifacts_dir)}
+    env = _child_env(settings)
     return subprocess.Popen([sys.executable, "-m", "app.cli", "replay", "--host", settings.host, "--port", str(settings.viser_port)],
                             env=env, start_new_session=True)
 
@@ -72,6 +76,14 @@ def serve(settings: Settings) -> int:
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     logging.getLogger("alembic").setLevel(logging.WARNING)
+    # A taken port is an error before anything starts (uvicorn would fail only after the workers started, and
+    # viser would silently move to the next port, so the printed and linked URLs would be wrong).
+    try:
+        check_port_free(settings.host, settings.port, "DUALARM_PORT (or --port)")
+        check_port_free(settings.host, settings.viser_port, "DUALARM_VISER_PORT (0: no live replay server)")
+    except PortInUse as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     settings.data_dir.mkdir(parents=True, exist_ok=True)
     upgrade(settings.resolved_database_url)
     # uvicorn re-raises the signal that stopped it once it has shut down; SIGTERM's default action would then

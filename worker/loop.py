@@ -71,6 +71,11 @@ class Worker:
         signal.signal(signal.SIGTERM, self._on_signal)
         signal.signal(signal.SIGINT, self._on_signal)
 
+    def cold_stop(self, why: str) -> None:
+        """Stop now (from any thread): the running job is killed and given back to the queue."""
+        self.stop_level = 2
+        log.warning("worker %s: %s: cold stop", self.id, why)
+
     def _on_signal(self, signum, _frame) -> None:
         self.stop_level = min(2, self.stop_level + 1)
         what = "warm stop: the current job checkpoints and goes back to the queue" if self.stop_level == 1 else "cold stop: killing the current job"
@@ -144,7 +149,7 @@ class Worker:
         outcome = None
         renewed = time.monotonic()  # the last time the lease was renewed
         while True:
-            if receiver.poll(o.heartbeat_s):
+            if self._wait_for_outcome(receiver, o.heartbeat_s):
                 try:
                     outcome = receiver.recv()
                 except EOFError:  # the child died without an outcome
@@ -188,6 +193,18 @@ class Worker:
             child.join()
         receiver.close()
         return self._settle(job, outcome, reason, child.exitcode)
+
+    def _wait_for_outcome(self, receiver, seconds: float) -> bool:
+        """Wait up to ``seconds`` for the child's outcome; return early (False) on a stop request, so that a stop
+        is acted on within a fraction of a second instead of at the next heartbeat."""
+        end = time.monotonic() + seconds
+        level = self.stop_level
+        while True:
+            left = end - time.monotonic()
+            if receiver.poll(max(0.0, min(0.25, left))):
+                return True
+            if left <= 0 or self.stop_level != level:
+                return False
 
     def _settle(self, job, outcome, reason, exitcode) -> str:
         o, db = self.options, self.db
