@@ -13,7 +13,7 @@ import dataclasses
 import datetime as dt
 from typing import Any, Iterable
 
-from sqlalchemy import case, delete, select, update
+from sqlalchemy import case, delete, func, select, update
 from sqlalchemy.exc import DBAPIError
 from sqlalchemy.orm import Session
 
@@ -23,6 +23,15 @@ from storage.models import FINISHED_STATUSES, JOB_KINDS, Job, Revision, Worker, 
 DEFAULT_MAX_ATTEMPTS = 3
 RUN_LABELS = ("action_space", "clearance_mm", "seed", "preset")
 BACKOFF_CAP_S = 3600.0
+
+
+def _now(db: Database):
+    """The clock that leases, backoffs and job timestamps are measured on. PostgreSQL: the server's ``now()``,
+    evaluated in the statement itself, so that workers on machines whose clocks disagree still agree on when a
+    lease runs out (a worker whose clock is slow would otherwise write leases that have already expired, and
+    another worker would take its live job). SQLite: this host's clock, which every process using the file
+    shares (SQLite's WAL works only on one host)."""
+    return func.now() if db.backend == "postgresql" else utcnow()
 
 
 class JobNotFound(LookupError):
@@ -66,7 +75,7 @@ def enqueue(
     with db.transaction() as s:
         job = Job(
             kind=kind, config=config, priority=priority, max_attempts=max_attempts, run_id=run_id,
-            sweep_id=sweep_id, total_timesteps=total_timesteps, **labels,
+            sweep_id=sweep_id, total_timesteps=total_timesteps, available_at=_now(db), **labels,
         )
         s.add(job)
         s.flush()
@@ -109,7 +118,7 @@ def current_jobs_revision(db: Database) -> int:
         raise DBAPIError.instance(REVISION_SQL, None, exc, dbapi.Error) from exc
 
 
-def _expire_leases(s: Session, now: dt.datetime) -> None:
+def _expire_leases(s: Session, now) -> None:
     """Running jobs whose lease ran out: back to queued (or failed when out of attempts, or cancelled
     when cancel was asked). Runs inside the claim's transaction, so a lost job is claimable at once."""
     expired = (Job.status == "running") & (Job.lease_expires_at < now)
@@ -143,7 +152,7 @@ def claim(db: Database, worker_id: str, lease_s: float, kinds: Iterable[str] | N
     (one writer at a time, so no two workers can pick the same row); on PostgreSQL the subquery takes the row
     ``FOR UPDATE SKIP LOCKED`` so concurrent claimers skip each other's rows instead of waiting.
     """
-    now = utcnow()
+    now = _now(db)
     with db.transaction() as s:
         _expire_leases(s, now)
         pick = select(Job.id).where(Job.status == "queued", Job.available_at <= now, Job.cancel_requested.is_(False))
@@ -177,7 +186,7 @@ def _owned(job_id: int, owner: str):
 
 def heartbeat(db: Database, job_id: int, worker_id: str, lease_s: float) -> Lease:
     """Renew the lease; tells whether the worker still holds the job and whether cancel was asked."""
-    now = utcnow()
+    now = _now(db)
     with db.transaction() as s:
         row = s.execute(
             update(Job)
@@ -191,7 +200,7 @@ def heartbeat(db: Database, job_id: int, worker_id: str, lease_s: float) -> Leas
 
 def _finish(db: Database, job_id: int, owner: str, **values) -> bool:
     """Apply ``values`` to a job that ``owner`` still holds; False (nothing changed) otherwise."""
-    now = utcnow()
+    now = _now(db)
     with db.transaction() as s:
         row = s.execute(
             update(Job)
@@ -205,12 +214,12 @@ def _finish(db: Database, job_id: int, owner: str, **values) -> bool:
 
 def complete(db: Database, job_id: int, worker_id: str, result: dict[str, Any] | None = None) -> bool:
     """``running -> succeeded``. False if this worker no longer holds the job (nothing changed)."""
-    return _finish(db, job_id, worker_id, status="succeeded", result=result, error=None, finished_at=utcnow())
+    return _finish(db, job_id, worker_id, status="succeeded", result=result, error=None, finished_at=_now(db))
 
 
 def mark_cancelled(db: Database, job_id: int, worker_id: str, result: dict[str, Any] | None = None) -> bool:
     """``running -> cancelled`` after the job stopped at a cancel request (what it wrote is kept)."""
-    return _finish(db, job_id, worker_id, status="cancelled", result=result, finished_at=utcnow())
+    return _finish(db, job_id, worker_id, status="cancelled", result=result, finished_at=_now(db))
 
 
 def _queued_unless_cancelled():
@@ -221,7 +230,7 @@ def _queued_unless_cancelled():
 def requeue(db: Database, job_id: int, worker_id: str) -> bool:
     """Give a running job back (a worker's warm or cold stop): queued, claimable at once, and the attempt
     not counted against its retries (the job did not fail). A job whose cancel was asked ends cancelled."""
-    now = utcnow()
+    now = _now(db)
     return _finish(db, job_id, worker_id, status=_queued_unless_cancelled(), worker_id=None, attempts=Job.attempts - 1,
                    available_at=now, finished_at=case((Job.cancel_requested, now), else_=None))
 
@@ -235,7 +244,7 @@ def fail(db: Database, job_id: int, worker_id: str, error: str, *, retry: bool =
         if job is None:
             raise JobNotFound(f"no job with id {job_id}")
         attempts, max_attempts = job.attempts, job.max_attempts
-    now = utcnow()
+    now = _now(db)
     if retry and attempts < max_attempts:
         delay = min(BACKOFF_CAP_S, backoff_s * 2 ** max(0, attempts - 1))
         ok = _finish(db, job_id, worker_id, status=_queued_unless_cancelled(), worker_id=None, error=error,
@@ -249,7 +258,7 @@ def cancel(db: Database, job_id: int) -> str:
     """Cancel a job: a queued one ends ``cancelled`` now; a running one is asked to stop (its worker sees it
     at the next heartbeat, the job stops at its next check and ends ``cancelled``). Returns the status after.
     Raises ``JobFinished`` for a finished job and ``JobNotFound`` for an unknown id."""
-    now = utcnow()
+    now = _now(db)
     with db.transaction() as s:
         _expire_leases(s, now)  # a dead worker's job must not stay "running" (and uncancellable) until a claim
         job = s.get(Job, job_id)
@@ -278,7 +287,7 @@ def set_progress(s: Session, job_id: int, timesteps_done: int | None = None, lat
 
 
 def register_worker(db: Database, worker_id: str, hostname: str, pid: int, device: str) -> None:
-    now = utcnow()
+    now = _now(db)
     with db.transaction() as s:
         s.execute(delete(Worker).where(Worker.id == worker_id))
         s.add(Worker(id=worker_id, hostname=hostname, pid=pid, device=device, status="idle", started_at=now, heartbeat_at=now))
@@ -289,6 +298,6 @@ def worker_heartbeat(db: Database, worker_id: str, status: str, current_job_id: 
         s.execute(
             update(Worker)
             .where(Worker.id == worker_id)
-            .values(status=status, current_job_id=current_job_id, heartbeat_at=utcnow())
+            .values(status=status, current_job_id=current_job_id, heartbeat_at=_now(db))
             .execution_options(synchronize_session=False)
         )

@@ -354,3 +354,26 @@ def test_the_revision_counter_adds_no_deadlock_on_postgresql(postgres_url):
     finally:
         for d in dbs:
             d.dispose()
+
+
+def test_leases_are_measured_on_the_database_clock_so_a_skewed_worker_keeps_its_job(db, monkeypatch):
+    """Worker w1's clock is 10 minutes slow. Its claim and heartbeats must still give it a lease that lasts
+    lease_s on the database's clock, so that w2 (a correct clock) cannot take its live job. On PostgreSQL the
+    statement itself reads the server's now(); a lease written from w1's clock would have expired 9 minutes
+    ago and w2 would take the job. SQLite runs on one host, whose clock all its processes share: there the
+    skew cannot happen, and the test shows that the host clock is what is used."""
+    true_now = queue.utcnow
+    if db.backend == "sqlite":
+        clock = queue._now(db)
+        assert isinstance(clock, dt.datetime) and abs(clock - true_now()) < dt.timedelta(seconds=5)
+        return
+    monkeypatch.setattr(queue, "utcnow", lambda: true_now() - dt.timedelta(minutes=10))  # w1's machine's clock
+    (job_id,) = _jobs(db, 1)
+    assert queue.claim(db, "w1", lease_s=60).id == job_id
+    assert queue.heartbeat(db, job_id, "w1", lease_s=60).held
+    monkeypatch.setattr(queue, "utcnow", true_now)  # w2's clock
+    assert queue.claim(db, "w2", lease_s=60) is None  # w1's lease is live on the database's clock
+    job = queue.get_job(db, job_id)
+    assert job.status == "running" and job.worker_id == "w1"
+    assert dt.timedelta(seconds=50) < job.lease_expires_at - true_now() <= dt.timedelta(seconds=61)
+    assert queue.complete(db, job_id, "w1", {"ok": 1})
