@@ -14,12 +14,14 @@ import sys
 import time
 import urllib.error
 import urllib.request
+import uuid
 from pathlib import Path
 from typing import Any
 
 from app.run_args import add_run_config_args, run_config_from_args
 
 FINISHED = ("succeeded", "failed", "cancelled")
+CREATE_RETRIES = 4
 
 
 class ApiError(Exception):
@@ -40,10 +42,12 @@ class Client:
         self.token = token
         self.timeout = timeout
 
-    def request(self, method: str, path: str, body: Any = None) -> Any:
+    def request(self, method: str, path: str, body: Any = None, headers: dict[str, str] | None = None) -> Any:
         data = json.dumps(body).encode() if body is not None else None
         req = urllib.request.Request(self.url + path, data=data, method=method)
         req.add_header("Accept", "application/json")
+        for name, value in (headers or {}).items():
+            req.add_header(name, value)
         if data is not None:
             req.add_header("Content-Type", "application/json")
         if self.token:
@@ -65,6 +69,21 @@ class Client:
 
     def post(self, path: str, body: Any = None) -> Any:
         return self.request("POST", path, body if body is not None else {})
+
+    def create(self, path: str, body: Any, retries: int = CREATE_RETRIES) -> Any:
+        """POST a create with one ``Idempotency-Key`` for all its tries, retried on a connection error or a 503
+        (backoff 0.5, 1, 2, 4 s): a retry whose first try did reach the server creates nothing twice."""
+        headers = {"Idempotency-Key": str(uuid.uuid4())}
+        for attempt in range(retries + 1):
+            try:
+                return self.request("POST", path, body, headers)
+            except ApiError as exc:
+                if exc.status != 503 or attempt == retries:
+                    raise
+            except (urllib.error.URLError, ConnectionError, TimeoutError):
+                if attempt == retries:
+                    raise
+            time.sleep(0.5 * 2**attempt)
 
 
 def _client(args) -> Client:
@@ -95,7 +114,7 @@ def _print_json(obj) -> None:
 def cmd_submit(args) -> int:
     client = _client(args)
     body = {**run_config_from_args(args), "priority": args.priority}
-    run = client.post("/api/runs", body)
+    run = client.create("/api/runs", body)
     print(f"run {run['id']} queued: {run['name']}")
     if not args.wait:
         return 0
@@ -134,7 +153,7 @@ def cmd_eval(args) -> int:
         except ValueError:
             print(f"error: --settings must be numbers separated by commas (got {args.settings!r})", file=sys.stderr)
             return 2
-    ev = client.post(f"/api/runs/{args.id}/evaluations", body)
+    ev = client.create(f"/api/runs/{args.id}/evaluations", body)
     print(f"evaluation {ev['id']} of run {args.id} queued ({args.kind})")
     if not args.wait:
         return 0
@@ -150,7 +169,7 @@ def cmd_sweep(args) -> int:
     except (OSError, ValueError) as exc:
         print(f"error: cannot read sweep file {args.file}: {exc}", file=sys.stderr)
         return 2
-    sweep = _client(args).post("/api/sweeps", body)
+    sweep = _client(args).create("/api/sweeps", body)
     print(f"sweep {sweep['id']}: {len(sweep['run_ids'])} runs queued: {sweep['run_ids']}")
     return 0
 

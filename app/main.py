@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import anyio.to_thread
-from fastapi import Depends, FastAPI, HTTPException, Path as PathParam, Query, Request, Response
+from fastapi import Depends, FastAPI, Header, HTTPException, Path as PathParam, Query, Request, Response
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, RedirectResponse, StreamingResponse
 from fastapi.staticfiles import StaticFiles
 from sqlalchemy.exc import OperationalError
@@ -36,6 +36,13 @@ from worker.jobs import InvalidJobConfig
 
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 JobId = Annotated[int, PathParam(ge=1, le=2**62)]
+# The same key with the same request creates nothing the second time and returns the first response
+# (storage/idempotency.py); kept 24 h.
+IdempotencyKeyHeader = Annotated[str | None, Header(
+    alias="Idempotency-Key", min_length=1, max_length=255,
+    description="any unique string per intended create (a UUID): a retry with the same key and request returns the "
+                "first response and creates nothing; the same key with another request is a 422; keys are kept 24 h",
+)]
 STATUSES = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 ACTION_SPACES = Literal["joint_position", "cartesian_impedance", "variable_impedance"]
 PRESETS = Literal["paper", "fast", "smoke"]
@@ -150,8 +157,13 @@ def create_app(settings: Settings) -> FastAPI:
     # --- runs ------------------------------------------------------------------------------------
 
     @app.post("/api/runs", status_code=201, response_model=RunOut, dependencies=write, tags=["runs"])
-    def create_run(body: RunCreate, svc: Svc):
-        return run_out(svc.create_run(body.train_config(), priority=body.priority, max_attempts=body.max_attempts))
+    def create_run(body: RunCreate, svc: Svc, key: IdempotencyKeyHeader = None):
+        return svc.idempotent(
+            "runs", key, body.model_dump(mode="json"),
+            create=lambda claim: run_out(svc.create_run(body.train_config(), priority=body.priority, max_attempts=body.max_attempts,
+                                                        idempotency=claim)).model_dump(mode="json"),
+            replay=lambda run_id: run_out(svc.get_job(run_id, "train")).model_dump(mode="json"),
+        )
 
     @app.get("/api/runs", response_model=Page[RunOut], dependencies=read, tags=["runs"])
     async def list_runs(
@@ -226,11 +238,16 @@ def create_app(settings: Settings) -> FastAPI:
     # --- evaluations and episodes ----------------------------------------------------------------
 
     @app.post("/api/runs/{run_id}/evaluations", status_code=201, response_model=EvaluationOut, dependencies=write, tags=["evaluations"])
-    def create_evaluation(run_id: JobId, body: EvaluationCreate, svc: Svc):
+    def create_evaluation(run_id: JobId, body: EvaluationCreate, svc: Svc, key: IdempotencyKeyHeader = None):
         if body.run_id is not None and body.run_id != run_id:
             raise BadRequest(["body", "run_id"], f"run_id must match the path's run ({run_id}) or be left out", body.run_id)
-        job = svc.create_evaluation(run_id, body.evaluation_config(), priority=body.priority, max_attempts=body.max_attempts)
-        return evaluation_out(job)
+        return svc.idempotent(
+            "evaluations", key, {"run_id": run_id, "body": body.model_dump(mode="json")},
+            create=lambda claim: evaluation_out(svc.create_evaluation(
+                run_id, body.evaluation_config(), priority=body.priority, max_attempts=body.max_attempts, idempotency=claim,
+            )).model_dump(mode="json"),
+            replay=lambda evaluation_id: evaluation_out(svc.get_job(evaluation_id, "evaluate")).model_dump(mode="json"),
+        )
 
     @app.get("/api/runs/{run_id}/evaluations", response_model=list[EvaluationOut], dependencies=read, tags=["evaluations"])
     def list_evaluations(run_id: JobId, svc: Svc):
@@ -282,9 +299,14 @@ def create_app(settings: Settings) -> FastAPI:
                         run_ids=[r.id for r in runs], status_counts=counts)
 
     @app.post("/api/sweeps", status_code=201, response_model=SweepOut, dependencies=write, tags=["sweeps"])
-    def create_sweep(body: SweepCreate, svc: Svc):
-        sweep, _ = svc.create_sweep(body.base, body.grid, name=body.name, priority=body.priority, max_attempts=body.max_attempts)
-        return sweep_out(svc, sweep)
+    def create_sweep(body: SweepCreate, svc: Svc, key: IdempotencyKeyHeader = None):
+        def create(claim):
+            sweep, _ = svc.create_sweep(body.base, body.grid, name=body.name, priority=body.priority,
+                                        max_attempts=body.max_attempts, idempotency=claim)
+            return sweep_out(svc, sweep).model_dump(mode="json")
+
+        return svc.idempotent("sweeps", key, body.model_dump(mode="json"), create=create,
+                              replay=lambda sweep_id: sweep_out(svc, svc.get_sweep(sweep_id)).model_dump(mode="json"))
 
     @app.get("/api/sweeps/{sweep_id}", response_model=SweepOut, dependencies=read, tags=["sweeps"])
     def get_sweep(sweep_id: JobId, svc: Svc):

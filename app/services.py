@@ -9,15 +9,18 @@ import io
 import itertools
 import threading
 from collections import OrderedDict
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator
 
 import numpy as np
 import orjson
 from sqlalchemy import and_, asc, delete, desc, func, select
+from sqlalchemy.exc import IntegrityError
 
 from app.schemas import RunOut
 from envs.recording import EpisodeRecording
-from storage import queue
+from storage import idempotency, queue
+from storage.idempotency import KeyClaim
+from storage.idempotency import record as record_key
 from storage.artifacts import LocalArtifactStore, evaluation_prefix, run_prefix
 from storage.db import Database
 from storage.queue import current_jobs_revision, jobs_revision
@@ -101,8 +104,37 @@ class Services:
 
     # --- runs ------------------------------------------------------------------------------------
 
-    def create_run(self, config: dict[str, Any], *, priority: int, max_attempts: int, sweep_id: int | None = None) -> Job:
-        return enqueue_training(self.db, config, priority=priority, max_attempts=max_attempts, sweep_id=sweep_id)
+    def create_run(self, config: dict[str, Any], *, priority: int, max_attempts: int, sweep_id: int | None = None,
+                   idempotency: KeyClaim | None = None) -> Job:
+        return enqueue_training(self.db, config, priority=priority, max_attempts=max_attempts, sweep_id=sweep_id,
+                                idempotency=idempotency)
+
+    # --- idempotent creates ----------------------------------------------------------------------
+
+    def idempotent(self, scope: str, key: str | None, request: Any, create: Callable[[KeyClaim | None], dict],
+                   replay: Callable[[int], dict]) -> dict:
+        """Run ``create`` (which records the key in its own transaction) once per (scope, key); a retry with the
+        same request gets the first response (``replay(resource_id)`` if it was never stored), one with another
+        request a 422 naming the header. Without a key: just ``create(None)``."""
+        if key is None:
+            return create(None)
+        claim = KeyClaim(scope=scope, key=key, request_hash=idempotency.fingerprint(request))
+        existing = idempotency.find(self.db, scope, key)
+        if existing is None:
+            try:
+                response = create(claim)
+            except IntegrityError:  # a concurrent request with this key committed first: answer like a retry
+                existing = idempotency.find(self.db, scope, key)
+                if existing is None:
+                    raise
+            else:
+                idempotency.save_response(self.db, claim, response)
+                return response
+        if existing.request_hash != claim.request_hash:
+            raise BadRequest(["header", "Idempotency-Key"],
+                             f"Idempotency-Key {key!r} was already used with another request (kept "
+                             f"{idempotency.KEY_TTL.total_seconds() / 3600:g} h from its first use); send a new key for a new request", key)
+        return existing.response if existing.response is not None else replay(existing.resource_id)
 
     def get_job(self, job_id: int, kind: str) -> Job:
         with self.db.read() as s:
@@ -341,9 +373,11 @@ class Services:
 
     # --- evaluations and episodes ----------------------------------------------------------------
 
-    def create_evaluation(self, run_id: int, body: dict[str, Any], *, priority: int, max_attempts: int) -> Job:
+    def create_evaluation(self, run_id: int, body: dict[str, Any], *, priority: int, max_attempts: int,
+                          idempotency: KeyClaim | None = None) -> Job:
         self.get_job(run_id, "train")
-        return enqueue_evaluation(self.db, {**body, "run_id": run_id}, priority=priority, max_attempts=max_attempts)
+        return enqueue_evaluation(self.db, {**body, "run_id": run_id}, priority=priority, max_attempts=max_attempts,
+                                  idempotency=idempotency)
 
     def list_evaluations(self, run_id: int) -> list[Job]:
         self.get_job(run_id, "train")
@@ -392,7 +426,7 @@ class Services:
     # --- sweeps ----------------------------------------------------------------------------------
 
     def create_sweep(self, base: dict[str, Any], grid: dict[str, list], *, name: str | None, priority: int,
-                     max_attempts: int) -> tuple[Sweep, list[int]]:
+                     max_attempts: int, idempotency: KeyClaim | None = None) -> tuple[Sweep, list[int]]:
         for key, values in grid.items():
             if key not in GRID_KEYS:
                 raise BadRequest(["body", "grid", key], f"grid keys must be among {list(GRID_KEYS)} (got {key!r})", key)
@@ -416,6 +450,8 @@ class Services:
             s.add(sweep)
             s.flush()
             sweep_id = sweep.id
+            if idempotency is not None:
+                record_key(s, idempotency, sweep_id)  # the runs follow: a retry of a sweep cut short returns it as it is
         ids = [self.create_run(c, priority=priority, max_attempts=max_attempts, sweep_id=sweep_id).id for c in validated]
         return self.get_sweep(sweep_id), ids
 

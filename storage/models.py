@@ -109,6 +109,19 @@ class Sweep(Base):
     created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
 
 
+class IdempotencyKey(Base):
+    """An ``Idempotency-Key`` of a create, recorded with what it created (``storage/idempotency.py``)."""
+
+    __tablename__ = "idempotency_keys"
+
+    scope: Mapped[str] = mapped_column(String(32), primary_key=True)  # runs | evaluations | sweeps
+    key: Mapped[str] = mapped_column(String(255), primary_key=True)
+    request_hash: Mapped[str] = mapped_column(String(64))
+    resource_id: Mapped[int] = mapped_column(Integer)  # the run, evaluation or sweep it created
+    response: Mapped[dict[str, Any] | None] = mapped_column(JSON, default=None)  # the first response's body
+    created_at: Mapped[dt.datetime] = mapped_column(default=utcnow, index=True)
+
+
 class MetricPoint(Base):
     """One value of one series of a training job. ``(job_id, name, env_steps)`` is unique: a resumed job
     first deletes the points after its checkpoint, so a point stored twice is a bug and raises."""

@@ -18,6 +18,8 @@ from sqlalchemy.exc import DBAPIError
 from sqlalchemy.orm import Session
 
 from storage.db import Database
+from storage.idempotency import KeyClaim
+from storage.idempotency import record as record_key
 from storage.models import FINISHED_STATUSES, JOB_KINDS, Job, Revision, Worker, utcnow
 
 DEFAULT_MAX_ATTEMPTS = 3
@@ -61,9 +63,11 @@ def enqueue(
     sweep_id: int | None = None,
     total_timesteps: int | None = None,
     labels: dict[str, Any] | None = None,
+    idempotency: KeyClaim | None = None,
 ) -> Job:
     """Queue one job. ``config`` must already be validated by its job kind (see ``worker.jobs``);
-    ``labels``: the config's filter columns (``RUN_LABELS``) for a training run."""
+    ``labels``: the config's filter columns (``RUN_LABELS``) for a training run; ``idempotency``: the
+    request's key, recorded in the same transaction (``storage/idempotency.py``; IntegrityError if taken)."""
     if kind not in JOB_KINDS:
         raise ValueError(f"kind must be one of {list(JOB_KINDS)} (got {kind!r})")
     if max_attempts < 1:
@@ -79,6 +83,8 @@ def enqueue(
         )
         s.add(job)
         s.flush()
+        if idempotency is not None:
+            record_key(s, idempotency, job.id)
         s.refresh(job)
         return job
 

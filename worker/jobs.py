@@ -11,6 +11,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from storage.db import Database
+from storage.idempotency import KeyClaim
 from storage.models import Job
 from storage.queue import DEFAULT_MAX_ATTEMPTS, JobNotFound, enqueue, get_job
 from worker.training.config import TrainConfig
@@ -50,18 +51,19 @@ def total_timesteps(config: TrainConfig) -> int:
 
 def enqueue_training(
     db: Database, config: TrainConfig | dict[str, Any], *, priority: int = 0,
-    max_attempts: int = DEFAULT_MAX_ATTEMPTS, sweep_id: int | None = None,
+    max_attempts: int = DEFAULT_MAX_ATTEMPTS, sweep_id: int | None = None, idempotency: KeyClaim | None = None,
 ) -> Job:
     cfg = config if isinstance(config, TrainConfig) else validate_train_config(config)
     return enqueue(
         db, "train", cfg.model_dump(mode="json"), priority=priority, max_attempts=max_attempts,
-        sweep_id=sweep_id, total_timesteps=total_timesteps(cfg),
+        sweep_id=sweep_id, total_timesteps=total_timesteps(cfg), idempotency=idempotency,
         labels={"action_space": cfg.action_space, "clearance_mm": cfg.clearance_mm, "seed": cfg.seed, "preset": cfg.preset},
     )
 
 
 def enqueue_evaluation(
     db: Database, config: EvaluationConfig | dict[str, Any], *, priority: int = 0, max_attempts: int = DEFAULT_MAX_ATTEMPTS,
+    idempotency: KeyClaim | None = None,
 ) -> Job:
     cfg = config if isinstance(config, EvaluationConfig) else validate_evaluation_config(config)
     try:
@@ -76,4 +78,5 @@ def enqueue_evaluation(
     return enqueue(
         db, "evaluate", cfg.model_dump(mode="json"), priority=priority, max_attempts=max_attempts,
         run_id=cfg.run_id, total_timesteps=n_settings * cfg.episodes,  # progress counts episodes here
+        idempotency=idempotency,
     )
