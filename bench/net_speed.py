@@ -13,12 +13,12 @@ from __future__ import annotations
 
 import argparse
 import platform
-import time
 
 import torch
 
+from train_speed import bare  # bench/ is on the path when this file runs: the same bare loop, one definition
+
 from worker.training import TrainConfig
-from worker.training.train import build_model, make_env
 
 VARIANTS = (  # (label, overrides)
     ("2x256, 1 grad/step (fast)", {}),
@@ -26,17 +26,6 @@ VARIANTS = (  # (label, overrides)
     ("2x64, 1 grad/step", {"net_arch_pi": [64, 64], "net_arch_qf": [64, 64]}),
     ("2x256, 1 grad/2 steps", {"train_freq": 2}),
 )
-
-
-def measure(config: TrainConfig) -> tuple[float, int, int]:
-    preset = config.resolved_preset()
-    env = make_env(config, preset)
-    model = build_model(config, preset, env, "cpu")
-    start = time.perf_counter()
-    model.learn(total_timesteps=preset.budget.total_timesteps)
-    elapsed = time.perf_counter() - start
-    env.close()
-    return elapsed, model.num_timesteps, int(model._n_updates)
 
 
 def main() -> None:
@@ -53,7 +42,8 @@ def main() -> None:
         for label, overrides in VARIANTS if i % 2 == 0 else VARIANTS[::-1]:
             cfg = TrainConfig(action_space=args.action_space, clearance_mm=2.0, seed=0, preset="fast",
                               total_timesteps=args.steps, overrides={**overrides, "eval_every_epochs": 10**9})
-            results[label].append(measure(cfg))
+            elapsed, _, steps, grads = bare(cfg)
+            results[label].append((elapsed, steps, grads))
             s, n, g = results[label][-1]
             print(f"  {label:<28} #{i + 1}: {s:6.1f} s, {n / s:6.1f} env steps/s, {g / s:6.1f} grad steps/s", flush=True)
     base = None
