@@ -41,7 +41,7 @@ class EnvConfig:
         ``fixed`` (an easier, non-paper setting for Cartesian spaces: each arm's controller holds its
         end-effector pointing at the other arm's base, and the policy commands position only).
     joint_target: for ``joint_position``: ``absolute`` (the paper: the action is the desired joint
-        configuration, ``q_home + 0.5 rad * a``) | ``delta`` (a change of the current one, ``q + 0.05 rad * a``;
+        configuration, ``q_home + 1.0 rad * a``) | ``delta`` (a change of the current one, ``q + 0.05 rad * a``;
         not the paper's). Ignored by the Cartesian spaces.
     """
 

@@ -14,6 +14,7 @@ import dataclasses
 
 import numpy as np
 
+from envs.config import JOINT_TARGETS
 from envs.robot import PANDA_TORQUE_LIMITS, PANDA_VELOCITY_LIMITS, ArmDynamics, ArmState
 from envs.rotations import orientation_error, rotvec_to_matrix
 
@@ -106,9 +107,6 @@ assert np.all(CONTROLLER_LIMITS["real_safe"].velocity_limits < PANDA_VELOCITY_LI
 # ---------------------------------------------------------------------------------------------------
 # One class per action space
 # ---------------------------------------------------------------------------------------------------
-
-
-JOINT_TARGETS = ("absolute", "delta")
 
 
 class JointPositionController:
