@@ -270,6 +270,19 @@ def test_a_run_with_demonstrations_reports_them_apart_from_its_env_steps(tmp_pat
         TrainConfig(**SMOKE, demonstrations=-1)
 
 
+def test_a_retry_before_the_first_checkpoint_writes_the_demonstration_points_once(tmp_path):
+    """A first attempt that died before its first checkpoint had written its demonstration points (env step 0);
+    the retry starts from scratch, adds the demonstrations again and must not store their points twice (the
+    database sink's unique key would refuse the second)."""
+    from worker.training.sinks import MetricPoint
+
+    sink = ListSink()
+    sink.write([MetricPoint("train/demonstration_env_steps", 30.0, 0, 0, 0.0), MetricPoint("train/episode_success", 0.0, 30, 1, 1.0)])
+    train(TrainConfig(**SMOKE, demonstrations=1, epochs=2), tmp_path / "run", sink=sink, resume=True)
+    names = [(p.name, p.env_steps) for p in sink.points]
+    assert names.count(("train/demonstration_env_steps", 0)) == 1 and names.count(("train/episode_success", 30)) == 1
+
+
 def test_a_run_stored_before_a_config_field_existed_still_resumes(tmp_path):
     """A field added to TrainConfig with a default (here: demonstrations) must not make an older run directory
     look like another run's; a real difference still does."""

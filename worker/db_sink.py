@@ -66,5 +66,5 @@ class DatabaseMetricSink:
         self._pending = [p for p in self._pending if p.env_steps <= env_steps]
         with self.db.transaction() as s:
             s.execute(delete(MetricRow).where(MetricRow.job_id == self.job_id, MetricRow.env_steps > env_steps))
-            set_progress(s, self.job_id, timesteps_done=env_steps)
+            set_progress(s, self.job_id, timesteps_done=max(0, env_steps))
         self.transactions += 1

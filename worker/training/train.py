@@ -122,9 +122,9 @@ def train(
             resumed = True
         else:
             # No checkpoint yet (a first attempt that died before its first one): start from scratch,
-            # and drop whatever points that attempt wrote.
+            # and drop whatever points that attempt wrote (-1: its demonstration points at env step 0 too).
             if resume:
-                sink.discard_after(0)
+                sink.discard_after(-1)
             model = build_model(config, preset, env, device)
             counters = Counters()
             resumed = False
