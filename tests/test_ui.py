@@ -183,6 +183,8 @@ def test_episode_view_shows_actions_distance_and_the_disturbance_window(server, 
     stored = server.call("GET", f"/api/evaluations/{ev['id']}")["episodes"][0]
     assert cells[5] == ("yes" if stored["physical_success"] else "no")
     assert float(cells[8]) == pytest.approx(stored["max_penetration_mm"], abs=1e-3)
+    time.sleep(4)  # past the page's refresh (every 3 s): the opened list stays open
+    assert browser.execute_script(f"return document.querySelector('details.evaluation-episodes[data-evaluation-id=\"{ev['id']}\"]').open")
     replay = browser.execute_script("return document.querySelector('tr[data-episode-id] a.replay').getAttribute('href')")
     assert replay == f"/replay/{episode_id}"
     shot(browser, tmp_path, "run-with-evaluation")

@@ -190,10 +190,17 @@ async function runView(id) {
     }));
   }
 
+  // Re-rendered only when they change (the page refreshes on a timer), and the "every episode" lists the
+  // user opened stay open across a re-render.
+  let shownEvals = null;
+  const openEpisodeLists = new Set();
   async function evaluations() {
     const evals = await api.get(`/api/runs/${id}/evaluations`);
     const el = root.querySelector("#evaluations");
     if (!el) return;
+    const snapshot = JSON.stringify(evals);
+    if (snapshot === shownEvals) return;
+    shownEvals = snapshot;
     if (!evals.length) { el.innerHTML = `<p class="muted">none yet</p>`; return; }
     el.innerHTML = evals.map((e) => `
       <div class="card" data-evaluation-id="${e.id}">
@@ -206,12 +213,14 @@ async function runView(id) {
       </div>`).join("");
     for (const d of el.querySelectorAll("details.evaluation-episodes")) {
       d.addEventListener("toggle", async () => {
+        if (d.open) openEpisodeLists.add(d.dataset.evaluationId); else openEpisodeLists.delete(d.dataset.evaluationId);
         if (!d.open || d.dataset.loaded) return;
         const full = await api.get(`/api/evaluations/${d.dataset.evaluationId}`);
         d.dataset.loaded = "1";
         d.querySelector(".episode-rows").innerHTML = `<table><thead><tr><th>setting</th><th>episode</th><th>seed</th><th>steps</th><th>inserted</th><th>physical</th><th>first success</th><th>final distance (mm)</th><th>max penetration (mm)</th><th>while inserted (mm)</th></tr></thead><tbody>
           ${full.episodes.map((x) => `<tr class="evaluation-episode"><td>${x.setting}</td><td>${x.episode}</td><td>${x.seed}</td><td>${x.episode_length}</td><td>${x.success ? "yes" : "no"}</td><td>${x.physical_success === null ? "-" : x.physical_success ? "yes" : "no"}</td><td>${x.first_success_step ?? "-"}</td><td>${fmt(x.final_goal_distance_mm, 1)}</td><td>${fmt(x.max_penetration_mm, 3)}</td><td>${fmt(x.max_penetration_inserted_mm, 3)}</td></tr>`).join("")}</tbody></table>`;
       });
+      if (openEpisodeLists.has(d.dataset.evaluationId)) d.open = true;
     }
     for (const e of evals) {
       if (!e.summary || !e.summary.length) continue;
