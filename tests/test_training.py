@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 from pydantic import ValidationError
 
-from worker.training import TrainConfig, load_preset
+from worker.training import TrainConfig, load_preset, replay_buffer
 from worker.training.callbacks import Counters
 from worker.training.config import load_preset_file
 from worker.training.sinks import ListSink, read_points
@@ -30,7 +30,7 @@ def test_smoke_run_writes_metrics_checkpoints_and_a_plain_loadable_model(tmp_pat
     assert [p.epoch for p in evals] == [2, 4, 6, 8, 10]  # every 2nd epoch (the smoke preset)
     assert all(p.env_steps == 30 * p.epoch for p in evals)
     assert all(b.wall_time_s >= a.wall_time_s for a, b in zip(points, points[1:]))
-    for name in ("model.zip", "replay_buffer.pkl", "counters.json"):
+    for name in ("model.zip", "replay_buffer.npz", "counters.json"):
         assert (run / "checkpoints" / "latest" / name).stat().st_size > 0
     assert Counters.load(run / "checkpoints" / "latest" / "counters.json").env_steps == 300
     assert (run / "checkpoints" / "best" / "model.zip").exists()
@@ -72,8 +72,9 @@ def test_stop_then_resume_continues_counters_and_restores_the_replay_buffer(tmp_
     # The checkpoint's replay buffer holds every stored transition of the first part.
     env = make_env(config, config.resolved_preset())
     model = SAC.load(run / "checkpoints" / "latest" / "model.zip", env=env)
+    replay_buffer.load_filled(model.replay_buffer, run / "checkpoints" / "latest" / "replay_buffer.npz")
     with pytest.warns(UserWarning, match="last trajectory in the replay buffer will be truncated"):
-        model.load_replay_buffer(run / "checkpoints" / "latest" / "replay_buffer.pkl")  # stopped mid-episode
+        model.replay_buffer.truncate_last_trajectory()  # stopped mid-episode
     assert model.num_timesteps == 130
     assert model.replay_buffer.size() == 129  # the step that saw the stop request is not stored by SB3
     env.close()
@@ -361,3 +362,68 @@ def test_a_curriculum_run_trains_from_the_narrow_spread_and_resumes_where_it_was
     sink = ListSink()
     train(config2, tmp_path / "run", sink=sink, resume=True)
     assert [p.value for p in sink.points if p.name == "train/curriculum_initial_offset"] == [0.07, 0.07]
+
+
+def test_a_checkpoint_holds_only_the_filled_rows_and_restores_them_exactly(tmp_path):
+    """The buffer's rows, episode bookkeeping and position round-trip exactly, before and after it wraps; the file
+    grows with the transitions held, not with the capacity; a buffer of another capacity is refused."""
+    import numpy as np
+
+    config = TrainConfig(**SMOKE, overrides={"buffer_size": 5000})
+    preset = config.resolved_preset()
+    env = make_env(config, preset)
+    try:
+        model = build_model(config, preset, env, "cpu")
+        model.learn(total_timesteps=95)  # 3 whole episodes and 5 steps of a fourth
+        buf = model.replay_buffer
+        small = replay_buffer.save_filled(buf, tmp_path / "a.npz")
+        model.learn(total_timesteps=900, reset_num_timesteps=False)
+        big = replay_buffer.save_filled(buf, tmp_path / "b.npz")
+        assert 8 * small < big < 12 * small  # ~10x the transitions, ~10x the bytes
+        assert big < replay_buffer.legacy_size_bytes(buf) / 3  # SB3's pickle holds all 5000 slots
+        fresh = build_model(config, preset, env, "cpu").replay_buffer
+        replay_buffer.load_filled(fresh, tmp_path / "b.npz")
+        assert (fresh.pos, fresh.full) == (buf.pos, buf.full) and list(fresh._current_ep_start) == list(buf._current_ep_start)
+        for name in replay_buffer.ROW_ARRAYS:
+            assert np.array_equal(getattr(fresh, name), getattr(buf, name)), name
+        for k in buf.observations:
+            assert np.array_equal(fresh.observations[k], buf.observations[k])
+            assert np.array_equal(fresh.next_observations[k], buf.next_observations[k])
+        # Wrapped: a 300-slot buffer after 995 steps holds its full capacity.
+        small_cfg = TrainConfig(**SMOKE, overrides={"buffer_size": 300})
+        wrapped = build_model(small_cfg, small_cfg.resolved_preset(), env, "cpu")
+        wrapped.learn(total_timesteps=400)
+        assert wrapped.replay_buffer.full
+        replay_buffer.save_filled(wrapped.replay_buffer, tmp_path / "c.npz")
+        again = build_model(small_cfg, small_cfg.resolved_preset(), env, "cpu").replay_buffer
+        replay_buffer.load_filled(again, tmp_path / "c.npz")
+        assert again.full and np.array_equal(again.ep_length, wrapped.replay_buffer.ep_length)
+        with pytest.raises(ValueError, match="holds a buffer of 300 x 1 transitions; this model's holds 5000 x 1"):
+            replay_buffer.load_filled(fresh, tmp_path / "c.npz")
+    finally:
+        env.close()
+
+
+def test_a_checkpoint_written_before_the_row_format_still_resumes(tmp_path):
+    """Checkpoints of earlier versions hold SB3's pickle (replay_buffer.pkl): a resume reads it."""
+    config = TrainConfig(**SMOKE, epochs=3)
+    train(config, tmp_path / "run")
+    latest = tmp_path / "run" / "checkpoints" / "latest"
+    from stable_baselines3 import SAC
+
+    env = make_env(config, config.resolved_preset())
+    model = SAC.load(latest / "model.zip", env=env)
+    replay_buffer.load_filled(model.replay_buffer, latest / "replay_buffer.npz")
+    model.save_replay_buffer(latest / "replay_buffer.pkl")  # as an old checkpoint
+    held = model.replay_buffer.size()
+    env.close()
+    (latest / "replay_buffer.npz").unlink()
+    result = train(TrainConfig(**SMOKE, epochs=3), tmp_path / "run", resume=True)
+    assert result.epochs == 3 and held > 60
+    # The resumed run's checkpoint (the new format) holds what the old pickle held: it was restored from it.
+    import json
+
+    import numpy as np
+
+    with np.load(latest / "replay_buffer.npz") as npz:
+        assert json.loads(npz["header"].tobytes().decode())["rows"] == held

@@ -27,7 +27,7 @@ from storage.queue import set_progress
 RUN_ARTIFACTS = (
     ("model", "model.zip"),
     ("checkpoint_model", "checkpoints/latest/model.zip"),
-    ("replay_buffer", "checkpoints/latest/replay_buffer.pkl"),
+    ("replay_buffer", "checkpoints/latest/replay_buffer.npz"),
     ("counters", "checkpoints/latest/counters.json"),
     ("best_model", "checkpoints/best/model.zip"),
 )

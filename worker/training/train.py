@@ -4,7 +4,7 @@ Run directory layout::
 
     config.json                 the validated config and the resolved preset
     metrics.jsonl               metric points (with the file sink)
-    checkpoints/latest/         model.zip, replay_buffer.pkl, counters.json: enough to resume
+    checkpoints/latest/         model.zip, replay_buffer.npz (its filled rows), counters.json: enough to resume
     checkpoints/best/model.zip  the model at its best evaluation
     model.zip                   the final model: plain ``stable_baselines3.SAC.load(path)`` loads it
 """
@@ -25,6 +25,7 @@ import torch
 from stable_baselines3 import SAC, HerReplayBuffer
 
 import envs
+from worker.training import replay_buffer
 from worker.training.callbacks import Counters, TrainingHooks, evaluate_policy_success
 from worker.training.config import Preset, TrainConfig
 from worker.training.curriculum import StartSpreadCurriculum
@@ -208,7 +209,11 @@ def _load_checkpoint(latest: Path, env: gym.Env, device: str) -> tuple[SAC, Coun
             # A stop mid-episode leaves a partial episode in the buffer; HER closes it on load, which is
             # right here: the resumed run starts a new episode.
             warnings.filterwarnings("ignore", message="The last trajectory in the replay buffer will be truncated")
-            model.load_replay_buffer(latest / "replay_buffer.pkl", truncate_last_traj=True)
+            if (latest / replay_buffer.FILE_NAME).exists():
+                replay_buffer.load_filled(model.replay_buffer, latest / replay_buffer.FILE_NAME)
+                model.replay_buffer.truncate_last_trajectory()
+            else:  # a checkpoint written before replay_buffer.npz: SB3's pickle of the whole buffer
+                model.load_replay_buffer(latest / replay_buffer.LEGACY_FILE_NAME, truncate_last_traj=True)
         counters = Counters.load(latest / "counters.json")
     except Exception as exc:  # zip, pickle, JSON and shape errors all mean the same thing here
         raise CheckpointError(
@@ -254,7 +259,7 @@ def _save_checkpoint(run_dir: Path, model: SAC, counters: Counters, best: bool) 
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
     model.save(tmp / "model.zip")
-    model.save_replay_buffer(tmp / "replay_buffer.pkl")
+    replay_buffer.save_filled(model.replay_buffer, tmp / replay_buffer.FILE_NAME)
     counters.save(tmp / "counters.json")
     latest, old = root / "latest", root / "latest.old"
     shutil.rmtree(old, ignore_errors=True)
