@@ -95,6 +95,16 @@ def fmt(v, spec: str = ".2f", none: str = "-") -> str:
     return none if v is None else format(v, spec)
 
 
+def recipe(cfg: dict) -> str:
+    """The method a run used beyond the plain recipe (docs/TRAINING.md), for its row and its curve."""
+    parts = []
+    if cfg.get("demonstrations"):
+        parts.append(f"{cfg['demonstrations']} demonstrations")
+    if cfg.get("curriculum", "none") != "none":
+        parts.append(f"{cfg['curriculum']} curriculum")
+    return " + ".join(parts) or "plain"
+
+
 def plot(groups: dict, out: Path, target: float) -> None:
     try:
         import matplotlib
@@ -104,10 +114,10 @@ def plot(groups: dict, out: Path, target: float) -> None:
     except ImportError:
         print("(no matplotlib: no figure; pip install -e '.[plot]')")
         return
-    clearances = sorted({c for _, c in groups})
+    clearances = sorted({c for _, c, _ in groups}, reverse=True)
     fig, axes = plt.subplots(1, len(clearances), figsize=(6.5 * len(clearances), 4.2), squeeze=False)
     for ax, clearance in zip(axes[0], clearances):
-        for (space, c), runs in sorted(groups.items()):
+        for (space, c, how), runs in sorted(groups.items()):
             if c != clearance:
                 continue
             grid = sorted({s for r in runs for s, _, _ in r})
@@ -119,7 +129,8 @@ def plot(groups: dict, out: Path, target: float) -> None:
                 curves[i, : len(inside)] = np.interp(inside, xs, ys)
             mean, std = np.nanmean(curves, axis=0), np.nanstd(curves, axis=0)
             x = np.array(grid) / 1000.0
-            line = ax.plot(x, mean, label=f"{space} ({len(runs)} seeds)")[0]
+            label = f"{space}, {how} ({len(runs)} seed{'s' if len(runs) > 1 else ''})"
+            line = ax.plot(x, mean, label=label, ls="-" if how == "plain" else "--")[0]
             ax.fill_between(x, mean - std, mean + std, color=line.get_color(), alpha=0.2)
         ax.axhline(target, color="grey", lw=0.8, ls="--")
         ax.set(title=f"{clearance:g} mm clearance", xlabel="env steps (thousands)", ylabel="eval physical success rate",
@@ -138,7 +149,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--target", type=float, default=0.9)
     args = parser.parse_args()
-    groups: dict[tuple[str, float], list] = defaultdict(list)
+    groups: dict[tuple[str, float, str], list] = defaultdict(list)
     print("| run | action space | clearance | seed | recipe | env steps | wall min | first >= target (env steps, wall min) | "
           "best (at) | last | held | best / final, 50 fresh episodes (physical) | max penetration mm | first training insertion |")
     print("|" + "---|" * 14)
@@ -153,19 +164,20 @@ def main() -> None:
             if not s["evals"]:
                 print(f"| {run_id} | {cfg['action_space']} | {cfg['clearance_mm']:g} | {cfg['seed']} | | {run['status']}, no evaluation yet |")
                 continue
-            groups[(cfg["action_space"], cfg["clearance_mm"])].append(
+            how = recipe(cfg)
+            groups[(cfg["action_space"], cfg["clearance_mm"], how)].append(
                 series.get("eval/physical_success_rate") or series["eval/success_rate"])
-            recipe = sweep["name"] or f"sweep {sweep_id}"
             fresh = fresh_evaluations(args.url, run_id)
             cells = " / ".join(
                 f"{fmt(fresh[m].get('success_rate'))} ({fmt(fresh[m].get('physical_success_rate'))})" if m in fresh else "-"
                 for m in ("best", "final")
             )
             first = f"{s['first_steps']}, {s['first_wall_min']:.1f}" if s["first_steps"] is not None else "not reached"
-            print(f"| {run_id} | {cfg['action_space']} | {cfg['clearance_mm']:g} | {cfg['seed']} | {recipe} | {s['env_steps']} "
+            print(f"| {run_id} | {cfg['action_space']} | {cfg['clearance_mm']:g} | {cfg['seed']} | {how} | {s['env_steps']} "
                   f"({run['status']}) | {s['wall_min']:.1f} | {first} | {s['best']:.2f} ({s['best_steps']}) | {s['last']:.2f} | "
                   f"{fmt(s['held'])} | {cells} | {fmt(s['max_penetration_mm'], '.3f')} | {s['first_train_insertion'] or 'none'} "
                   f"({s['train_insertions']} episodes) |")
+    print("\nmean +- std over the seeds that reached each point; a band narrows to one seed where only one has")
     plot(groups, args.out / "learning_curves.png", args.target)
 
 
