@@ -2,7 +2,8 @@
 # The curl smoke run: the service end to end with only curl (and python for JSON).
 # Starts `dualarm serve` on a temporary data dir and a free port, queues a smoke training run, waits for it,
 # fetches its metrics and model, queues a recorded disturbance evaluation, waits for it, fetches an episode,
-# checks that a bad request gets 422, and stops the server. Exits non-zero with a message on any failure.
+# checks that a create retried with its Idempotency-Key creates once and that a bad request gets 422, and stops
+# the server. Exits non-zero with a message on any failure.
 #   usage: scripts/smoke.sh [path/to/dualarm]   (default .venv/bin/dualarm)
 set -euo pipefail
 
@@ -76,6 +77,14 @@ EPISODE=$(call GET "/api/runs/$RUN/episodes" | json 'd[0]["id"]')
 STEPS=$(call GET "/api/episodes/$EPISODE" | json 'len(d["trajectory"]["action"])')
 [ "$STEPS" -ge 1 ] || fail "episode $EPISODE has no steps"
 echo "smoke: episode $EPISODE with $STEPS steps"
+
+# A create retried with its Idempotency-Key creates nothing the second time.
+KEYED() { curl -sS -X POST -H 'Content-Type: application/json' -H 'Idempotency-Key: smoke-retry-1' \
+  -d '{"action_space": "joint_position", "clearance_mm": 2, "seed": 1, "preset": "smoke"}' "$BASE/api/runs" | json 'd["id"]'; }
+FIRST=$(KEYED); SECOND=$(KEYED)
+[ "$FIRST" = "$SECOND" ] || fail "a retried create with one Idempotency-Key made two runs ($FIRST, $SECOND)"
+call POST "/api/runs/$FIRST/cancel" > /dev/null
+echo "smoke: a create retried with its Idempotency-Key returned run $FIRST twice"
 
 DETAIL=$(EXPECT=422 call POST /api/runs '{"action_space": "cartesian_impedance", "clearance_mm": 20, "seed": 0}' | json 'd["detail"][0]["loc"][-1]')
 [ "$DETAIL" = clearance_mm ] || fail "the 422 does not name clearance_mm (named $DETAIL)"
