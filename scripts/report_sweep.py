@@ -142,6 +142,27 @@ def plot(groups: dict, out: Path, target: float) -> None:
     print(f"figure: {out}")
 
 
+def print_cells(cells: dict, target: float) -> None:
+    """The issue's table: per action space, clearance and recipe, over its seeds."""
+    print(f"\n| action space | clearance mm | recipe | seeds (env steps run) | seeds >= {target:.0%} | env steps to {target:.0%} "
+          "(median, range) | wall min (median) | best eval (median, max) | 50 fresh episodes, best / final model "
+          "(physical, per seed) | max penetration of the successes, mm |")
+    print("|" + "---|" * 10)
+    for (space, clearance, how), runs in sorted(cells.items(), key=lambda kv: (-kv[0][1], kv[0][0], kv[0][2])):
+        crossed = sorted(r["first_steps"] for r in runs if r["first_steps"] is not None)
+        steps = f"{int(np.median(crossed))} ({crossed[0]}-{crossed[-1]})" if crossed else "not reached"
+        bests = [r["best"] for r in runs]
+        fresh = "; ".join(
+            " / ".join(fmt(r["fresh"][m].get("physical_success_rate")) if m in r["fresh"] else "-" for m in ("best", "final"))
+            for r in runs)
+        pen = [f[m].get("max_penetration_successes_mm") for r in runs for f in [r["fresh"]] for m in f]
+        pen = [p for p in pen if p is not None]
+        ran = ", ".join(f"{r['env_steps'] // 1000}k" for r in runs)
+        print(f"| {space} | {clearance:g} | {how} | {len(runs)} ({ran}) | "
+              f"{len(crossed)} | {steps} | {np.median([r['wall_min'] for r in runs]):.0f} | "
+              f"{np.median(bests):.2f}, {max(bests):.2f} | {fresh} | {fmt(max(pen) if pen else None, '.3f')} |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("sweeps", nargs="+", type=int)
@@ -150,6 +171,7 @@ def main() -> None:
     parser.add_argument("--target", type=float, default=0.9)
     args = parser.parse_args()
     groups: dict[tuple[str, float, str], list] = defaultdict(list)
+    table: dict[tuple[str, float, str], list] = defaultdict(list)  # per (action space, clearance, recipe): runs
     print("| run | action space | clearance | seed | recipe | env steps | wall min | first >= target (env steps, wall min) | "
           "best (at) | last | held | best / final, 50 fresh episodes (physical) | max penetration mm | first training insertion |")
     print("|" + "---|" * 14)
@@ -168,6 +190,7 @@ def main() -> None:
             groups[(cfg["action_space"], cfg["clearance_mm"], how)].append(
                 series.get("eval/physical_success_rate") or series["eval/success_rate"])
             fresh = fresh_evaluations(args.url, run_id)
+            table[(cfg["action_space"], cfg["clearance_mm"], how)].append({**s, "fresh": fresh, "status": run["status"]})
             cells = " / ".join(
                 f"{fmt(fresh[m].get('success_rate'))} ({fmt(fresh[m].get('physical_success_rate'))})" if m in fresh else "-"
                 for m in ("best", "final")
@@ -177,6 +200,7 @@ def main() -> None:
                   f"({run['status']}) | {s['wall_min']:.1f} | {first} | {s['best']:.2f} ({s['best_steps']}) | {s['last']:.2f} | "
                   f"{fmt(s['held'])} | {cells} | {fmt(s['max_penetration_mm'], '.3f')} | {s['first_train_insertion'] or 'none'} "
                   f"({s['train_insertions']} episodes) |")
+    print_cells(table, args.target)
     print("\nmean +- std over the seeds that reached each point; a band narrows to one seed where only one has")
     plot(groups, args.out / "learning_curves.png", args.target)
 
