@@ -133,6 +133,14 @@ def _frames(ws, seconds: float) -> list[dict]:
     return out
 
 
+def _frames_until(ws, done, timeout: float = 60.0) -> list[dict]:
+    """Frames until ``done(frames)`` holds or ``timeout`` s pass: a scene streams in slower on a loaded machine."""
+    out, end = [], time.monotonic() + timeout
+    while not done(out) and time.monotonic() < end:
+        out.extend(_frames(ws, 1.0))
+    return out
+
+
 def test_live_replay_server_over_a_websocket(stored):
     import viser
     from websockets.sync.client import connect
@@ -147,24 +155,30 @@ def test_live_replay_server_over_a_websocket(stored):
                 "type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0], "position": [2.0, 0.0, 1.0], "fov": 1.0,
                 "near": 0.01, "far": 100.0, "image_height": 768, "image_width": 1024, "look_at": [0.0, 0.0, 0.8],
                 "up_direction": [0.0, 0.0, 1.0]}))
-            messages = _frames(ws, 8.0)
             prefix = f"/episode{ids[0]}"  # a new client is shown the first episode of the newest run's first evaluation
-            meshes = collections.Counter(m["name"].split("/")[2] for m in messages if m["type"] == "GlbMessage" and m.get("name", "").startswith(prefix))
-            assert meshes == {"peg_arm": 41, "hole_arm": 41}
+
+            def meshes_of(messages, episode_prefix):
+                return collections.Counter(m["name"].split("/")[2] for m in messages
+                                           if m["type"] == "GlbMessage" and m.get("name", "").startswith(episode_prefix + "/"))
+
+            both_arms = {"peg_arm": 41, "hole_arm": 41}
+            messages = _frames_until(ws, lambda ms: meshes_of(ms, prefix) == both_arms)
+            assert meshes_of(messages, prefix) == both_arms
             names = {m.get("name") for m in messages}
             assert f"{prefix}/peg/body" in names and f"{prefix}/hole/part0" in names
             assert any(m["type"] == "GuiDropdownMessage" or "Dropdown" in m["type"] for m in messages)
             # this client picks frame 60: the robots and the peg move (pose messages for this episode's nodes)
             (client,) = replay.server.get_clients().values()
             replay.clients[client.client_id].slider.value = 60
-            moved = _frames(ws, 3.0)
+            moved = _frames_until(ws, lambda ms: any(m["type"] == "SetPositionMessage" and m.get("name") == f"{prefix}/peg" for m in ms)
+                                  and any(m.get("name", "").startswith(f"{prefix}/peg_arm") and m["type"] == "SetOrientationMessage" for m in ms))
             peg = [m for m in moved if m["type"] == "SetPositionMessage" and m.get("name") == f"{prefix}/peg"]
             assert peg and not np.allclose(peg[-1]["position"], messages_position(messages, f"{prefix}/peg"))
             assert any(m.get("name", "").startswith(f"{prefix}/peg_arm") and m["type"] == "SetOrientationMessage" for m in moved)
             # and selecting the other episode builds its scene for this client
             replay.select(client, ids[1])
-            other = _frames(ws, 5.0)
-            assert sum(1 for m in other if m["type"] == "GlbMessage" and m.get("name", "").startswith(f"/episode{ids[1]}/")) == 82
+            other = _frames_until(ws, lambda ms: sum(meshes_of(ms, f"/episode{ids[1]}").values()) >= 82)
+            assert sum(meshes_of(other, f"/episode{ids[1]}").values()) == 82
     finally:
         replay.stop()
 
