@@ -146,7 +146,7 @@ def print_cells(cells: dict, target: float) -> None:
     """The issue's table: per action space, clearance and recipe, over its seeds."""
     print(f"\n| action space | clearance mm | recipe | seeds (env steps run) | seeds >= {target:.0%} | env steps to {target:.0%} "
           "(median, range) | wall min (median) | best eval (median, max) | 50 fresh episodes, best / final model "
-          "(physical, per seed) | max penetration of the successes, mm |")
+          "(physical, per seed) | deepest penetration while inserted, of the inserted fresh episodes, mm |")
     print("|" + "---|" * 10)
     for (space, clearance, how), runs in sorted(cells.items(), key=lambda kv: (-kv[0][1], kv[0][0], kv[0][2])):
         crossed = sorted(r["first_steps"] for r in runs if r["first_steps"] is not None)
