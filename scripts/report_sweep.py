@@ -173,7 +173,7 @@ def main() -> None:
     groups: dict[tuple[str, float, str], list] = defaultdict(list)
     table: dict[tuple[str, float, str], list] = defaultdict(list)  # per (action space, clearance, recipe): runs
     print("| run | action space | clearance | seed | recipe | env steps | wall min | first >= target (env steps, wall min) | "
-          "best (at) | last | held | best / final, 50 fresh episodes (physical) | max penetration mm | first training insertion |")
+          "best (at) | last | held | best / final, 50 fresh episodes: inserted (physical) | deepest contact in its evaluations, mm (any links) | first training insertion |")
     print("|" + "---|" * 14)
     for sweep_id in args.sweeps:
         sweep = get(f"{args.url}/api/sweeps/{sweep_id}")

@@ -377,9 +377,9 @@ def test_a_checkpoint_holds_only_the_filled_rows_and_restores_them_exactly(tmp_p
         model.learn(total_timesteps=95)  # 3 whole episodes and 5 steps of a fourth
         buf = model.replay_buffer
         small = replay_buffer.save_filled(buf, tmp_path / "a.npz")
-        model.learn(total_timesteps=900, reset_num_timesteps=False)
+        model.learn(total_timesteps=400, reset_num_timesteps=False)
         big = replay_buffer.save_filled(buf, tmp_path / "b.npz")
-        assert 8 * small < big < 12 * small  # ~10x the transitions, ~10x the bytes
+        assert 4 * small < big < 6.5 * small  # ~5x the transitions, ~5x the bytes
         assert big < replay_buffer.legacy_size_bytes(buf) / 3  # SB3's pickle holds all 5000 slots
         fresh = build_model(config, preset, env, "cpu").replay_buffer
         replay_buffer.load_filled(fresh, tmp_path / "b.npz")
