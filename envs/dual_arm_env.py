@@ -172,9 +172,10 @@ class DualArmPegInHoleEnv(gym.Env):
         self._states = [arm.read_state() for arm in self.arms]
         obs = self._observation()
         self._max_penetration_m = max(self._max_penetration_m, penetration)
-        if self.task.is_success(obs["achieved_goal"], self._desired_goal):
+        inserted = bool(self.task.is_success(obs["achieved_goal"], self._desired_goal))  # once per step
+        if inserted:
             self._max_penetration_inserted_m = max(self._max_penetration_inserted_m, penetration)
-        info = self._info(obs["achieved_goal"], penetration_m=penetration, disturbance_active=disturbed)
+        info = self._info(obs["achieved_goal"], penetration_m=penetration, disturbance_active=disturbed, success=inserted)
         success = info["is_success"]
         reward = float(success)
         terminated = success and self.episode_config.terminate_on_success
@@ -241,9 +242,11 @@ class DualArmPegInHoleEnv(gym.Env):
         hole_pos, hole_rot = self.arms[HOLE_ARM].tool_pose()
         return self.task.achieved_goal(peg_pos, peg_rot, hole_pos, hole_rot)
 
-    def _info(self, achieved: np.ndarray, penetration_m: float, disturbance_active: bool) -> dict[str, Any]:
+    def _info(self, achieved: np.ndarray, penetration_m: float, disturbance_active: bool,
+              success: bool | None = None) -> dict[str, Any]:
         distance = float(self.task.goal_distance(achieved, self._desired_goal))
-        success = bool(self.task.is_success(achieved, self._desired_goal))  # the task's one definition
+        if success is None:
+            success = bool(self.task.is_success(achieved, self._desired_goal))  # the task's one definition
         return {
             "is_success": success,
             # Inserted now, and no contact so far in the episode sank deeper than the task allows while the
