@@ -184,9 +184,10 @@ def _worker(args: argparse.Namespace) -> int:
     watch_supervisor(lambda: worker.cold_stop("the dualarm serve that started this worker is gone"))
     try:
         return worker.run()
-    except SQLAlchemyError as exc:
+    except (OSError, SQLAlchemyError) as exc:  # a database that is away, a read-only or full data disk
         where = make_url(settings.resolved_database_url).render_as_string(hide_password=True)
-        print(f"error: the database at {where} cannot be used: {type(exc).__name__}: {exc}", file=sys.stderr)
+        print(f"error: the database at {where} cannot be used: {type(exc).__name__}: {exc} (check DUALARM_DATA_DIR "
+              "or DUALARM_DATABASE_URL)", file=sys.stderr)
         return 2
 
 

@@ -70,6 +70,8 @@ def _exit_on_sigterm(signum, frame) -> None:
 
 def serve(settings: Settings) -> int:
     import uvicorn
+    from sqlalchemy.engine import make_url
+    from sqlalchemy.exc import SQLAlchemyError
 
     from app.main import create_app
     from storage.db import upgrade
@@ -84,8 +86,16 @@ def serve(settings: Settings) -> int:
     except PortInUse as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    settings.data_dir.mkdir(parents=True, exist_ok=True)
-    upgrade(settings.resolved_database_url)
+    try:
+        settings.data_dir.mkdir(parents=True, exist_ok=True)
+        upgrade(settings.resolved_database_url)
+    except (OSError, SQLAlchemyError) as exc:  # a read-only or full data disk, a database that is away
+        where = make_url(settings.resolved_database_url).render_as_string(hide_password=True)
+        reason = str(getattr(exc, "orig", None) or exc).strip().splitlines()[0][:300]
+        print(f"error: the database at {where} cannot be opened and migrated ({type(exc).__name__}: {reason}); "
+              f"check that the data directory {settings.data_dir.resolve()} (DUALARM_DATA_DIR) is writable and has "
+              "free space, or that DUALARM_DATABASE_URL's server is up", file=sys.stderr)
+        return 2
     # uvicorn re-raises the signal that stopped it once it has shut down; SIGTERM's default action would then
     # end this process before the `finally` below stops the workers and the replay server: exit normally instead.
     signal.signal(signal.SIGTERM, _exit_on_sigterm)

@@ -6,17 +6,48 @@ Never share an engine across ``fork()``: each process makes its own (workers spa
 from __future__ import annotations
 
 import contextlib
+import logging
+import time
 from pathlib import Path
-from typing import Iterator
+from typing import Callable, Iterator, TypeVar
 
 from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.engine import make_url
+from sqlalchemy.exc import DBAPIError, OperationalError
 from sqlalchemy.orm import Session, sessionmaker
 
 SQLITE_BUSY_TIMEOUT_MS = 30_000
 PG_CONNECT_TIMEOUT_S = 10
 READ_ONLY = "dualarm_read_only"  # an execution option: this transaction only reads
 MIGRATIONS_DIR = Path(__file__).resolve().parent.parent / "migrations"  # the migrations package
+OUTAGE_S = 60.0  # how long a write that must not be dropped retries while the database is away
+log = logging.getLogger("dualarm.db")
+T = TypeVar("T")
+
+
+def is_transient(exc: BaseException) -> bool:
+    """An error that says the database is away for now (restarting, unreachable, locked past its timeout, its
+    disk full), not that the statement is wrong: the same write may succeed later."""
+    return isinstance(exc, OperationalError) or (isinstance(exc, DBAPIError) and exc.connection_invalidated)
+
+
+def retry_transient(fn: Callable[[], T], *, within_s: float = OUTAGE_S, what: str = "database write",
+                    sleep: Callable[[float], None] = time.sleep) -> T:
+    """``fn()``, tried again with backoff (0.25 s doubling to 5 s) while it fails with a transient error, for up
+    to ``within_s`` seconds; then the last error is raised. ``fn`` must be one whole transaction: a try that
+    failed committed all of it or nothing (see ``DatabaseMetricSink.flush`` for the try whose commit's answer
+    was lost)."""
+    deadline, pause = time.monotonic() + within_s, 0.25
+    while True:
+        try:
+            return fn()
+        except Exception as exc:  # noqa: BLE001 - sorted just below
+            if not is_transient(exc) or time.monotonic() + pause > deadline:
+                raise
+            log.warning("%s failed (%s: %s); trying again in %.2f s", what, type(exc).__name__,
+                        str(exc).strip().splitlines()[0][:200], pause)
+            sleep(pause)
+            pause = min(5.0, pause * 2)
 
 
 def is_sqlite(engine_or_url) -> bool:

@@ -255,6 +255,53 @@ def test_metric_sink_batches_and_never_stores_a_point_twice(db):
         sink.flush()  # the same point again is a bug, not silently dropped
 
 
+class _FlakyDatabase:
+    """The real database behind a connection that fails: ``down`` transactions raise before anything is
+    written (the server is away), and with ``lose_answer`` the next one commits and then raises (the
+    connection was cut while COMMIT's answer travelled back)."""
+
+    def __init__(self, db, down: int = 0, lose_answer: bool = False):
+        self.db, self.down, self.lose_answer = db, down, lose_answer
+
+    def transaction(self):
+        import contextlib
+
+        from sqlalchemy.exc import OperationalError
+
+        @contextlib.contextmanager
+        def tx():
+            if self.down > 0:
+                self.down -= 1
+                raise OperationalError("INSERT", {}, Exception("server closed the connection unexpectedly"))
+            with self.db.transaction() as s:
+                yield s
+            if self.lose_answer:
+                self.lose_answer = False
+                raise OperationalError("COMMIT", {}, Exception("server closed the connection unexpectedly"))
+
+        return tx()
+
+
+@pytest.mark.parametrize("lose_answer", [False, True], ids=["away-then-back", "commit-answer-lost"])
+def test_metric_sink_rides_out_a_database_outage_and_stores_each_point_once(db, lose_answer):
+    job_id = enqueue_training(db, SMOKE).id
+    flaky = _FlakyDatabase(db, down=3, lose_answer=lose_answer)
+    sink = DatabaseMetricSink(flaky, job_id, flush_every_s=3600, outage_s=30)
+    sink.write([Point("train/episode_length", 30.0, step, 0, 0.0) for step in range(1, 101)])
+    sink.set_progress(100)
+    sink.flush()  # three refused tries (and a commit whose answer is lost), then stored: no error, no duplicate
+    assert flaky.down == 0 and not flaky.lose_answer
+    with db.read() as s:
+        assert s.scalar(select(func.count()).select_from(MetricPoint).where(MetricPoint.job_id == job_id)) == 100
+        assert s.get(Job, job_id).timesteps_done == 100
+    # an outage longer than outage_s ends in the database's error (the job fails and is retried from its checkpoint)
+    sink = DatabaseMetricSink(_FlakyDatabase(db, down=100), job_id, flush_every_s=3600, outage_s=0.5)
+    sink.write([Point("train/episode_length", 30.0, 101, 0, 0.0)])
+    from sqlalchemy.exc import OperationalError
+    with pytest.raises(OperationalError):
+        sink.flush()
+
+
 def test_a_cancel_asked_while_a_job_stops_or_fails_is_not_lost(db):
     a, b = _jobs(db, 2)
     queue.claim(db, "w", 60)

@@ -5,6 +5,10 @@ Batched: points are buffered and written in one transaction every ``flush_every_
 flush then), so a run with 100k points costs a few hundred transactions, curves lag by at most a few
 seconds, and a crash loses only points after the last checkpoint, which the resumed run makes again.
 The job's progress (``timesteps_done``) and latest evaluation success rate go out with the same transaction.
+
+A database that goes away for a while (a PostgreSQL restart, a failover) costs the run nothing: a write is tried
+again for up to ``outage_s`` seconds with its points kept (``storage.db.retry_transient``), and only then does the
+error end the job (which is retried from its checkpoint).
 """
 
 from __future__ import annotations
@@ -12,8 +16,9 @@ from __future__ import annotations
 import time
 
 from sqlalchemy import delete, insert
+from sqlalchemy.exc import IntegrityError
 
-from storage.db import Database
+from storage.db import OUTAGE_S, Database, retry_transient
 from storage.models import MetricPoint as MetricRow
 from storage.queue import set_progress
 from worker.training.sinks import MetricPoint
@@ -22,8 +27,10 @@ EVAL_SUCCESS = "eval/success_rate"
 
 
 class DatabaseMetricSink:
-    def __init__(self, db: Database, job_id: int, *, flush_every_s: float = 2.0, flush_every_points: int = 1000) -> None:
+    def __init__(self, db: Database, job_id: int, *, flush_every_s: float = 2.0, flush_every_points: int = 1000,
+                 outage_s: float = OUTAGE_S) -> None:
         self.db = db
+        self.outage_s = outage_s
         self.job_id = job_id
         self.flush_every_s = flush_every_s
         self.flush_every_points = flush_every_points
@@ -48,23 +55,35 @@ class DatabaseMetricSink:
         if not points and progress is None:
             return
         success = [p.value for p in points if p.name == EVAL_SUCCESS]
-        with self.db.transaction() as s:
-            if points:
-                s.execute(
-                    insert(MetricRow),
-                    [
-                        {"job_id": self.job_id, "name": p.name, "env_steps": p.env_steps, "epoch": p.epoch,
-                         "wall_time_s": p.wall_time_s, "value": p.value}
-                        for p in points
-                    ],
-                )
-            set_progress(s, self.job_id, timesteps_done=progress, latest_success_rate=success[-1] if success else None)
+        rows = [{"job_id": self.job_id, "name": p.name, "env_steps": p.env_steps, "epoch": p.epoch,
+                 "wall_time_s": p.wall_time_s, "value": p.value} for p in points]
+        tries = 0
+
+        def write() -> None:
+            nonlocal tries
+            tries += 1
+            try:
+                with self.db.transaction() as s:
+                    if rows:
+                        s.execute(insert(MetricRow), rows)
+                    set_progress(s, self.job_id, timesteps_done=progress, latest_success_rate=success[-1] if success else None)
+            except IntegrityError:
+                # After a try that failed, a duplicate means that try committed and only its answer was lost
+                # (a connection cut during COMMIT): a transaction is all or nothing, so every point is stored.
+                if tries == 1:
+                    raise
+
+        retry_transient(write, within_s=self.outage_s, what=f"job {self.job_id}: metric write")
         self.transactions += 1
 
     def discard_after(self, env_steps: int) -> None:
         """A resumed job drops the points after its checkpoint: they come again."""
         self._pending = [p for p in self._pending if p.env_steps <= env_steps]
-        with self.db.transaction() as s:
-            s.execute(delete(MetricRow).where(MetricRow.job_id == self.job_id, MetricRow.env_steps > env_steps))
-            set_progress(s, self.job_id, timesteps_done=max(0, env_steps))
+
+        def write() -> None:
+            with self.db.transaction() as s:
+                s.execute(delete(MetricRow).where(MetricRow.job_id == self.job_id, MetricRow.env_steps > env_steps))
+                set_progress(s, self.job_id, timesteps_done=max(0, env_steps))
+
+        retry_transient(write, within_s=self.outage_s, what=f"job {self.job_id}: discarding points after a resume")
         self.transactions += 1

@@ -22,7 +22,7 @@ import uuid
 from pathlib import Path
 
 from storage import queue
-from storage.db import Database
+from storage.db import Database, retry_transient
 from worker.child import ChildArgs, child_main
 
 log = logging.getLogger("dualarm.worker")
@@ -130,6 +130,11 @@ class Worker:
             log.error("worker %s: database call failed: %s: %s", self.id, type(exc).__name__, exc)
             return None
 
+    def _settling(self, fn, what: str):
+        """A write that settles a job (complete, fail, give back): tried again while the database is away, for up
+        to a lease (after that another worker may own the job, and the queue refuses a write from this one)."""
+        return self._safe(lambda: retry_transient(fn, within_s=self.options.lease_s, what=f"worker {self.id}: {what}"))
+
     def execute(self, job) -> str:
         """Run one claimed job to its end; returns what became of it."""
         o = self.options
@@ -212,27 +217,27 @@ class Worker:
             return "lost"
         if outcome is None:
             if reason == "shutdown":
-                self._safe(lambda: queue.requeue(db, job.id, self.id))
+                self._settling(lambda: queue.requeue(db, job.id, self.id), "give the job back")
                 log.info("worker %s: job %d given back to the queue (cold stop)", self.id, job.id)
                 return "queued"
             error = f"job process died without reporting (exit code {exitcode}; a negative code is the signal that killed it)"
-            status = self._safe(lambda: queue.fail(db, job.id, self.id, error, backoff_s=o.retry_backoff_s))
+            status = self._settling(lambda: queue.fail(db, job.id, self.id, error, backoff_s=o.retry_backoff_s), "record the failure")
             log.error("worker %s: job %d: %s -> %s", self.id, job.id, error, status)
             return status or "lost"
         kind = outcome[0]
         if kind == "succeeded":
-            self._safe(lambda: queue.complete(db, job.id, self.id, outcome[1]))
+            self._settling(lambda: queue.complete(db, job.id, self.id, outcome[1]), "record the success")
             log.info("worker %s: job %d succeeded: %s", self.id, job.id, outcome[1])
             return "succeeded"
         if kind == "stopped":
             if reason == "cancel":
-                self._safe(lambda: queue.mark_cancelled(db, job.id, self.id, outcome[1]))
+                self._settling(lambda: queue.mark_cancelled(db, job.id, self.id, outcome[1]), "record the cancellation")
                 log.info("worker %s: job %d cancelled (its data kept)", self.id, job.id)
                 return "cancelled"
-            self._safe(lambda: queue.requeue(db, job.id, self.id))
+            self._settling(lambda: queue.requeue(db, job.id, self.id), "give the job back")
             log.info("worker %s: job %d checkpointed and given back to the queue", self.id, job.id)
             return "queued"
         _, error, retryable = outcome
-        status = self._safe(lambda: queue.fail(db, job.id, self.id, error, retry=retryable, backoff_s=o.retry_backoff_s))
+        status = self._settling(lambda: queue.fail(db, job.id, self.id, error, retry=retryable, backoff_s=o.retry_backoff_s), "record the failure")
         log.error("worker %s: job %d failed (%s): %s", self.id, job.id, status, error.splitlines()[0])
         return status or "lost"

@@ -239,28 +239,45 @@ def export_plain_model(model: SAC, path: Path) -> None:
     try:
         model.replay_buffer_class, model.replay_buffer_kwargs, model.buffer_size = None, {}, 1
         tmp = path.with_name(path.name + ".tmp.zip")
-        model.save(tmp)
-        os.replace(tmp, path)
+        try:
+            model.save(tmp)
+            os.replace(tmp, path)
+        except BaseException:
+            tmp.unlink(missing_ok=True)  # a failed write (a full disk) leaves nothing half-written
+            raise
     finally:
         model.replay_buffer_class, model.replay_buffer_kwargs, model.buffer_size = saved
 
 
 def _save_checkpoint(run_dir: Path, model: SAC, counters: Counters, best: bool) -> None:
-    """Write a checkpoint to a new folder, then swap it in: a crash mid-write leaves the old one whole."""
+    """Write a checkpoint beside the current one, then swap it in: a crash mid-write leaves the old one whole, and
+    a write that fails (a full disk) removes what it had written."""
     root = run_dir / "checkpoints"
     root.mkdir(parents=True, exist_ok=True)
-    if best:
-        (root / "best").mkdir(exist_ok=True)
-        model.save(root / "best" / "model.zip.tmp.zip")
-        os.replace(root / "best" / "model.zip.tmp.zip", root / "best" / "model.zip")
-        (root / "best" / "counters.json").write_text(json.dumps(dataclasses.asdict(counters), indent=1))
+    if best:  # two files replaced one by one: the folder stays readable for an evaluation of a running run
+        folder = root / "best"
+        folder.mkdir(exist_ok=True)
+        model_tmp, counters_tmp = folder / "model.zip.tmp.zip", folder / "counters.json.tmp"
+        try:
+            model.save(model_tmp)
+            counters.save(counters_tmp)
+            os.replace(model_tmp, folder / "model.zip")
+            os.replace(counters_tmp, folder / "counters.json")
+        except BaseException:
+            model_tmp.unlink(missing_ok=True)
+            counters_tmp.unlink(missing_ok=True)
+            raise
         return
     tmp = root / "latest.tmp"
     shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir()
-    model.save(tmp / "model.zip")
-    replay_buffer.save_filled(model.replay_buffer, tmp / replay_buffer.FILE_NAME)
-    counters.save(tmp / "counters.json")
+    try:
+        tmp.mkdir()
+        model.save(tmp / "model.zip")
+        replay_buffer.save_filled(model.replay_buffer, tmp / replay_buffer.FILE_NAME)
+        counters.save(tmp / "counters.json")
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
     latest, old = root / "latest", root / "latest.old"
     shutil.rmtree(old, ignore_errors=True)
     if latest.exists():
@@ -286,4 +303,10 @@ def _write_or_check_config(run_dir: Path, config: TrainConfig, preset: Preset, r
         if not resume:
             raise ValueError(f"run directory {run_dir} already holds a run; resume it or use a new directory")
         return
-    path.write_text(json.dumps(record, indent=1))
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        tmp.write_text(json.dumps(record, indent=1))
+        os.replace(tmp, path)  # never half a config: a later attempt reads it to check the run
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
