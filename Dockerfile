@@ -3,6 +3,7 @@ FROM python:3.11-slim
 WORKDIR /app
 COPY pyproject.toml README.md ./
 COPY app ./app
+COPY jobs ./jobs
 COPY worker ./worker
 COPY envs ./envs
 COPY storage ./storage

@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 from app.run_args import add_run_config_args, run_config_from_args
+from jobs.vocabulary import JOB_KINDS
 from app.settings import Settings, get_settings
 
 
@@ -91,7 +92,7 @@ class _EvalPrinter:
 def _train(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
-    from worker.training import TrainConfig
+    from jobs.config import TrainConfig
 
     try:
         config = TrainConfig(**run_config_from_args(args))
@@ -265,7 +266,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Claims queued jobs and runs each in a child process. SIGTERM/Ctrl-C once: the current job "
         "checkpoints and goes back to the queue; twice: it is killed (and resumes from its last checkpoint).",
     )
-    wk.add_argument("--kind", action="append", choices=["train", "evaluate"], help="take only these job kinds (repeatable)")
+    wk.add_argument("--kind", action="append", choices=JOB_KINDS, help="take only these job kinds (repeatable)")
     wk.add_argument("--max-jobs", type=int, help="exit after this many jobs")
     wk.add_argument("--exit-when-idle", action="store_true", help="exit when nothing is claimable (drain the queue)")
     wk.set_defaults(func=_worker)

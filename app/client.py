@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from app.run_args import add_run_config_args, run_config_from_args
+from jobs.vocabulary import EVAL_KINDS, MODEL_CHOICES, JobStatus
 
 FINISHED = ("succeeded", "failed", "cancelled")
 CREATE_RETRIES = 4
@@ -207,7 +208,7 @@ def add_client_commands(sub) -> None:
     p.set_defaults(func=_guard(cmd_submit))
 
     p = common(sub.add_parser("runs", help="list runs"))
-    p.add_argument("--status", action="append", choices=["queued", "running", "succeeded", "failed", "cancelled"])
+    p.add_argument("--status", action="append", choices=[s.value for s in JobStatus])
     p.add_argument("--limit", type=int, default=50)
     p.add_argument("--offset", type=int, default=0)
     p.add_argument("--sort", default="-id")
@@ -219,12 +220,12 @@ def add_client_commands(sub) -> None:
 
     p = common(sub.add_parser("eval", help="queue an evaluation of a run"))
     p.add_argument("id", type=int, help="the run")
-    p.add_argument("--kind", required=True, choices=["standard", "disturbance", "peg_offset", "transfer"])
+    p.add_argument("--kind", required=True, choices=EVAL_KINDS)
     p.add_argument("--settings", help="comma-separated forces (N) or offsets (mm), e.g. 5,10,20")
     p.add_argument("--episodes", type=int, default=10, help="per setting")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--record", type=int, default=0, help="record the first N episodes of each setting")
-    p.add_argument("--model", default="auto", choices=["auto", "final", "best", "latest"])
+    p.add_argument("--model", default="auto", choices=MODEL_CHOICES)
     p.add_argument("--wait", action="store_true")
     p.set_defaults(func=_guard(cmd_eval))
 

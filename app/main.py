@@ -32,7 +32,7 @@ from envs.recording import EpisodeRecording
 from storage.artifacts import LocalArtifactStore
 from storage.db import Database
 from storage.models import Job
-from worker.jobs import InvalidJobConfig
+from jobs.enqueue import InvalidJobConfig
 
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 JobId = Annotated[int, PathParam(ge=1, le=2**62)]

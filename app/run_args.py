@@ -5,12 +5,15 @@ from __future__ import annotations
 import argparse
 import json
 
+from envs.config import ACTION_SPACES, CARTESIAN_ORIENTATIONS, JOINT_TARGETS
+from jobs.vocabulary import CURRICULA, PRESET_NAMES
+
 
 def add_run_config_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--action-space", required=True, help="joint_position | cartesian_impedance | variable_impedance")
+    p.add_argument("--action-space", required=True, choices=ACTION_SPACES)
     p.add_argument("--clearance-mm", type=float, required=True)
     p.add_argument("--seed", type=int, required=True)
-    p.add_argument("--preset", default="fast", help="paper | fast | smoke (worker/training/presets/*.toml)")
+    p.add_argument("--preset", default="fast", choices=PRESET_NAMES, help="jobs/presets/*.toml")
     budget = p.add_mutually_exclusive_group()
     budget.add_argument("--total-timesteps", type=int, help="env steps (default: the preset's budget)")
     budget.add_argument("--epochs", type=int, help="episodes (default: the preset's budget)")
@@ -18,11 +21,11 @@ def add_run_config_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--disturbance-n", type=float, default=0.0, help="training-time disturbance force, N")
     p.add_argument("--peg-offset-mm", type=float, default=0.0, help="training-time peg offset, mm")
     p.add_argument(
-        "--cartesian-orientation", default="action", choices=["action", "fixed"],
+        "--cartesian-orientation", default="action", choices=CARTESIAN_ORIENTATIONS,
         help="fixed: the controller holds the approach axis and the policy commands position only (easier; not the paper)",
     )
     p.add_argument(
-        "--joint-target", default="absolute", choices=["absolute", "delta"],
+        "--joint-target", default="absolute", choices=JOINT_TARGETS,
         help="joint_position: the action is the desired configuration (absolute, the paper) or a change of it (delta)",
     )
     p.add_argument(
@@ -30,7 +33,7 @@ def add_run_config_args(p: argparse.ArgumentParser) -> None:
         help="put N episodes of the scripted oracle into the replay buffer before training (default 0: the plain recipe)",
     )
     p.add_argument(
-        "--curriculum", default="none", choices=["none", "start_spread"],
+        "--curriculum", default="none", choices=CURRICULA,
         help="start_spread: train from a narrow start spread widened as training succeeds (evaluation: the full spread)",
     )
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a preset value, e.g. --set learning_rate=3e-4")

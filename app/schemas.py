@@ -7,8 +7,8 @@ from typing import Annotated, Any, Generic, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from worker.training.config import TrainConfig
-from worker.training.evaluation import EvaluationConfig
+from jobs.config import TrainConfig
+from jobs.evaluation import EvaluationConfig
 
 T = TypeVar("T")
 

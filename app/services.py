@@ -25,7 +25,7 @@ from storage.artifacts import LocalArtifactStore, evaluation_prefix, run_prefix
 from storage.db import Database
 from storage.queue import current_jobs_revision, jobs_revision
 from storage.models import Artifact, EvaluationEpisode, Job, MetricPoint, RecordedEpisode, Sweep, Worker, utcnow
-from worker.jobs import InvalidJobConfig, enqueue_evaluation, enqueue_training, validate_train_config
+from jobs.enqueue import InvalidJobConfig, enqueue_evaluation, enqueue_training, validate_train_config
 
 RUN_SORT_KEYS = ("id", "created_at", "started_at", "finished_at", "status", "action_space", "clearance_mm", "seed",
                  "preset", "latest_success_rate", "timesteps_done")
@@ -234,14 +234,13 @@ class Services:
             raise Conflict(f"run {run_id} is {run.status}: cancel it and wait for it to end before deleting it")
         with self.db.read() as s:
             evals = s.scalars(select(Job).where(Job.run_id == run_id)).all()
-        busy = [e.id for e in evals if e.status in ("queued", "running")]
+        busy = [e.id for e in evals if e.status in UNFINISHED]
         if busy:
             raise Conflict(f"run {run_id} has unfinished evaluations {busy}: cancel them first")
         with self.db.transaction() as s:
-            s.execute(delete(Job).where(Job.run_id == run_id))
-            s.execute(delete(Job).where(Job.id == run_id))
-        for e in evals:
-            self.store.delete_prefix(evaluation_prefix(e.id))
+            evaluation_ids = results.delete_run(s, run_id)
+        for evaluation_id in evaluation_ids:
+            self.store.delete_prefix(evaluation_prefix(evaluation_id))
         self.store.delete_prefix(run_prefix(run_id))
 
     def model_key(self, run_id: int, checkpoint: str) -> str:

@@ -40,7 +40,7 @@ from sqlalchemy import insert
 from storage.db import Database
 from storage.models import Job, MetricPoint
 from storage.queue import set_progress
-from worker.jobs import validate_train_config
+from jobs.enqueue import validate_train_config
 
 STATUSES = ("queued", "running", "succeeded", "failed", "cancelled")
 SPACES = ("joint_position", "cartesian_impedance", "variable_impedance")

@@ -18,7 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from worker.training import TrainConfig, replay_buffer
+from jobs.config import TrainConfig
+from worker.training import replay_buffer
 from worker.training.train import build_model, make_env
 
 

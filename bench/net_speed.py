@@ -18,7 +18,7 @@ import torch
 
 from train_speed import bare  # bench/ is on the path when this file runs: the same bare loop, one definition
 
-from worker.training import TrainConfig
+from jobs.config import TrainConfig
 
 VARIANTS = (  # (label, overrides)
     ("2x256, 1 grad/step (fast)", {}),

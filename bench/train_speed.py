@@ -24,7 +24,7 @@ from pathlib import Path
 
 import torch
 
-from worker.training import TrainConfig
+from jobs.config import TrainConfig
 from worker.training.train import build_model, make_env, train
 
 

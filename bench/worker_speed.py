@@ -32,7 +32,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def _config(steps: int):
-    from worker.training import TrainConfig
+    from jobs.config import TrainConfig
 
     return TrainConfig(
         action_space="cartesian_impedance", clearance_mm=2.0, seed=0, preset="fast", total_timesteps=steps,
@@ -51,7 +51,7 @@ def bare_run(steps: int) -> float:
 def worker_run(steps: int) -> tuple[float, float]:
     from storage.db import Database
     from storage.queue import get_job
-    from worker.jobs import enqueue_training
+    from jobs.enqueue import enqueue_training
 
     with tempfile.TemporaryDirectory() as tmp:
         env = {**os.environ, "DUALARM_DATA_DIR": tmp, "DUALARM_TORCH_THREADS": "1", "DUALARM_DEVICE": "cpu"}
@@ -107,7 +107,7 @@ def _ingest_proc(url: str, job_id: int, seconds: float, out: str) -> None:
 
 def ingest(seconds: float) -> None:
     from storage.db import Database
-    from worker.jobs import enqueue_training
+    from jobs.enqueue import enqueue_training
 
     with tempfile.TemporaryDirectory() as tmp:
         url = f"sqlite:///{Path(tmp) / 'dualarm.db'}"
@@ -135,7 +135,7 @@ def ingest(seconds: float) -> None:
 def _touch_paper_buffer() -> None:
     import numpy as np
 
-    from worker.training import TrainConfig
+    from jobs.config import TrainConfig
     from worker.training.train import build_model, make_env
 
     config = TrainConfig(action_space="joint_position", clearance_mm=2.0, seed=0, preset="paper")

@@ -9,12 +9,16 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any
+from typing import Any, Literal, get_args
 
-ACTION_SPACES = ("joint_position", "cartesian_impedance", "variable_impedance")
-CONTROLLER_PROFILES = ("sim", "real_safe")
-CARTESIAN_ORIENTATIONS = ("action", "fixed")
-JOINT_TARGETS = ("absolute", "delta")
+ActionSpace = Literal["joint_position", "cartesian_impedance", "variable_impedance"]
+ACTION_SPACES = get_args(ActionSpace)
+ControllerProfile = Literal["sim", "real_safe"]
+CONTROLLER_PROFILES = get_args(ControllerProfile)
+CartesianOrientation = Literal["action", "fixed"]
+CARTESIAN_ORIENTATIONS = get_args(CartesianOrientation)
+JointTarget = Literal["absolute", "delta"]
+JOINT_TARGETS = get_args(JointTarget)
 
 CLEARANCE_MM_MAX = 10.0
 INITIAL_OFFSET_MAX = 1.0

@@ -17,8 +17,9 @@ from pathlib import Path
 import torch
 from stable_baselines3 import SAC
 
-from worker.training import TrainConfig
-from worker.training.evaluation import EvaluationConfig, evaluate, make_eval_env, summarize
+from jobs.config import TrainConfig
+from jobs.evaluation import EvaluationConfig
+from worker.training.evaluation import evaluate, make_eval_env, summarize
 
 
 def main() -> None:

@@ -14,9 +14,7 @@ from sqlalchemy import JSON, BigInteger, Boolean, DateTime, Float, ForeignKey, I
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 from sqlalchemy.types import TypeDecorator
 
-JOB_KINDS = ("train", "evaluate")
-JOB_STATUSES = ("queued", "running", "succeeded", "failed", "cancelled")
-FINISHED_STATUSES = ("succeeded", "failed", "cancelled")
+from jobs.vocabulary import JobStatus
 
 
 def utcnow() -> dt.datetime:
@@ -52,7 +50,7 @@ class Job(Base):
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     kind: Mapped[str] = mapped_column(String(16))
-    status: Mapped[str] = mapped_column(String(16), default="queued")
+    status: Mapped[str] = mapped_column(String(16), default=JobStatus.QUEUED)  # jobs.vocabulary.JobStatus
     priority: Mapped[int] = mapped_column(Integer, default=0)  # higher first
     config: Mapped[dict[str, Any]] = mapped_column(JSON)
     run_id: Mapped[int | None] = mapped_column(ForeignKey("jobs.id", ondelete="CASCADE"), default=None)
@@ -90,7 +88,7 @@ class Job(Base):
 
     @property
     def progress(self) -> float:
-        if self.status == "succeeded":
+        if self.status == JobStatus.SUCCEEDED:
             return 1.0
         if not self.total_timesteps:
             return 0.0
@@ -205,7 +203,7 @@ class Worker(Base):
     hostname: Mapped[str] = mapped_column(String(255))
     pid: Mapped[int] = mapped_column(Integer)
     device: Mapped[str] = mapped_column(String(16))
-    status: Mapped[str] = mapped_column(String(16))  # idle | busy | stopping | stopped
+    status: Mapped[str] = mapped_column(String(16))  # jobs.vocabulary.WorkerStatus
     current_job_id: Mapped[int | None] = mapped_column(ForeignKey("jobs.id", ondelete="SET NULL"), default=None)
     started_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
     heartbeat_at: Mapped[dt.datetime] = mapped_column(default=utcnow)

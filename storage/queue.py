@@ -20,7 +20,8 @@ from sqlalchemy.orm import Session
 from storage.db import Database
 from storage.idempotency import KeyClaim
 from storage.idempotency import record as record_key
-from storage.models import FINISHED_STATUSES, JOB_KINDS, Job, Revision, Worker, utcnow
+from jobs.vocabulary import FINISHED, JOB_KINDS, JobStatus
+from storage.models import Job, Revision, Worker, utcnow
 
 DEFAULT_MAX_ATTEMPTS = 3
 RUN_LABELS = ("action_space", "clearance_mm", "seed", "preset")
@@ -65,7 +66,7 @@ def enqueue(
     labels: dict[str, Any] | None = None,
     idempotency: KeyClaim | None = None,
 ) -> Job:
-    """Queue one job. ``config`` must already be validated by its job kind (see ``worker.jobs``);
+    """Queue one job. ``config`` must already be validated by its job kind (see ``jobs.enqueue``);
     ``labels``: the config's filter columns (``RUN_LABELS``) for a training run; ``idempotency``: the
     request's key, recorded in the same transaction (``storage/idempotency.py``; IntegrityError if taken)."""
     if kind not in JOB_KINDS:
@@ -127,15 +128,15 @@ def current_jobs_revision(db: Database) -> int:
 def _expire_leases(s: Session, now) -> None:
     """Running jobs whose lease ran out: back to queued (or failed when out of attempts, or cancelled
     when cancel was asked). Runs inside the claim's transaction, so a lost job is claimable at once."""
-    expired = (Job.status == "running") & (Job.lease_expires_at < now)
+    expired = (Job.status == JobStatus.RUNNING) & (Job.lease_expires_at < now)
     s.execute(
         update(Job)
         .where(expired)
         .values(
             status=case(
-                (Job.cancel_requested, "cancelled"),
-                (Job.attempts >= Job.max_attempts, "failed"),
-                else_="queued",
+                (Job.cancel_requested, JobStatus.CANCELLED.value),
+                (Job.attempts >= Job.max_attempts, JobStatus.FAILED.value),
+                else_=JobStatus.QUEUED.value,
             ),
             error=case(
                 (Job.cancel_requested, Job.error),
@@ -161,7 +162,7 @@ def claim(db: Database, worker_id: str, lease_s: float, kinds: Iterable[str] | N
     now = _now(db)
     with db.transaction() as s:
         _expire_leases(s, now)
-        pick = select(Job.id).where(Job.status == "queued", Job.available_at <= now, Job.cancel_requested.is_(False))
+        pick = select(Job.id).where(Job.status == JobStatus.QUEUED, Job.available_at <= now, Job.cancel_requested.is_(False))
         if kinds is not None:
             pick = pick.where(Job.kind.in_(list(kinds)))
         pick = pick.order_by(Job.priority.desc(), Job.id).limit(1)
@@ -171,7 +172,7 @@ def claim(db: Database, worker_id: str, lease_s: float, kinds: Iterable[str] | N
             update(Job)
             .where(Job.id.in_(pick.scalar_subquery()))
             .values(
-                status="running",
+                status=JobStatus.RUNNING.value,
                 worker_id=worker_id,
                 attempts=Job.attempts + 1,
                 lease_expires_at=now + dt.timedelta(seconds=lease_s),
@@ -187,7 +188,7 @@ def claim(db: Database, worker_id: str, lease_s: float, kinds: Iterable[str] | N
 
 
 def _owned(job_id: int, owner: str):
-    return (Job.id == job_id) & (Job.worker_id == owner) & (Job.status == "running")
+    return (Job.id == job_id) & (Job.worker_id == owner) & (Job.status == JobStatus.RUNNING)
 
 
 def heartbeat(db: Database, job_id: int, worker_id: str, lease_s: float) -> Lease:
@@ -204,60 +205,87 @@ def heartbeat(db: Database, job_id: int, worker_id: str, lease_s: float) -> Leas
     return Lease(held=row is not None, cancel_requested=bool(row[0]) if row is not None else False)
 
 
-def _finish(db: Database, job_id: int, owner: str, **values) -> bool:
-    """Apply ``values`` to a job that ``owner`` still holds; False (nothing changed) otherwise."""
+def _update_owned(db: Database, job_id: int, owner: str, **values) -> bool:
+    """Apply ``values`` to a job that ``owner`` still holds (its lease given up with them); False (nothing
+    changed) otherwise. Every transition a worker makes out of ``running`` goes through here."""
     now = _now(db)
     with db.transaction() as s:
-        row = s.execute(
-            update(Job)
-            .where(_owned(job_id, owner))
-            .values(lease_expires_at=None, updated_at=now, **values)
-            .returning(Job.id)
-            .execution_options(synchronize_session=False)
-        ).first()
+        return _update_owned_in(s, job_id, owner, now, **values)
+
+
+def _update_owned_in(s: Session, job_id: int, owner: str, now, **values) -> bool:
+    row = s.execute(
+        update(Job)
+        .where(_owned(job_id, owner))
+        .values(lease_expires_at=None, updated_at=now, **values)
+        .returning(Job.id)
+        .execution_options(synchronize_session=False)
+    ).first()
     return row is not None
 
 
 def complete(db: Database, job_id: int, worker_id: str, result: dict[str, Any] | None = None) -> bool:
     """``running -> succeeded``. False if this worker no longer holds the job (nothing changed)."""
-    return _finish(db, job_id, worker_id, status="succeeded", result=result, error=None, finished_at=_now(db))
+    return _update_owned(db, job_id, worker_id, status=JobStatus.SUCCEEDED.value, result=result, error=None, finished_at=_now(db))
 
 
 def mark_cancelled(db: Database, job_id: int, worker_id: str, result: dict[str, Any] | None = None) -> bool:
     """``running -> cancelled`` after the job stopped at a cancel request (what it wrote is kept)."""
-    return _finish(db, job_id, worker_id, status="cancelled", result=result, finished_at=_now(db))
+    return _update_owned(db, job_id, worker_id, status=JobStatus.CANCELLED.value, result=result, finished_at=_now(db))
 
 
 def _queued_unless_cancelled():
     """Where a job would go back to the queue: ``cancelled`` instead if cancel was asked meanwhile."""
-    return case((Job.cancel_requested, "cancelled"), else_="queued")
+    return case((Job.cancel_requested, JobStatus.CANCELLED.value), else_=JobStatus.QUEUED.value)
 
 
 def requeue(db: Database, job_id: int, worker_id: str) -> bool:
     """Give a running job back (a worker's warm or cold stop): queued, claimable at once, and the attempt
     not counted against its retries (the job did not fail). A job whose cancel was asked ends cancelled."""
     now = _now(db)
-    return _finish(db, job_id, worker_id, status=_queued_unless_cancelled(), worker_id=None, attempts=Job.attempts - 1,
-                   available_at=now, finished_at=case((Job.cancel_requested, now), else_=None))
+    return _update_owned(db, job_id, worker_id, status=_queued_unless_cancelled(), worker_id=None, attempts=Job.attempts - 1,
+                         available_at=now, finished_at=case((Job.cancel_requested, now), else_=None))
+
+
+@dataclasses.dataclass(frozen=True)
+class RetryDecision:
+    """What becomes of a failed attempt: ``retry`` after ``delay_s`` seconds, or the job ends failed."""
+
+    retry: bool
+    delay_s: float = 0.0
+
+
+def retry_decision(attempts: int, max_attempts: int, *, retryable: bool, backoff_s: float) -> RetryDecision:
+    """The retry rule, pure: another attempt while ``attempts < max_attempts`` and the error is one that
+    retrying can fix, after ``backoff_s * 2**(attempts-1)`` seconds (capped at ``BACKOFF_CAP_S``)."""
+    if not retryable or attempts >= max_attempts:
+        return RetryDecision(retry=False)
+    return RetryDecision(retry=True, delay_s=min(BACKOFF_CAP_S, backoff_s * 2 ** max(0, attempts - 1)))
 
 
 def fail(db: Database, job_id: int, worker_id: str, error: str, *, retry: bool = True, backoff_s: float = 30.0) -> str | None:
-    """A failed attempt: back to ``queued`` after a backoff (``backoff_s * 2**(attempts-1)``, capped at an hour)
-    while attempts remain and ``retry``, else ``failed``. The error is kept either way. Returns the new status,
-    or None if this worker no longer holds the job."""
-    with db.read() as s:
-        job = s.get(Job, job_id)
+    """A failed attempt: back to ``queued`` after a backoff while attempts remain and ``retry``
+    (``retry_decision``), else ``failed``; ``cancelled`` instead of queued if cancel was asked. The error is
+    kept either way. Returns the new status, or None if this worker no longer holds the job. One transaction:
+    the read of the attempts, the decision and the write cannot interleave with another change of the job."""
+    now = _now(db)
+    with db.transaction() as s:
+        query = select(Job.attempts, Job.max_attempts).where(Job.id == job_id)
+        if db.backend == "postgresql":  # SQLite's BEGIN IMMEDIATE already holds the write lock
+            query = query.with_for_update()
+        job = s.execute(query).first()
         if job is None:
             raise JobNotFound(f"no job with id {job_id}")
-        attempts, max_attempts = job.attempts, job.max_attempts
-    now = _now(db)
-    if retry and attempts < max_attempts:
-        delay = min(BACKOFF_CAP_S, backoff_s * 2 ** max(0, attempts - 1))
-        ok = _finish(db, job_id, worker_id, status=_queued_unless_cancelled(), worker_id=None, error=error,
-                     available_at=now + dt.timedelta(seconds=delay), finished_at=case((Job.cancel_requested, now), else_=None))
-        return get_job(db, job_id).status if ok else None
-    ok = _finish(db, job_id, worker_id, status="failed", error=error, finished_at=now)
-    return "failed" if ok else None
+        decision = retry_decision(job.attempts, job.max_attempts, retryable=retry, backoff_s=backoff_s)
+        if decision.retry:
+            ok = _update_owned_in(s, job_id, worker_id, now, status=_queued_unless_cancelled(), worker_id=None, error=error,
+                                  available_at=now + dt.timedelta(seconds=decision.delay_s),
+                                  finished_at=case((Job.cancel_requested, now), else_=None))
+        else:
+            ok = _update_owned_in(s, job_id, worker_id, now, status=JobStatus.FAILED.value, error=error, finished_at=now)
+        if not ok:
+            return None
+        return s.scalar(select(Job.status).where(Job.id == job_id))
 
 
 def cancel(db: Database, job_id: int) -> str:
@@ -270,10 +298,10 @@ def cancel(db: Database, job_id: int) -> str:
         job = s.get(Job, job_id)
         if job is None:
             raise JobNotFound(f"no job with id {job_id}")
-        if job.status in FINISHED_STATUSES:
+        if job.status in FINISHED:
             raise JobFinished(f"job {job_id} is already {job.status}")
-        if job.status == "queued":
-            job.status, job.finished_at = "cancelled", now
+        if job.status == JobStatus.QUEUED:
+            job.status, job.finished_at = JobStatus.CANCELLED.value, now
         else:
             job.cancel_requested = True
         job.updated_at = now

@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from worker.training import TrainConfig
-from worker.training.evaluation import EvaluationConfig, evaluate, make_eval_env, summarize
+from jobs.config import TrainConfig
+from jobs.evaluation import EvaluationConfig
+from worker.training.evaluation import evaluate, make_eval_env, summarize
 from worker.training.train import train
 
 SMOKE = TrainConfig(action_space="cartesian_impedance", clearance_mm=2.0, seed=0, preset="smoke")

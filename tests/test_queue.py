@@ -15,7 +15,7 @@ from storage import queue
 from storage.db import Database, downgrade, upgrade
 from storage.models import Job, MetricPoint, utcnow
 from worker.db_sink import DatabaseMetricSink
-from worker.jobs import InvalidJobConfig, enqueue_evaluation, enqueue_training
+from jobs.enqueue import InvalidJobConfig, enqueue_evaluation, enqueue_training
 from worker.training.sinks import MetricPoint as Point
 
 SMOKE = {"action_space": "cartesian_impedance", "clearance_mm": 2.0, "seed": 0, "preset": "smoke"}
@@ -300,6 +300,19 @@ def test_metric_sink_rides_out_a_database_outage_and_stores_each_point_once(db, 
     from sqlalchemy.exc import OperationalError
     with pytest.raises(OperationalError):
         sink.flush()
+
+
+@pytest.mark.parametrize("attempts, max_attempts, retryable, backoff_s, expected", [
+    (1, 3, True, 30.0, queue.RetryDecision(retry=True, delay_s=30.0)),  # the first retry waits the backoff
+    (2, 3, True, 30.0, queue.RetryDecision(retry=True, delay_s=60.0)),  # doubled per attempt
+    (3, 3, True, 30.0, queue.RetryDecision(retry=False)),  # attempts used up
+    (1, 3, False, 30.0, queue.RetryDecision(retry=False)),  # an error retrying cannot fix
+    (1, 1, True, 30.0, queue.RetryDecision(retry=False)),
+    (9, 20, True, 30.0, queue.RetryDecision(retry=True, delay_s=queue.BACKOFF_CAP_S)),  # 30 * 2^8 s capped at an hour
+    (1, 3, True, 0.0, queue.RetryDecision(retry=True, delay_s=0.0)),
+])
+def test_retry_decision(attempts, max_attempts, retryable, backoff_s, expected):
+    assert queue.retry_decision(attempts, max_attempts, retryable=retryable, backoff_s=backoff_s) == expected
 
 
 def test_a_cancel_asked_while_a_job_stops_or_fails_is_not_lost(db):

@@ -25,7 +25,7 @@ from storage.artifacts import LocalArtifactStore
 from storage.db import Database
 from storage.models import RecordedEpisode
 from tests.conftest import free_port, wait_healthy
-from worker.jobs import enqueue_evaluation, enqueue_training
+from jobs.enqueue import enqueue_evaluation, enqueue_training
 
 pytestmark = pytest.mark.slow
 SMOKE = {"action_space": "joint_position", "clearance_mm": 2.0, "seed": 0, "preset": "smoke"}

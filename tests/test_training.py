@@ -9,9 +9,10 @@ from pathlib import Path
 import pytest
 from pydantic import ValidationError
 
-from worker.training import TrainConfig, load_preset, replay_buffer
+from jobs.config import TrainConfig, load_preset
+from worker.training import replay_buffer
 from worker.training.callbacks import Counters
-from worker.training.config import load_preset_file
+from jobs.config import load_preset_file
 from worker.training.sinks import ListSink, read_points
 from worker.training.train import build_model, make_env, train
 

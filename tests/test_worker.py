@@ -16,7 +16,7 @@ from storage import queue
 from storage.artifacts import LocalArtifactStore
 from storage.db import Database
 from storage.models import Artifact, EvaluationEpisode, Job, MetricPoint, RecordedEpisode, Worker
-from worker.jobs import enqueue_evaluation, enqueue_training
+from jobs.enqueue import enqueue_evaluation, enqueue_training
 
 SMOKE = {"action_space": "cartesian_impedance", "clearance_mm": 2.0, "seed": 0, "preset": "smoke"}
 pytestmark = pytest.mark.slow

@@ -1,7 +1,7 @@
 """What runs inside a job's child process (spawned, never forked: it opens its own database engine).
 
-The child reports one outcome through its pipe: ``("succeeded", result)``, ``("stopped", result)`` (it
-stopped at the worker's request, having checkpointed), or ``("failed", error, retryable)``. If it dies
+The child reports one outcome through its pipe (``jobs.outcomes``): ``Succeeded(result)``, ``Stopped(result)``
+(it stopped at the worker's request, having checkpointed), or ``Failed(error, retryable)``. If it dies
 without one (a crash, a kill), the worker sees only its exit code. It dies with its worker (Linux parent-death
 signal, and a parent check at every stop check), so a killed worker never leaves a job running unowned.
 """
@@ -16,21 +16,16 @@ import traceback
 from pathlib import Path
 from typing import Any, Callable
 
-from sqlalchemy import insert, select
+from sqlalchemy import select
 
-from storage.artifacts import LocalArtifactStore, evaluation_prefix, run_prefix
+from jobs.artifacts import RUN_FILES, model_candidates, recording_key, run_artifact_key, run_prefix
+from jobs.outcomes import Failed, Stopped, Succeeded
+from jobs.vocabulary import ModelChoice
+from storage import results
+from storage.artifacts import LocalArtifactStore
 from storage.db import Database
-from storage.models import Artifact, EvaluationEpisode, Job, RecordedEpisode
+from storage.models import EvaluationEpisode, Job
 from storage.queue import set_progress
-
-# Files of a training run's directory that are registered as artifacts (kind, path in the run directory).
-RUN_ARTIFACTS = (
-    ("model", "model.zip"),
-    ("checkpoint_model", "checkpoints/latest/model.zip"),
-    ("replay_buffer", "checkpoints/latest/replay_buffer.npz"),
-    ("counters", "checkpoints/latest/counters.json"),
-    ("best_model", "checkpoints/best/model.zip"),
-)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,9 +70,9 @@ def child_main(args: ChildArgs, stop_event, conn) -> None:
         elif args.kind == "evaluate":
             outcome = run_evaluation(db, store, args, stop_requested)
         else:
-            outcome = ("failed", f"unknown job kind {args.kind!r}", False)
+            outcome = Failed(f"unknown job kind {args.kind!r}", retryable=False)
     except BaseException as exc:  # noqa: BLE001 - everything a job raises ends as its error
-        outcome = ("failed", _error_text(exc), _retryable(exc))
+        outcome = Failed(_error_text(exc), retryable=_retryable(exc))
     finally:
         if db is not None:
             db.dispose()
@@ -105,7 +100,7 @@ def _retryable(exc: BaseException) -> bool:
 
 def run_training(db: Database, store: LocalArtifactStore, args: ChildArgs, stop_requested: Callable[[], bool]):
     from worker.db_sink import DatabaseMetricSink
-    from worker.jobs import validate_train_config
+    from jobs.enqueue import validate_train_config
     from worker.training.train import train
 
     with db.read() as s:
@@ -132,11 +127,11 @@ def run_training(db: Database, store: LocalArtifactStore, args: ChildArgs, stop_
     }
     with db.transaction() as s:
         set_progress(s, args.job_id, timesteps_done=result.env_steps)
-    return ("stopped" if result.stopped else "succeeded", summary)
+    return Stopped(summary) if result.stopped else Succeeded(summary)
 
 
 def _checkpoint_env_steps(run_dir: Path) -> int | None:
-    path = run_dir / "checkpoints" / "latest" / "counters.json"
+    path = run_dir / RUN_FILES["counters"]
     if not path.exists():
         return None
     import json
@@ -148,48 +143,32 @@ def _checkpoint_env_steps(run_dir: Path) -> int | None:
 
 
 def register_run_artifacts(db: Database, store: LocalArtifactStore, job_id: int, run_dir: Path, env_steps: int) -> None:
-    rows = []
-    for kind, rel in RUN_ARTIFACTS:
-        path = run_dir / rel
-        if path.is_file():
-            rows.append({"job_id": job_id, "kind": kind, "key": store.key_of(path), "size_bytes": path.stat().st_size,
-                         "env_steps": env_steps})
+    files = [(kind, store.key_of(run_dir / rel), (run_dir / rel).stat().st_size)
+             for kind, rel in RUN_FILES.items() if (run_dir / rel).is_file()]
     with db.transaction() as s:
-        existing = {a.key: a for a in s.scalars(select(Artifact).where(Artifact.job_id == job_id))}
-        for row in rows:
-            if row["key"] in existing:
-                existing[row["key"]].size_bytes = row["size_bytes"]
-                existing[row["key"]].env_steps = row["env_steps"]
-            else:
-                s.add(Artifact(**row))
+        results.register_artifacts(s, job_id, files, env_steps=env_steps)
 
 
 # --- evaluation --------------------------------------------------------------------------------------
 
 
-def model_key_for(store: LocalArtifactStore, run_id: int, choice: str) -> str:
+def model_key_for(store: LocalArtifactStore, run_id: int, choice: ModelChoice) -> str:
     """The artifact key of the model an evaluation uses; FileNotFoundError naming what is missing."""
-    prefix = run_prefix(run_id)
-    keys = {
-        "final": f"{prefix}/model.zip",
-        "best": f"{prefix}/checkpoints/best/model.zip",
-        "latest": f"{prefix}/checkpoints/latest/model.zip",
-    }
-    if choice == "auto":
-        for name in ("final", "latest"):
-            if store.exists(keys[name]):
-                return keys[name]
-        raise FileNotFoundError(f"run {run_id} has neither a final model nor a checkpoint yet (looked for {keys['final']}, {keys['latest']})")
-    if not store.exists(keys[choice]):
-        raise FileNotFoundError(f"run {run_id} has no {choice} model ({keys[choice]} is missing)")
-    return keys[choice]
+    candidates = model_candidates(choice)
+    keys = [run_artifact_key(run_id, c) for c in candidates]
+    for key in keys:
+        if store.exists(key):
+            return key
+    if len(candidates) > 1:
+        raise FileNotFoundError(f"run {run_id} has neither a final model nor a checkpoint yet (looked for {', '.join(keys)})")
+    raise FileNotFoundError(f"run {run_id} has no {choice} model ({keys[0]} is missing)")
 
 
 def run_evaluation(db: Database, store: LocalArtifactStore, args: ChildArgs, stop_requested: Callable[[], bool]):
     import torch
     from stable_baselines3 import SAC
 
-    from worker.jobs import validate_evaluation_config, validate_train_config
+    from jobs.enqueue import validate_evaluation_config, validate_train_config
     from worker.training.evaluation import EpisodeResult, evaluate, make_eval_env, summarize
     from worker.training.train import resolve_device
 
@@ -210,34 +189,27 @@ def run_evaluation(db: Database, store: LocalArtifactStore, args: ChildArgs, sto
         key = model_key_for(store, config.run_id, config.model)
         with store.open(key) as f:
             model = SAC.load(f, env=env, device=resolve_device(args.device))
-        results: list[EpisodeResult] = list(done)
-        prefix = evaluation_prefix(args.job_id)
+        results_so_far: list[EpisodeResult] = list(done)
 
         def on_episode(result: EpisodeResult, recording) -> None:
-            results.append(result)
+            results_so_far.append(result)
+            stored = None
+            if recording is not None:
+                key = recording_key(args.job_id, result.setting, result.episode)
+                size = store.put_bytes(key, recording.to_bytes())
+                meta = {**recording.meta, "evaluation_kind": config.kind, "setting": result.setting,
+                        "physical_success": result.physical_success, "max_penetration_mm": result.max_penetration_mm}
+                stored = (key, size, recording.n_steps, meta)
             with db.transaction() as s:
-                recorded_id = None
-                if recording is not None:
-                    rec_key = f"{prefix}/episodes/setting{result.setting:g}_episode{result.episode}.npz"
-                    size = store.put_bytes(rec_key, recording.to_bytes())
-                    meta = {**recording.meta, "evaluation_kind": config.kind, "setting": result.setting,
-                            "physical_success": result.physical_success, "max_penetration_mm": result.max_penetration_mm}
-                    recorded_id = s.execute(
-                        insert(RecordedEpisode).values(
-                            job_id=args.job_id, run_id=config.run_id, setting=result.setting, episode=result.episode,
-                            artifact_key=rec_key, n_steps=recording.n_steps, success=result.success, meta=meta,
-                        ).returning(RecordedEpisode.id)
-                    ).scalar_one()
-                    s.add(Artifact(job_id=args.job_id, kind="recording", key=rec_key, size_bytes=size))
-                s.add(EvaluationEpisode(**dataclasses.asdict(result), recorded_episode_id=recorded_id, job_id=args.job_id))
-                set_progress(s, args.job_id, timesteps_done=len(results))
+                results.record_episode(s, args.job_id, config.run_id, dataclasses.asdict(result),
+                                       episodes_done=len(results_so_far), recording=stored)
 
         finished = evaluate(model, env, config, done=[(r.setting, r.episode) for r in done],
                             on_episode=on_episode, stop_requested=stop_requested)
     finally:
         env.close()
-    summary = {"kind": config.kind, "model_key": key, "settings": summarize(results, config.kind)}
-    return ("succeeded" if finished else "stopped", summary)
+    summary = {"kind": config.kind, "model_key": key, "settings": summarize(results_so_far, config.kind)}
+    return Succeeded(summary) if finished else Stopped(summary)
 
 
 def _row_result(row: EvaluationEpisode):

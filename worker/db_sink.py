@@ -15,12 +15,10 @@ from __future__ import annotations
 
 import time
 
-from sqlalchemy import delete, insert
 from sqlalchemy.exc import IntegrityError
 
+from storage import results
 from storage.db import OUTAGE_S, Database, retry_transient
-from storage.models import MetricPoint as MetricRow
-from storage.queue import set_progress
 from worker.training.sinks import MetricPoint
 
 EVAL_SUCCESS = "eval/success_rate"
@@ -55,8 +53,6 @@ class DatabaseMetricSink:
         if not points and progress is None:
             return
         success = [p.value for p in points if p.name == EVAL_SUCCESS]
-        rows = [{"job_id": self.job_id, "name": p.name, "env_steps": p.env_steps, "epoch": p.epoch,
-                 "wall_time_s": p.wall_time_s, "value": p.value} for p in points]
         tries = 0
 
         def write() -> None:
@@ -64,9 +60,8 @@ class DatabaseMetricSink:
             tries += 1
             try:
                 with self.db.transaction() as s:
-                    if rows:
-                        s.execute(insert(MetricRow), rows)
-                    set_progress(s, self.job_id, timesteps_done=progress, latest_success_rate=success[-1] if success else None)
+                    results.append_points(s, self.job_id, points, timesteps_done=progress,
+                                          latest_success_rate=success[-1] if success else None)
             except IntegrityError:
                 # After a try that failed, a duplicate means that try committed and only its answer was lost
                 # (a connection cut during COMMIT): a transaction is all or nothing, so every point is stored.
@@ -82,8 +77,7 @@ class DatabaseMetricSink:
 
         def write() -> None:
             with self.db.transaction() as s:
-                s.execute(delete(MetricRow).where(MetricRow.job_id == self.job_id, MetricRow.env_steps > env_steps))
-                set_progress(s, self.job_id, timesteps_done=max(0, env_steps))
+                results.discard_points_after(s, self.job_id, env_steps)
 
         retry_transient(write, within_s=self.outage_s, what=f"job {self.job_id}: discarding points after a resume")
         self.transactions += 1

@@ -21,6 +21,7 @@ import time
 import uuid
 from pathlib import Path
 
+from jobs.outcomes import Outcome, Stopped, Succeeded
 from storage import queue
 from storage.db import Database, retry_transient
 from worker.child import ChildArgs, child_main
@@ -211,7 +212,7 @@ class Worker:
             if left <= 0 or self.stop_level != level:
                 return False
 
-    def _settle(self, job, outcome, reason, exitcode) -> str:
+    def _settle(self, job, outcome: Outcome | None, reason, exitcode) -> str:
         o, db = self.options, self.db
         if reason == "lost":
             return "lost"
@@ -224,20 +225,19 @@ class Worker:
             status = self._settling(lambda: queue.fail(db, job.id, self.id, error, backoff_s=o.retry_backoff_s), "record the failure")
             log.error("worker %s: job %d: %s -> %s", self.id, job.id, error, status)
             return status or "lost"
-        kind = outcome[0]
-        if kind == "succeeded":
-            self._settling(lambda: queue.complete(db, job.id, self.id, outcome[1]), "record the success")
-            log.info("worker %s: job %d succeeded: %s", self.id, job.id, outcome[1])
+        if isinstance(outcome, Succeeded):
+            self._settling(lambda: queue.complete(db, job.id, self.id, outcome.result), "record the success")
+            log.info("worker %s: job %d succeeded: %s", self.id, job.id, outcome.result)
             return "succeeded"
-        if kind == "stopped":
+        if isinstance(outcome, Stopped):
             if reason == "cancel":
-                self._settling(lambda: queue.mark_cancelled(db, job.id, self.id, outcome[1]), "record the cancellation")
+                self._settling(lambda: queue.mark_cancelled(db, job.id, self.id, outcome.result), "record the cancellation")
                 log.info("worker %s: job %d cancelled (its data kept)", self.id, job.id)
                 return "cancelled"
             self._settling(lambda: queue.requeue(db, job.id, self.id), "give the job back")
             log.info("worker %s: job %d checkpointed and given back to the queue", self.id, job.id)
             return "queued"
-        _, error, retryable = outcome
-        status = self._settling(lambda: queue.fail(db, job.id, self.id, error, retry=retryable, backoff_s=o.retry_backoff_s), "record the failure")
-        log.error("worker %s: job %d failed (%s): %s", self.id, job.id, status, error.splitlines()[0])
+        status = self._settling(lambda: queue.fail(db, job.id, self.id, outcome.error, retry=outcome.retryable,
+                                                   backoff_s=o.retry_backoff_s), "record the failure")
+        log.error("worker %s: job %d failed (%s): %s", self.id, job.id, status, outcome.error.splitlines()[0])
         return status or "lost"

@@ -1,8 +1,5 @@
-"""Training with SB3 SAC + HER: validated configs, presets, callbacks, sinks and the training function.
+"""Training with SB3 SAC + HER: callbacks, sinks, the replay buffer's checkpoints, the training and evaluation
+functions. The configs they take live in the domain package (``jobs.config``, ``jobs.evaluation``).
 
-Imports ``envs``; knows nothing of HTTP or the database (those plug in through the sinks).
+Imports ``envs`` and ``jobs``; knows nothing of HTTP or the database (those plug in through the sinks).
 """
-
-from worker.training.config import PRESET_NAMES, Preset, TrainConfig, load_preset
-
-__all__ = ["PRESET_NAMES", "Preset", "TrainConfig", "load_preset"]

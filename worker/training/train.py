@@ -27,7 +27,7 @@ from stable_baselines3 import SAC, HerReplayBuffer
 import envs
 from worker.training import replay_buffer
 from worker.training.callbacks import Counters, TrainingHooks, evaluate_policy_success
-from worker.training.config import Preset, TrainConfig
+from jobs.config import Preset, TrainConfig
 from worker.training.curriculum import StartSpreadCurriculum
 from worker.training.demonstrations import add_oracle_demonstrations
 from worker.training.sinks import JsonlFileSink, MetricPoint, MetricSink

@@ -1,4 +1,5 @@
-"""Job kinds: validated configs, queued. Nothing here imports torch or SB3 (the API process uses it).
+"""Validation and queueing of the two job kinds, training runs and evaluations. Nothing here imports torch or
+SB3 (the API process uses it).
 
 A job's config is validated before it is queued (``ValueError`` naming the field, the value and what is
 allowed) and stored as the validated model's JSON, so what runs is exactly what was accepted.
@@ -10,12 +11,12 @@ from typing import Any
 
 from pydantic import ValidationError
 
+from jobs.config import TrainConfig
+from jobs.evaluation import EvaluationConfig
 from storage.db import Database
 from storage.idempotency import KeyClaim
 from storage.models import Job
 from storage.queue import DEFAULT_MAX_ATTEMPTS, JobNotFound, enqueue, get_job
-from worker.training.config import TrainConfig
-from worker.training.evaluation import EvaluationConfig
 
 
 class InvalidJobConfig(ValueError):

@@ -14,10 +14,11 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from envs import ACTION_SPACES, EnvConfig
+from envs import EnvConfig
+from envs.config import ActionSpace, CartesianOrientation, JointTarget
+from jobs.vocabulary import PRESET_NAMES, Curriculum, PresetName
 
 PRESET_DIR = Path(__file__).with_name("presets")
-PRESET_NAMES = ("paper", "fast", "smoke")
 
 PositiveInt = Annotated[int, Field(ge=1)]
 
@@ -126,24 +127,24 @@ class SacOverrides(_Strict):
 class TrainConfig(_Strict):
     """A training run: what the CLI takes, the worker queues and the API echoes."""
 
-    action_space: Literal["joint_position", "cartesian_impedance", "variable_impedance"]
+    action_space: ActionSpace
     clearance_mm: float = Field(gt=0.0, le=10.0, description="hole minus peg diameter, mm")
     seed: int = Field(ge=0, le=2**31 - 1)
-    preset: Literal["paper", "fast", "smoke"] = "fast"
+    preset: PresetName = "fast"
     total_timesteps: int | None = Field(default=None, ge=1, le=1_000_000_000, description="env steps")
     epochs: int | None = Field(default=None, ge=1, le=10_000_000, description="training episodes")
     initial_offset: float = Field(default=0.10, ge=0.0, le=1.0, description="start-pose noise, fraction of each joint's value")
     disturbance_n: float = Field(default=0.0, ge=0.0, le=1000.0, description="training-time disturbance force, N")
     peg_offset_mm: float = Field(default=0.0, ge=0.0, le=50.0, description="training-time peg offset, mm")
-    cartesian_orientation: Literal["action", "fixed"] = "action"
-    joint_target: Literal["absolute", "delta"] = Field(
+    cartesian_orientation: CartesianOrientation = "action"
+    joint_target: JointTarget = Field(
         default="absolute", description="joint_position: the action is q_desired (absolute, the paper) or a change of q (delta)"
     )
     demonstrations: int = Field(
         default=0, ge=0, le=1000,
         description="oracle episodes put into the replay buffer before training (DDPGfD-style; 0: none, the plain recipe)",
     )
-    curriculum: Literal["none", "start_spread"] = Field(
+    curriculum: Curriculum = Field(
         default="none",
         description="start_spread: train from a narrow start spread, widened to initial_offset as training succeeds (evaluation: the full spread)",
     )
@@ -219,5 +220,3 @@ def load_preset_file(path: Path) -> Preset:
     except ValueError as exc:
         raise ValueError(f"invalid preset file {path}: {exc}") from exc
 
-
-assert set(ACTION_SPACES) == {"joint_position", "cartesian_impedance", "variable_impedance"}

@@ -1,0 +1,57 @@
+"""The closed sets of names of the domain, each defined once.
+
+A ``Literal`` where the set is a type of a field or parameter (pydantic and FastAPI turn it into an enum of
+the OpenAPI document); the tuple beside it is ``get_args`` of it, for messages and loops. ``JobStatus`` is a
+``StrEnum``: its members are the strings stored in the database.
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+from typing import Literal, get_args
+
+
+class JobStatus(StrEnum):
+    QUEUED = "queued"
+    RUNNING = "running"
+    SUCCEEDED = "succeeded"
+    FAILED = "failed"
+    CANCELLED = "cancelled"
+
+
+FINISHED = frozenset({JobStatus.SUCCEEDED, JobStatus.FAILED, JobStatus.CANCELLED})  # terminal: nothing changes them
+UNFINISHED = frozenset({JobStatus.QUEUED, JobStatus.RUNNING})
+JobStatusName = Literal["queued", "running", "succeeded", "failed", "cancelled"]  # the same, as a field type
+
+JobKind = Literal["train", "evaluate"]
+JOB_KINDS = get_args(JobKind)
+
+PresetName = Literal["paper", "fast", "smoke"]
+PRESET_NAMES = get_args(PresetName)
+
+EvalKind = Literal["standard", "disturbance", "peg_offset", "transfer"]
+EVAL_KINDS = get_args(EvalKind)
+
+Checkpoint = Literal["final", "latest", "best"]  # the models a run stores
+CHECKPOINTS = get_args(Checkpoint)
+ModelChoice = Literal["auto", "final", "latest", "best"]  # what an evaluation may use; auto: final, else latest
+MODEL_CHOICES = get_args(ModelChoice)
+
+XAxis = Literal["env_steps", "epoch"]
+X_AXES = get_args(XAxis)
+
+Curriculum = Literal["none", "start_spread"]
+CURRICULA = get_args(Curriculum)
+
+RunSortColumn = Literal["id", "created_at", "started_at", "finished_at", "status", "action_space", "clearance_mm",
+                        "seed", "preset", "latest_success_rate", "timesteps_done"]
+RUN_SORT_COLUMNS = get_args(RunSortColumn)
+RunSort = Literal[tuple(RUN_SORT_COLUMNS) + tuple(f"-{c}" for c in RUN_SORT_COLUMNS)]  # "-": descending
+
+GridKey = Literal["action_space", "clearance_mm", "seed", "preset", "initial_offset", "disturbance_n", "peg_offset_mm",
+                  "cartesian_orientation", "joint_target", "demonstrations", "curriculum"]
+GRID_KEYS = get_args(GridKey)
+
+ArtifactKind = Literal["model", "checkpoint_model", "replay_buffer", "counters", "best_model", "recording"]
+
+WorkerStatus = Literal["idle", "busy", "stopping", "stopped"]
