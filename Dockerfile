@@ -3,7 +3,9 @@ FROM python:3.11-slim
 WORKDIR /app
 COPY pyproject.toml README.md ./
 COPY app ./app
+COPY dualarm ./dualarm
 COPY jobs ./jobs
+COPY replay ./replay
 COPY worker ./worker
 COPY envs ./envs
 COPY storage ./storage

@@ -21,13 +21,13 @@ from sqlalchemy.exc import OperationalError
 from starlette.concurrency import run_in_threadpool
 
 from app.flights import SingleFlight
-from app.replay_assets import viser_client_html
 from app.schemas import (
     EpisodeOut, EvaluationCreate, EvaluationEpisodeOut, EvaluationOut, Health, MetricName, MetricSeries, Page,
     RunCreate, RunOut, SweepCreate, SweepOut, WorkerOut,
 )
 from app.services import BadRequest, Conflict, NotFound, Services, X_AXES, run_out
 from app.settings import Settings
+from replay.client_page import viser_client_html
 from envs.recording import EpisodeRecording
 from storage.artifacts import LocalArtifactStore
 from storage.db import Database

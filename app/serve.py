@@ -33,7 +33,7 @@ def _child_env(settings: Settings) -> dict[str, str]:
 def start_workers(settings: Settings, n: int) -> list[subprocess.Popen]:
     env = _child_env(settings)
     return [
-        subprocess.Popen([sys.executable, "-m", "app.cli", "worker"], env=env, start_new_session=True)
+        subprocess.Popen([sys.executable, "-m", "dualarm.cli", "worker"], env=env, start_new_session=True)
         for _ in range(n)
     ]
 
@@ -42,7 +42,7 @@ def start_replay(settings: Settings) -> subprocess.Popen | None:
     if settings.viser_port == 0:
         return None
     env = _child_env(settings)
-    return subprocess.Popen([sys.executable, "-m", "app.cli", "replay", "--host", settings.host, "--port", str(settings.viser_port)],
+    return subprocess.Popen([sys.executable, "-m", "dualarm.cli", "replay", "--host", settings.host, "--port", str(settings.viser_port)],
                             env=env, start_new_session=True)
 
 

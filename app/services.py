@@ -25,6 +25,7 @@ from storage.artifacts import LocalArtifactStore, evaluation_prefix, run_prefix
 from storage.db import Database
 from storage.queue import current_jobs_revision, jobs_revision
 from storage.models import Artifact, EvaluationEpisode, Job, MetricPoint, RecordedEpisode, Sweep, Worker, utcnow
+from jobs.config import run_name
 from jobs.enqueue import InvalidJobConfig, enqueue_evaluation, enqueue_training, validate_train_config
 
 RUN_SORT_KEYS = ("id", "created_at", "started_at", "finished_at", "status", "action_space", "clearance_mm", "seed",
@@ -36,12 +37,6 @@ X_AXES = ("env_steps", "epoch")
 MODEL_KEYS = {"final": "model.zip", "latest": "checkpoints/latest/model.zip", "best": "checkpoints/best/model.zip"}
 PAGE_CACHE_SIZE = 64  # runs pages (queries) kept per API process
 CURVE_CACHE_SIZE = 512  # metric series bodies (about 30 kB each at 500 points) and name lists
-
-
-def run_name(job: Job) -> str:
-    """A run's display name from its config, e.g. ``cartesian_impedance-2mm-fast-seed0``."""
-    c = job.config
-    return f"{c.get('action_space')}-{c.get('clearance_mm'):g}mm-{c.get('preset')}-seed{c.get('seed')}"
 
 
 def run_out(job: Job) -> RunOut:
@@ -409,7 +404,7 @@ class Services:
         with self._viser_lock:
             if self.store.exists(key):
                 return self.store.get_bytes(key)
-            from app.replay import export_viser  # viser and the meshes load on the first replay only
+            from replay.scene import export_viser  # viser and the meshes load on the first replay only
 
             _, data = self.get_episode(ep.id)
             out = export_viser(EpisodeRecording.from_bytes(data))

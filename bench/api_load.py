@@ -224,7 +224,7 @@ def measure(args, tmp: str, url: str, big: int, processes: int) -> list[tuple]:
     port = free_port()
     env = {**os.environ, "DUALARM_DATA_DIR": tmp, "DUALARM_PORT": str(port), "DUALARM_WORKERS": "0", "DUALARM_VISER_PORT": "0",
            "DUALARM_API_PROCESSES": str(processes)}
-    server = subprocess.Popen([sys.executable, "-m", "app.cli", "serve"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    server = subprocess.Popen([sys.executable, "-m", "dualarm.cli", "serve"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     rows = []
     try:
         startup = wait_healthy(port)

@@ -124,7 +124,7 @@ class Service:
         self.proc: subprocess.Popen | None = None
 
     def start(self) -> subprocess.Popen:
-        self.proc = subprocess.Popen([PY, "-m", "app.cli", *self.args], env=self.env, cwd=ROOT,
+        self.proc = subprocess.Popen([PY, "-m", "dualarm.cli", *self.args], env=self.env, cwd=ROOT,
                                      stdout=self.log, stderr=subprocess.STDOUT)
         return self.proc
 

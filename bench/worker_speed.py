@@ -58,7 +58,7 @@ def worker_run(steps: int) -> tuple[float, float]:
         db = Database(f"sqlite:///{Path(tmp) / 'dualarm.db'}")
         job = enqueue_training(db, _config(steps))
         start = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "app.cli", "worker", "--exit-when-idle"], env=env, check=True,
+        subprocess.run([sys.executable, "-m", "dualarm.cli", "worker", "--exit-when-idle"], env=env, check=True,
                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         whole = time.perf_counter() - start
         done = get_job(db, job.id)
@@ -162,7 +162,7 @@ def memory() -> None:
     subprocess.run([sys.executable, __file__, "--part", "_paper_buffer"], check=True)
     with tempfile.TemporaryDirectory() as tmp:
         env = {**os.environ, "DUALARM_DATA_DIR": tmp, "DUALARM_POLL_S": "0.2"}
-        p = subprocess.Popen([sys.executable, "-m", "app.cli", "worker"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        p = subprocess.Popen([sys.executable, "-m", "dualarm.cli", "worker"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         time.sleep(8)
         status = Path(f"/proc/{p.pid}/status").read_text()
         p.terminate()

@@ -220,3 +220,10 @@ def load_preset_file(path: Path) -> Preset:
     except ValueError as exc:
         raise ValueError(f"invalid preset file {path}: {exc}") from exc
 
+
+def run_name(job) -> str:
+    """A run's display name from its config (``job.config``, or the config dict itself), e.g.
+    ``cartesian_impedance-2mm-fast-seed0``."""
+    c = job if isinstance(job, dict) else job.config
+    return f"{c.get('action_space')}-{c.get('clearance_mm'):g}mm-{c.get('preset')}-seed{c.get('seed')}"
+

@@ -15,7 +15,8 @@ from fastapi.testclient import TestClient
 from sqlalchemy import insert
 
 from app.main import create_app
-from app.replay import EE_LINK_NAME, ReplayServer, forward_ee_poses
+from app.replay_server import ReplayServer
+from replay.scene import EE_LINK_NAME, forward_ee_poses
 from app.services import Services
 from app.settings import Settings
 from envs.oracle import InsertionOracle
@@ -201,7 +202,7 @@ def test_replay_page_renders_a_webgl_scene_in_chromium(stored, tmp_path):
     port = free_port()
     env = {**__import__("os").environ, "DUALARM_DATA_DIR": str(settings.data_dir), "DUALARM_PORT": str(port),
            "DUALARM_WORKERS": "0", "DUALARM_VISER_PORT": "0"}
-    server = subprocess.Popen([sys.executable, "-m", "app.cli", "serve"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    server = subprocess.Popen([sys.executable, "-m", "dualarm.cli", "serve"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     options = webdriver.ChromeOptions()
     options.binary_location = shutil.which("chromium")
     for arg in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", "--window-size=1024,768",

@@ -46,7 +46,7 @@ def test_api_and_three_workers_on_postgresql(postgres_url, tmp_path):
             # each process its own data dir, as on separate machines: only the database and the artifacts are shared
             log = open(tmp_path / f"p{i}.log", "w")
             logs.append(log)
-            procs.append(subprocess.Popen([sys.executable, "-m", "app.cli", *cmd], stdout=log, stderr=subprocess.STDOUT,
+            procs.append(subprocess.Popen([sys.executable, "-m", "dualarm.cli", *cmd], stdout=log, stderr=subprocess.STDOUT,
                                           env={**env, "DUALARM_DATA_DIR": str(tmp_path / f"machine{i}")}))
         base = f"http://127.0.0.1:{port}"
         for _ in range(120):

@@ -19,7 +19,7 @@ def test_serve_stops_everything_it_started(tmp_path, signum):
     port, viser_port = free_port(), free_port()
     env = {**os.environ, "DUALARM_DATA_DIR": str(tmp_path), "DUALARM_PORT": str(port), "DUALARM_WORKERS": "1",
            "DUALARM_VISER_PORT": str(viser_port)}
-    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen([sys.executable, "-m", "dualarm.cli", "serve"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         wait_healthy(port)
         kids = children_of(proc.pid)
@@ -60,7 +60,7 @@ def test_sigkill_of_serve_ends_its_worker_job_and_replay_server_and_gives_the_jo
     from storage.models import Job
 
     port, viser_port = free_port(), free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve"], env=_serve_env(tmp_path, port, viser_port),
+    proc = subprocess.Popen([sys.executable, "-m", "dualarm.cli", "serve"], env=_serve_env(tmp_path, port, viser_port),
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         wait_healthy(port)
@@ -108,7 +108,7 @@ def test_a_taken_port_is_a_clear_error_not_a_silent_move(tmp_path):
             busy = taken.getsockname()[1]
             env = _serve_env(tmp_path, port, free_port())
             env.update({k: str(busy) for k in env_port})
-            out = subprocess.run([sys.executable, "-m", "app.cli", "serve"], env=env, capture_output=True, text=True, timeout=60)
+            out = subprocess.run([sys.executable, "-m", "dualarm.cli", "serve"], env=env, capture_output=True, text=True, timeout=60)
         assert out.returncode == 2, out.stderr
         assert f"port {busy} on 127.0.0.1 is taken" in out.stderr and setting in out.stderr
 
@@ -121,6 +121,6 @@ def test_a_replay_server_on_a_taken_port_refuses_instead_of_moving(tmp_path):
         taken.listen()
         busy = taken.getsockname()[1]
         env = {**os.environ, "DUALARM_DATA_DIR": str(tmp_path)}
-        out = subprocess.run([sys.executable, "-m", "app.cli", "replay", "--port", str(busy)], env=env,
+        out = subprocess.run([sys.executable, "-m", "dualarm.cli", "replay", "--port", str(busy)], env=env,
                              capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and f"port {busy} on 127.0.0.1 is taken" in out.stderr and "DUALARM_VISER_PORT" in out.stderr

@@ -53,7 +53,7 @@ def server(tmp_path_factory):
     env = {**os.environ, "DUALARM_DATA_DIR": str(tmp / "data"), "DUALARM_PORT": str(port), "DUALARM_WORKERS": "1", "DUALARM_VISER_PORT": "0",
            "DUALARM_HEARTBEAT_S": "0.5", "DUALARM_POLL_S": "0.2"}
     log = open(tmp / "server.log", "w")
-    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve"], env=env, stdout=log, stderr=subprocess.STDOUT)
+    proc = subprocess.Popen([sys.executable, "-m", "dualarm.cli", "serve"], env=env, stdout=log, stderr=subprocess.STDOUT)
     base = f"http://127.0.0.1:{port}"
     wait_healthy(port)
     yield Server(base)

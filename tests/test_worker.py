@@ -45,7 +45,7 @@ def service(tmp_path, database_url):
         def start_worker(self, *args, name="worker"):
             log = open(tmp_path / f"{name}.log", "w")
             logs.append(log)
-            p = subprocess.Popen([sys.executable, "-m", "app.cli", "worker", *args], env=env, stdout=log, stderr=subprocess.STDOUT)
+            p = subprocess.Popen([sys.executable, "-m", "dualarm.cli", "worker", *args], env=env, stdout=log, stderr=subprocess.STDOUT)
             procs.append(p)
             return p
 

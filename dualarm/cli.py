@@ -1,4 +1,5 @@
-"""The ``dualarm`` command."""
+"""The ``dualarm`` command: local commands (env-demo, train, worker, serve, replay) and the HTTP client's
+(submit, runs, show, eval, sweep, cancel: ``app.client``)."""
 
 from __future__ import annotations
 
@@ -9,8 +10,8 @@ import time
 from pathlib import Path
 
 from app.run_args import add_run_config_args, run_config_from_args
-from jobs.vocabulary import JOB_KINDS
 from app.settings import Settings, get_settings
+from jobs.vocabulary import JOB_KINDS
 
 
 def _env_demo(args: argparse.Namespace) -> int:
@@ -210,7 +211,7 @@ def _replay(args: argparse.Namespace) -> int:
     import logging
     import threading
 
-    from app.replay import ReplayServer
+    from app.replay_server import ReplayServer
     from app.services import Services
     from storage.artifacts import LocalArtifactStore
     from storage.db import Database

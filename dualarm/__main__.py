@@ -1,0 +1,3 @@
+from dualarm.cli import main
+
+raise SystemExit(main())
