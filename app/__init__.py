@@ -1,4 +1,6 @@
-"""The service: settings, CLI, and (from later issues) the FastAPI app and the replay server.
+"""The service: settings, the FastAPI app (routes over per-resource services), ``dualarm serve``, the live
+replay server and the HTTP client's commands.
 
-The API process never imports torch or stable-baselines3; work that needs them runs in a worker.
+The API process never imports torch or stable-baselines3, and nothing here imports ``worker``: work that needs
+them runs in a worker (``tests/test_layers.py``, ``tests/test_api.py``).
 """

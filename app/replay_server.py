@@ -53,7 +53,7 @@ class ReplayServer:
         state = self.clients.setdefault(client.client_id, _ClientState())
         gui = client.gui
 
-        runs, _ = self.services.list_runs(sort="-id", limit=200)
+        runs, _ = self.services.runs.list(sort="-id", limit=200)
         run_options = [f"{r.id}: {run_name(r)}" for r in runs] or ["(no runs)"]
         run_dd = gui.add_dropdown("run", options=run_options)
         eval_dd = gui.add_dropdown("evaluation", options=["(none)"])
@@ -65,14 +65,14 @@ class ReplayServer:
 
         def on_run(_=None):
             run_id = _leading_id(run_dd.value)
-            evals = self.services.list_evaluations(run_id) if run_id else []
+            evals = self.services.evaluations.list(run_id) if run_id else []
             eval_dd.options = [f"{e.id}: {e.config['kind']}" for e in evals] or ["(none)"]
             on_eval()
 
         def on_eval(_=None):
             ev_id = _leading_id(eval_dd.value)
             run_id = _leading_id(run_dd.value)
-            eps = [e for e in self.services.list_episodes(run_id) if e.job_id == ev_id] if run_id and ev_id else []
+            eps = [e for e in self.services.episodes.list(run_id) if e.job_id == ev_id] if run_id and ev_id else []
             ep_dd.options = [f"{e.id}: setting {e.setting:g}, episode {e.episode}" for e in eps] or ["(none)"]
             on_episode()
 
@@ -104,7 +104,7 @@ class ReplayServer:
         state = self.clients.setdefault(client.client_id, _ClientState())
         if state.scene is not None and getattr(state, "episode", None) is not None and state.episode.id == episode_id:
             return state.scene  # already shown (a dropdown re-fires when its options change)
-        ep, data = self.services.get_episode(episode_id)
+        ep, data = self.services.episodes.recording(episode_id)
         recording = EpisodeRecording.from_bytes(data)
         if state.scene is not None:
             state.scene.remove()

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import datetime as dt
-from typing import Annotated, Any, Generic, Literal, TypeVar
+from typing import Annotated, Any, Generic, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field
 
 from jobs.config import TrainConfig
 from jobs.evaluation import EvaluationConfig
+from jobs.vocabulary import GridKey, JobStatusName, WorkerStatus, XAxis
 
 T = TypeVar("T")
 
@@ -38,11 +39,11 @@ class EvaluationCreate(EvaluationConfig):
 
 
 class SweepCreate(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
 
     name: str | None = Field(default=None, max_length=200)
     base: dict[str, Any] = Field(description="training config keys shared by every run (action_space, preset, ...)")
-    grid: dict[str, Annotated[list[Any], Field(max_length=1000)]] = Field(
+    grid: dict[GridKey, Annotated[list[Any], Field(max_length=1000)]] = Field(
         description="per key, the values to combine, e.g. {\"action_space\": [...], \"clearance_mm\": [2, 0.5], \"seed\": [0, 1]}",
         min_length=1, max_length=8,
     )
@@ -57,7 +58,7 @@ class _Out(BaseModel):
 class RunOut(_Out):
     id: int
     name: str
-    status: str
+    status: JobStatusName
     config: dict[str, Any]
     action_space: str | None
     clearance_mm: float | None
@@ -99,7 +100,7 @@ class MetricPointOut(BaseModel):
 class MetricSeries(BaseModel):
     run_id: int
     name: str
-    x: Literal["env_steps", "epoch"]
+    x: XAxis
     total_points: int
     downsampled: bool
     points: list[MetricPointOut]
@@ -129,7 +130,7 @@ class EvaluationEpisodeOut(_Out):
 class EvaluationOut(_Out):
     id: int
     run_id: int
-    status: str
+    status: JobStatusName
     config: dict[str, Any]
     attempts: int
     max_attempts: int
@@ -168,16 +169,12 @@ class SweepOut(BaseModel):
     status_counts: dict[str, int]
 
 
-class SweepCreated(SweepOut):
-    pass
-
-
 class WorkerOut(_Out):
     id: str
     hostname: str
     pid: int
     device: str
-    status: str
+    status: WorkerStatus
     current_job_id: int | None
     started_at: dt.datetime
     heartbeat_at: dt.datetime
@@ -189,3 +186,41 @@ class Health(BaseModel):
     database: str
     backend: str | None = None
     workers_alive: int
+
+
+class ErrorOut(BaseModel):
+    """The body of every error but 422: what went wrong, in words."""
+
+    detail: str
+
+
+class ValidationErrorItem(BaseModel):
+    type: str
+    loc: list[str | int]
+    msg: str
+    input: Any = None
+
+
+class ValidationErrorOut(BaseModel):
+    """The body of every 422 (FastAPI's shape): one item per problem, naming the field (``loc``)."""
+
+    detail: list[ValidationErrorItem]
+    message: str | None = Field(None, description="all problems in one line, where the config's validation made them")
+
+
+class Meta(BaseModel):
+    """The closed sets of names the API takes (the UI's forms and filters read them from here)."""
+
+    action_spaces: list[str]
+    presets: list[str]
+    statuses: list[str]
+    evaluation_kinds: list[str]
+    model_choices: list[str]
+    checkpoints: list[str]
+    x_axes: list[str]
+    run_sort_columns: list[str]
+    grid_keys: list[str]
+    cartesian_orientations: list[str]
+    joint_targets: list[str]
+    curricula: list[str]
+

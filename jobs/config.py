@@ -15,7 +15,9 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from envs import EnvConfig
-from envs.config import ActionSpace, CartesianOrientation, JointTarget
+from envs.config import (
+    CLEARANCE_MM_MAX, DISTURBANCE_N_MAX, INITIAL_OFFSET_MAX, PEG_OFFSET_MM_MAX, ActionSpace, CartesianOrientation, JointTarget,
+)
 from jobs.vocabulary import PRESET_NAMES, Curriculum, PresetName
 
 PRESET_DIR = Path(__file__).with_name("presets")
@@ -24,7 +26,9 @@ PositiveInt = Annotated[int, Field(ge=1)]
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # strict: a value of another type is an error, never converted (True is not 1, "2" is not 2.0), which is
+    # also what the OpenAPI document says of these fields
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
 
 class SacSettings(_Strict):
@@ -128,14 +132,14 @@ class TrainConfig(_Strict):
     """A training run: what the CLI takes, the worker queues and the API echoes."""
 
     action_space: ActionSpace
-    clearance_mm: float = Field(gt=0.0, le=10.0, description="hole minus peg diameter, mm")
+    clearance_mm: float = Field(gt=0.0, le=CLEARANCE_MM_MAX, description="hole minus peg diameter, mm")
     seed: int = Field(ge=0, le=2**31 - 1)
     preset: PresetName = "fast"
     total_timesteps: int | None = Field(default=None, ge=1, le=1_000_000_000, description="env steps")
     epochs: int | None = Field(default=None, ge=1, le=10_000_000, description="training episodes")
-    initial_offset: float = Field(default=0.10, ge=0.0, le=1.0, description="start-pose noise, fraction of each joint's value")
-    disturbance_n: float = Field(default=0.0, ge=0.0, le=1000.0, description="training-time disturbance force, N")
-    peg_offset_mm: float = Field(default=0.0, ge=0.0, le=50.0, description="training-time peg offset, mm")
+    initial_offset: float = Field(default=0.10, ge=0.0, le=INITIAL_OFFSET_MAX, description="start-pose noise, fraction of each joint's value")
+    disturbance_n: float = Field(default=0.0, ge=0.0, le=DISTURBANCE_N_MAX, description="training-time disturbance force, N")
+    peg_offset_mm: float = Field(default=0.0, ge=0.0, le=PEG_OFFSET_MM_MAX, description="training-time peg offset, mm")
     cartesian_orientation: CartesianOrientation = "action"
     joint_target: JointTarget = Field(
         default="absolute", description="joint_position: the action is q_desired (absolute, the paper) or a change of q (delta)"

@@ -15,7 +15,7 @@ from jobs.vocabulary import EvalKind, ModelChoice
 class EvaluationConfig(BaseModel):
     """An evaluation of training run ``run_id``."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)  # as jobs.config._Strict
 
     run_id: int = Field(ge=1)
     kind: EvalKind

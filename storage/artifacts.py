@@ -1,8 +1,9 @@
 """The artifact store: files of jobs (models, checkpoints, replay buffers, recordings) under string keys.
 
-One small interface; the local backend keeps them in a directory (``$DUALARM_DATA_DIR/artifacts`` by default).
+The local store keeps them in a directory (``$DUALARM_DATA_DIR/artifacts`` by default).
 Several machines share it by mounting that directory on all of them. Keys are relative POSIX paths such as
-``runs/12/model.zip``; a key that would leave the store (``..``, absolute) is refused.
+``runs/12/model.zip`` (the layout of a job's files: ``jobs.artifacts``); a key that would leave the store
+(``..``, absolute) is refused.
 """
 
 from __future__ import annotations
@@ -11,25 +12,7 @@ import os
 import shutil
 import tempfile
 from pathlib import Path, PurePosixPath
-from typing import BinaryIO, Protocol
-
-
-class ArtifactStore(Protocol):
-    def put_bytes(self, key: str, data: bytes) -> int: ...
-
-    def get_bytes(self, key: str) -> bytes: ...
-
-    def open(self, key: str) -> BinaryIO: ...
-
-    def exists(self, key: str) -> bool: ...
-
-    def size(self, key: str) -> int: ...
-
-    def delete_prefix(self, prefix: str) -> None: ...
-
-    def workdir(self, prefix: str) -> Path:
-        """A local directory whose files are the artifacts under ``prefix`` (a job writes into it)."""
-        ...
+from typing import BinaryIO
 
 
 class LocalArtifactStore:
@@ -88,10 +71,3 @@ class LocalArtifactStore:
         """The key of a file inside the store (e.g. one a job wrote into its ``workdir``)."""
         return Path(path).resolve().relative_to(self.root).as_posix()
 
-
-def run_prefix(job_id: int) -> str:
-    return f"runs/{job_id}"
-
-
-def evaluation_prefix(job_id: int) -> str:
-    return f"evaluations/{job_id}"

@@ -1,6 +1,6 @@
 """Queue operations on the ``jobs`` table: enqueue, claim, heartbeat, complete, fail, cancel, requeue.
 
-Semantics (``../shared/notes/queue.md``): queued -> running -> succeeded | failed | cancelled, and back to
+Semantics (docs/QUEUE.md): queued -> running -> succeeded | failed | cancelled, and back to
 queued when a lease is lost. At-least-once: a job whose worker stops renewing its lease is claimed again
 (its work must be idempotent: training resumes from its checkpoint). Every state change that a worker
 makes names the worker, and only applies while that worker still holds the job, so a worker that lost its

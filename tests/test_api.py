@@ -134,6 +134,34 @@ def test_a_finished_run_its_model_curves_and_csv(client, finished):
     assert client.get(f"/api/runs/{run_id}/metrics").status_code == 422  # JSON needs a name
 
 
+def test_deleting_a_finished_run_removes_its_evaluations_episodes_rows_and_files(finished, tmp_path):
+    import shutil
+
+    from sqlalchemy import func, select
+
+    from storage.db import Database
+    from storage.models import Artifact, EvaluationEpisode, RecordedEpisode
+
+    settings, run_id, evaluation_id = finished
+    shutil.copytree(settings.data_dir, tmp_path / "copy")  # the module's run stays for the other tests
+    copy = make_settings(tmp_path / "copy")
+    artifacts = copy.resolved_artifacts_dir
+    with TestClient(create_app(copy)) as c:
+        episodes = c.get(f"/api/runs/{run_id}/episodes").json()
+        assert episodes and (artifacts / f"runs/{run_id}/model.zip").is_file() and (artifacts / f"evaluations/{evaluation_id}").is_dir()
+        assert c.delete(f"/api/runs/{run_id}").status_code == 204
+        assert c.get(f"/api/runs/{run_id}").status_code == 404
+        assert c.get(f"/api/evaluations/{evaluation_id}").status_code == 404
+        assert c.get(f"/api/episodes/{episodes[0]['id']}").status_code == 404
+        assert c.delete(f"/api/runs/{run_id}").status_code == 404
+    assert not (artifacts / f"runs/{run_id}").exists() and not (artifacts / f"evaluations/{evaluation_id}").exists()
+    db = Database(copy.resolved_database_url, migrate=False)
+    with db.read() as s:
+        for table in (Job, MetricPoint, EvaluationEpisode, RecordedEpisode, Artifact):
+            assert s.scalar(select(func.count()).select_from(table)) == 0, table.__tablename__
+    db.dispose()
+
+
 def test_100k_points_are_downsampled_keeping_peaks(fresh):
     from storage.db import Database
 
@@ -177,7 +205,7 @@ def test_sweeps_grid_limits_and_grouped_curves(fresh):
     r = fresh.post("/api/sweeps", json=huge)  # 250^8 runs: must not wrap around to a small (or negative) number
     assert r.status_code == 422 and "15258789062500000000 runs" in r.json()["detail"][0]["msg"]
     r = fresh.post("/api/sweeps", json={**body, "grid": {"colour": ["red"]}})
-    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "grid", "colour"]
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "grid", "colour", "[key]"]  # pydantic names a key so
     r = fresh.post("/api/sweeps", json={**body, "grid": {"clearance_mm": [2, 50]}, "base": {"preset": "smoke", "action_space": "joint_position", "seed": 0}})
     assert r.status_code == 422 and "clearance_mm" in str(r.json()["detail"])
     assert fresh.get("/api/runs").json()["total"] == 6  # the refused sweeps queued nothing
@@ -287,9 +315,9 @@ def test_cached_runs_pages_and_series_follow_every_write(fresh_on):
     fresh = fresh_on
     svc = fresh.app.state.services
     computed = []
-    page, series = svc.runs_page, svc.metric_series_json
-    svc.runs_page = lambda **q: computed.append("page") or page(**q)
-    svc.metric_series_json = lambda *a, **k: computed.append("series") or series(*a, **k)
+    page, series = svc.runs.page, svc.metrics.series_json
+    svc.runs.page = lambda **q: computed.append("page") or page(**q)
+    svc.metrics.series_json = lambda *a, **k: computed.append("series") or series(*a, **k)
     ids = [fresh.post("/api/runs", json={**SMOKE, "seed": s}).json()["id"] for s in (0, 1)]
     first = fresh.get("/api/runs").json()
     assert fresh.get("/api/runs").json() == first and computed == ["page"]  # the second answer came from the cache

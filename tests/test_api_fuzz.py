@@ -1,12 +1,15 @@
-"""Schemathesis over the app's OpenAPI schema: generated requests (valid and invalid) never get a 5xx."""
+"""Schemathesis over the app's OpenAPI document with every check it has (``--checks all``): no server error,
+no response that violates its documented schema, no undocumented status code, no valid request refused, the
+``Allow`` header on 405. Checks that still fail, and why: docs/API.md ("The contract")."""
 
+import os
 import tempfile
 
 import pytest
 import schemathesis
 from fastapi.testclient import TestClient
 from hypothesis import HealthCheck, settings
-from schemathesis.checks import not_a_server_error
+from schemathesis.checks import positive_data_acceptance
 
 from app.main import create_app
 from app.settings import Settings
@@ -26,7 +29,16 @@ def lifespan():
     _DATA.cleanup()
 
 
+# Bodies whose validity depends on more than one field or on the data (at most one of total_timesteps and
+# epochs; a preset whose overrides must stay consistent; a grid whose combinations must each be a valid run;
+# an evaluation's settings per kind; the JSON series needs a name where the CSV does not): JSON Schema cannot
+# say so, so a schema-valid request may be refused with a 422 naming the rule. docs/API.md lists them.
+CROSS_FIELD_RULES = {("POST", "/api/runs"), ("POST", "/api/sweeps"), ("POST", "/api/runs/{run_id}/evaluations"),
+                     ("GET", "/api/runs/{run_id}/metrics")}
+
+
 @schema.parametrize()
-@settings(max_examples=25, deadline=None, suppress_health_check=list(HealthCheck))
-def test_no_server_errors(case):
-    case.call_and_validate(checks=[not_a_server_error])
+@settings(max_examples=int(os.environ.get("DUALARM_FUZZ_EXAMPLES", 25)), deadline=None, suppress_health_check=list(HealthCheck))
+def test_the_openapi_document_is_the_contract(case):
+    excluded = [positive_data_acceptance] if (case.method.upper(), case.path) in CROSS_FIELD_RULES else []
+    case.call_and_validate(excluded_checks=excluded)  # every other check

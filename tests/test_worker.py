@@ -246,3 +246,57 @@ def test_a_corrupt_checkpoint_fails_the_job_clearly_without_retries(service):
     first_line = r.error.splitlines()[0]
     assert first_line.startswith("worker.training.train.CheckpointError: checkpoint ") and "cannot be loaded" in first_line
     assert "to restart the run from scratch" in first_line
+
+
+def _in_process_worker(tmp_path, **options):
+    """A Worker run in a thread of this process on a SQLite file (its job still runs in a spawned child)."""
+    import threading
+
+    from worker.loop import Worker, WorkerOptions
+
+    url = f"sqlite:///{tmp_path / 'w.db'}"
+    db = Database(url)
+    worker = Worker(WorkerOptions(database_url=url, artifacts_dir=tmp_path / "artifacts", heartbeat_s=0.5, lease_s=30,
+                                  poll_s=0.2, retry_backoff_s=0, max_jobs=1, **options))
+    outcome = {}
+    thread = threading.Thread(target=lambda: outcome.setdefault("rc", worker.run()), daemon=True)
+    return db, worker, thread, outcome
+
+
+def test_a_worker_that_loses_its_lease_kills_its_job_and_never_writes_again(tmp_path):
+    """Another worker took the job (its lease was taken over): the job process is killed at the next heartbeat,
+    before it can write beside the new owner, and the row stays the new owner's."""
+    db, worker, thread, _ = _in_process_worker(tmp_path)
+    run = enqueue_training(db, {**SMOKE, "total_timesteps": 50_000})
+    thread.start()
+    wait_for(lambda: job(db, run.id).timesteps_done >= 60, 180, "60 env steps")
+    kids = [k for k in children_of(os.getpid()) if b"spawn_main" in Path(f"/proc/{k}/cmdline").read_bytes()]
+    assert len(kids) == 1, kids  # the job process (not multiprocessing's resource tracker)
+    with db.transaction() as s:  # as a claim by another worker after this one's lease had lapsed
+        s.execute(update(Job).where(Job.id == run.id).values(worker_id="the-new-owner"))
+    thread.join(timeout=15)
+    assert not thread.is_alive(), "the worker did not give the job up"
+    wait_for(lambda: not alive(kids[0]), 10, "the job process to be killed")
+    stolen = job(db, run.id)
+    assert stolen.worker_id == "the-new-owner" and stolen.status == "running"
+    points = len(metric_steps(db, run.id))
+    time.sleep(1.5)
+    assert len(metric_steps(db, run.id)) == points  # nothing written after the lease was lost
+    db.dispose()
+
+
+def test_a_cold_stop_kills_the_job_at_once_and_gives_it_back(tmp_path):
+    db, worker, thread, outcome = _in_process_worker(tmp_path)
+    run = enqueue_training(db, {**SMOKE, "total_timesteps": 50_000})
+    thread.start()
+    wait_for(lambda: job(db, run.id).timesteps_done >= 60, 180, "60 env steps")
+    kids = [k for k in children_of(os.getpid()) if b"spawn_main" in Path(f"/proc/{k}/cmdline").read_bytes()]
+    stopped_at = time.monotonic()
+    worker.cold_stop("test")
+    thread.join(timeout=10)
+    assert not thread.is_alive() and outcome["rc"] == 0
+    assert time.monotonic() - stopped_at < 5  # within the stop poll, not a heartbeat or a checkpoint later
+    assert kids and not any(alive(k) for k in kids)
+    back = job(db, run.id)
+    assert back.status == "queued" and back.attempts == 0 and back.worker_id is None  # resumable, no attempt spent
+    db.dispose()

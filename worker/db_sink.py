@@ -42,8 +42,9 @@ class DatabaseMetricSink:
         if len(self._pending) >= self.flush_every_points or time.monotonic() - self._last_flush >= self.flush_every_s:
             self.flush()
 
-    def set_progress(self, env_steps: int, total: int | None = None, epoch: int | None = None) -> None:
-        """``on_progress`` of the training function: stored with the next flush."""
+    def set_progress(self, env_steps: int, *_: object) -> None:
+        """``on_progress(env_steps, total, epoch)`` of the training function: the env steps are stored with the
+        next flush (the job row already holds its total; epochs are in the points)."""
         self._progress = env_steps
 
     def flush(self) -> None:

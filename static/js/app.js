@@ -1,6 +1,9 @@
 // dualarm browser UI: hash routes, one view at a time, data only from the REST API (api.js).
 import { api, ApiError, query } from "/js/api.js";
 import { destroyCharts, lineChart, linspace, meanStd } from "/js/charts.js";
+import { duration, esc, fmt, num, progressBar, statusBadge, when } from "/js/format.js";
+import { fieldErrorSpans, showFieldErrors } from "/js/forms.js";
+import { loadMeta, options } from "/js/meta.js";
 
 const main = document.getElementById("app");
 // Each view renders into its own fresh element: a view still loading when the user moves on writes into its
@@ -13,18 +16,9 @@ function mount() {
   return root;
 }
 const REFRESH_MS = 3000;
-const ACTION_SPACES = ["joint_position", "cartesian_impedance", "variable_impedance"];
-const PRESETS = ["paper", "fast", "smoke"];
-const STATUSES = ["queued", "running", "succeeded", "failed", "cancelled"];
 let timers = [];
 
 // --- small helpers -----------------------------------------------------------------------------
-const esc = (s) => String(s ?? "").replace(/[&<>"']/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "'": "&#39;" }[c]));
-const fmt = (v, d = 2) => (v === null || v === undefined ? "–" : Number(v).toFixed(d));
-const when = (t) => (t ? new Date(t).toLocaleString() : "–");
-const duration = (s) => (s === null || s === undefined ? "–" : s < 120 ? `${s.toFixed(0)} s` : s < 7200 ? `${(s / 60).toFixed(1)} min` : `${(s / 3600).toFixed(1)} h`);
-const progressBar = (p) => `<span class="progress" title="${(100 * p).toFixed(0)}%"><span style="width:${(100 * p).toFixed(1)}%"></span></span>`;
-const statusBadge = (s) => `<span class="status ${esc(s)}">${esc(s)}</span>`;
 function every(root, ms, fn) {
   // refresh while this view is the one shown
   if (root !== current) return;
@@ -75,14 +69,15 @@ const runsState = { status: "", action_space: "", clearance_mm: "", preset: "", 
 async function runsView() {
   const root = mount();
   const s = runsState;
-  const opt = (values, cur) => `<option value="">all</option>` + values.map((v) => `<option ${v == cur ? "selected" : ""}>${v}</option>`).join("");
+  const m = await loadMeta();
+  const opt = (values, cur) => `<option value="">all</option>` + options(values, cur);
   root.innerHTML = `
     <h1>Runs</h1>
     <div class="filters">
-      <label>status <select name="status">${opt(STATUSES, s.status)}</select></label>
-      <label>action space <select name="action_space">${opt(ACTION_SPACES, s.action_space)}</select></label>
+      <label>status <select name="status">${opt(m.statuses, s.status)}</select></label>
+      <label>action space <select name="action_space">${opt(m.action_spaces, s.action_space)}</select></label>
       <label>clearance (mm) <input name="clearance_mm" type="number" step="0.1" min="0.1" max="10" value="${esc(s.clearance_mm)}"></label>
-      <label>preset <select name="preset">${opt(PRESETS, s.preset)}</select></label>
+      <label>preset <select name="preset">${opt(m.presets, s.preset)}</select></label>
       <button id="compare-selected" class="secondary" disabled>Compare selected</button>
     </div>
     <div class="pager"><button class="secondary" id="prev">‹ prev</button><span id="page-info" class="muted"></span><button class="secondary" id="next">next ›</button></div>
@@ -409,46 +404,28 @@ async function sweepView(id) {
 }
 
 // --- submit --------------------------------------------------------------------------------------
-function fieldErrorSpans(form) {
-  form.querySelectorAll("[name]").forEach((el) => {
-    if (!el.parentElement.querySelector(".field-error")) el.insertAdjacentHTML("afterend", `<span class="field-error" data-error-for="${el.name}"></span>`);
-  });
-}
-function showFieldErrors(form, err) {
-  form.querySelectorAll(".field-error").forEach((s) => (s.textContent = ""));
-  const box = form.querySelector(".form-error");
-  box.textContent = "";
-  if (!(err instanceof ApiError)) { box.textContent = String(err); return; }
-  const errors = err.fieldErrors();
-  for (const [field, msg] of Object.entries(errors)) {
-    const span = form.querySelector(`[data-error-for="${field}"]`);
-    if (span) span.textContent = msg; else box.textContent += `${field}: ${msg} `;
-  }
-  if (!Object.keys(errors).length) box.textContent = err.message;
-}
-const num = (v) => (v === "" ? undefined : Number(v));
-
 async function submitView() {
   const root = mount();
   const run = params().get("run") || "";
+  const m = await loadMeta();
   root.innerHTML = `
     <h1>Submit</h1>
     <h2>Training run</h2>
     <form id="run-form" class="card grid" novalidate>
-      <label>action space <select name="action_space">${ACTION_SPACES.map((a) => `<option>${a}</option>`).join("")}</select></label>
+      <label>action space <select name="action_space">${options(m.action_spaces)}</select></label>
       <label>clearance (mm) <input name="clearance_mm" type="number" step="any" value="2"></label>
       <label>seed <input name="seed" type="number" value="0"></label>
-      <label>preset <select name="preset">${PRESETS.map((p) => `<option ${p === "fast" ? "selected" : ""}>${p}</option>`).join("")}</select></label>
+      <label>preset <select name="preset">${options(m.presets, "fast")}</select></label>
       <label>total env steps (blank: preset's) <input name="total_timesteps" type="number"></label>
       <label>initial offset <input name="initial_offset" type="number" step="any" value="0.1"></label>
-      <label>cartesian orientation <select name="cartesian_orientation"><option>action</option><option>fixed</option></select></label>
+      <label>cartesian orientation <select name="cartesian_orientation">${options(m.cartesian_orientations, "action")}</select></label>
       <label>priority <input name="priority" type="number" value="0"></label>
       <div><button type="submit">Queue run</button><div class="form-error error"></div></div>
     </form>
     <h2>Evaluation</h2>
     <form id="eval-form" class="card grid" novalidate>
       <label>run id <input name="run_id" type="number" value="${esc(run)}"></label>
-      <label>kind <select name="kind"><option>standard</option><option>disturbance</option><option>peg_offset</option><option>transfer</option></select></label>
+      <label>kind <select name="kind">${options(m.evaluation_kinds)}</select></label>
       <label>settings (N or mm, comma-separated) <input name="settings" placeholder="5,10,20"></label>
       <label>episodes per setting <input name="episodes" type="number" value="10"></label>
       <label>seed <input name="seed" type="number" value="0"></label>

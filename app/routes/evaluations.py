@@ -1,0 +1,41 @@
+"""``/api/runs/{id}/evaluations`` and ``/api/evaluations/{id}``."""
+
+from fastapi import APIRouter
+
+from app.deps import READ, WRITE, IdempotencyKey, JobId, Svc
+from app.errors import responses
+from app.schemas import EvaluationCreate, EvaluationOut
+from app.services.errors import BadRequest
+from app.services.evaluations import evaluation_out
+
+router = APIRouter(tags=["evaluations"])
+
+
+@router.post("/api/runs/{run_id}/evaluations", status_code=201, response_model=EvaluationOut, dependencies=WRITE,
+             responses=responses(401, 404))
+def create_evaluation(run_id: JobId, body: EvaluationCreate, svc: Svc, key: IdempotencyKey = None):
+    if body.run_id is not None and body.run_id != run_id:
+        raise BadRequest(["body", "run_id"], f"run_id must match the path's run ({run_id}) or be left out", body.run_id)
+
+    def create(claim):
+        return svc.evaluations.create(run_id, body.evaluation_config(), priority=body.priority,
+                                      max_attempts=body.max_attempts, idempotency=claim).model_dump(mode="json")
+
+    return svc.idempotent("evaluations", key, {"run_id": run_id, "body": body.model_dump(mode="json")}, create=create,
+                          replay=lambda evaluation_id: svc.evaluations.get(evaluation_id).model_dump(mode="json"))
+
+
+@router.get("/api/runs/{run_id}/evaluations", response_model=list[EvaluationOut], dependencies=READ, responses=responses(401, 404))
+def list_evaluations(run_id: JobId, svc: Svc):
+    return [evaluation_out(j) for j in svc.evaluations.list(run_id)]
+
+
+@router.get("/api/evaluations/{evaluation_id}", response_model=EvaluationOut, dependencies=READ, responses=responses(401, 404))
+def get_evaluation(evaluation_id: JobId, svc: Svc):
+    return svc.evaluations.get(evaluation_id, with_episodes=True)
+
+
+@router.post("/api/evaluations/{evaluation_id}/cancel", status_code=202, response_model=EvaluationOut, dependencies=WRITE,
+             responses=responses(401, 404, 409))
+def cancel_evaluation(evaluation_id: JobId, svc: Svc):
+    return svc.evaluations.cancel(evaluation_id)

@@ -1,0 +1,165 @@
+"""Training runs: create, read (one, a filtered page, cached), cancel, delete, and their model files."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import orjson
+from sqlalchemy import and_, asc, desc, func, select
+
+from app.schemas import RunOut
+from app.services.cache import LruCache
+from app.services.errors import BadRequest, Conflict, NotFound
+from jobs.artifacts import evaluation_prefix, model_candidates, run_artifact_key, run_prefix
+from jobs.config import TrainConfig, run_name
+from jobs.enqueue import enqueue_training
+from jobs.vocabulary import FINISHED, RUN_SORT_COLUMNS, UNFINISHED, Checkpoint, JobKind
+from storage import queue, results
+from storage.artifacts import LocalArtifactStore
+from storage.db import Database
+from storage.idempotency import KeyClaim
+from storage.models import Job, utcnow
+from storage.queue import current_jobs_revision, jobs_revision
+
+PAGE_CACHE_SIZE = 64  # runs pages (queries) kept per API process
+
+
+def run_out(job: Job) -> RunOut:
+    end = job.finished_at or (utcnow() if job.status == "running" else None)
+    return RunOut.model_validate({
+        **{k: getattr(job, k) for k in RunOut.model_fields if hasattr(job, k) and k not in ("name", "duration_s", "progress")},
+        "name": run_name(job),
+        "progress": job.progress,
+        "duration_s": (end - job.started_at).total_seconds() if job.started_at and end else None,
+    })
+
+
+def _sort_column(sort: str) -> str:
+    column = sort.lstrip("-")
+    if column not in RUN_SORT_COLUMNS:
+        raise BadRequest(["query", "sort"], f"sort must be one of {list(RUN_SORT_COLUMNS)}, optionally prefixed by '-' (got {sort!r})", sort)
+    return column
+
+
+class Jobs:
+    """Reads of one job by id and kind (the runs', evaluations' and episodes' services share it)."""
+
+    def __init__(self, db: Database) -> None:
+        self.db = db
+
+    def get(self, job_id: int, kind: JobKind) -> Job:
+        with self.db.read() as s:
+            job = s.get(Job, job_id)
+        if job is None or job.kind != kind:
+            raise NotFound(f"no {'run' if kind == 'train' else 'evaluation'} with id {job_id}")
+        return job
+
+    def cancel(self, job_id: int, kind: JobKind) -> Job:
+        self.get(job_id, kind)
+        try:
+            queue.cancel(self.db, job_id)
+        except queue.JobFinished as exc:
+            raise Conflict(str(exc)) from None
+        return self.get(job_id, kind)
+
+
+class RunService:
+    def __init__(self, db: Database, store: LocalArtifactStore, jobs: Jobs) -> None:
+        self.db, self.store, self.jobs = db, store, jobs
+        self._pages = LruCache(PAGE_CACHE_SIZE)
+
+    def create(self, config: TrainConfig | dict[str, Any], *, priority: int, max_attempts: int, sweep_id: int | None = None,
+               idempotency: KeyClaim | None = None) -> Job:
+        return enqueue_training(self.db, config, priority=priority, max_attempts=max_attempts, sweep_id=sweep_id,
+                                idempotency=idempotency)
+
+    def get(self, run_id: int) -> Job:
+        return self.jobs.get(run_id, "train")
+
+    def list(self, *, status=None, action_space=None, clearance_mm=None, preset=None, sweep_id=None,
+             sort="-id", limit=50, offset=0) -> tuple[list[Job], int]:
+        with self.db.read() as s:
+            return self._select(s, status=status, action_space=action_space, clearance_mm=clearance_mm, preset=preset,
+                                sweep_id=sweep_id, sort=sort, limit=limit, offset=offset)
+
+    @staticmethod
+    def _select(s, *, status, action_space, clearance_mm, preset, sweep_id, sort, limit, offset) -> tuple[list[Job], int]:
+        where = [Job.kind == "train"]
+        for column, value in ((Job.status, status), (Job.action_space, action_space), (Job.preset, preset),
+                              (Job.clearance_mm, clearance_mm)):
+            if value:
+                where.append(column.in_(value))
+        if sweep_id is not None:
+            where.append(Job.sweep_id == sweep_id)
+        key = _sort_column(sort)
+        order = desc(getattr(Job, key)) if sort.startswith("-") else asc(getattr(Job, key))
+        total = s.scalar(select(func.count()).select_from(Job).where(and_(*where)))
+        tie = () if key == "id" else (desc(Job.id),)  # a stable order for pages
+        rows = s.scalars(select(Job).where(and_(*where)).order_by(order, *tie).limit(limit).offset(offset)).all()
+        return list(rows), int(total)
+
+    # The runs page is what the UI polls and scripts fetch in loops: cached per API process. ``cached_page`` is
+    # the fast path (one revision read and a dictionary look-up, cheap enough for the event loop) that returns the
+    # body or None with the key it looked for; ``page`` computes the body (in the thread pool) and caches it.
+    # An entry is valid while the jobs table's revision (a counter that triggers bump on every change of a job
+    # row, migration 0003) has not moved. Only ``duration_s`` of running runs depends on the clock: it is
+    # filled in per request.
+
+    @staticmethod
+    def _page_key(query: dict) -> tuple:
+        _sort_column(query["sort"])  # a bad sort is a 422 before anything is read
+        return ("runs",) + tuple(tuple(v) if isinstance(v, list) else v for v in query.values())
+
+    def cached_page(self, **query) -> tuple[bytes | None, tuple]:
+        key = self._page_key(query)
+        revision = current_jobs_revision(self.db)
+        hit = self._pages.get(key)
+        return (self._render(hit, query) if hit is not None and hit[0] == revision else None), key + (revision,)
+
+    def page(self, **query) -> bytes:
+        key = self._page_key(query)
+        with self.db.read() as s:
+            revision = jobs_revision(s)  # first: the rows read below are at least this new
+            rows, total = self._select(s, **query)
+        items = [run_out(r).model_dump(mode="json") for r in rows]
+        running = [(i, r.started_at) for i, r in enumerate(rows) if r.status == "running" and r.started_at]
+        return self._render(self._pages.put(key, (revision, items, running, total)), query)
+
+    @staticmethod
+    def _render(hit: tuple, query: dict) -> bytes:
+        _, items, running, total = hit
+        if running:
+            now = utcnow()
+            items = list(items)  # the cached items stay as they are
+            for i, started_at in running:
+                items[i] = {**items[i], "duration_s": (now - started_at).total_seconds()}
+        return orjson.dumps({"items": items, "total": total, "limit": query["limit"], "offset": query["offset"]})
+
+    def cancel(self, run_id: int) -> Job:
+        return self.jobs.cancel(run_id, "train")
+
+    def delete(self, run_id: int) -> None:
+        """Delete a finished run with its evaluations, their rows and their files."""
+        run = self.get(run_id)
+        if run.status not in FINISHED:
+            raise Conflict(f"run {run_id} is {run.status}: cancel it and wait for it to end before deleting it")
+        with self.db.read() as s:
+            busy = list(s.scalars(select(Job.id).where(Job.run_id == run_id, Job.status.in_(UNFINISHED))))
+        if busy:
+            raise Conflict(f"run {run_id} has unfinished evaluations {busy}: cancel them first")
+        with self.db.transaction() as s:
+            evaluation_ids = results.delete_run(s, run_id)
+        for evaluation_id in evaluation_ids:
+            self.store.delete_prefix(evaluation_prefix(evaluation_id))
+        self.store.delete_prefix(run_prefix(run_id))
+
+    def model_file(self, run_id: int, checkpoint: Checkpoint | None) -> str:
+        """The artifact key of a run's model: the one asked for, or (none asked) the final model, else the
+        latest checkpoint."""
+        self.get(run_id)
+        for which in model_candidates(checkpoint):
+            key = run_artifact_key(run_id, which)
+            if self.store.exists(key):
+                return key
+        raise NotFound(f"run {run_id} has no {checkpoint or 'final'} model yet"
+                       + ("" if checkpoint else " and no checkpoint"))
