@@ -255,7 +255,8 @@ def measure(args, tmp: str, url: str, big: int, processes: int) -> list[tuple]:
         peaks = [rss_mib(p)[1] for p in pids]
         print(f"peak RSS per server process after the load: {', '.join(f'{p:.0f}' for p in peaks)} MiB (goal < 250 MB each): "
               f"{'met' if max(peaks) * 1.048576 < 250 else 'NOT met'}")
-        # the uncached cost of one downsampling query over the 100k points (a new max_points each time)
+        # the cost of one downsampling of the 100k points whose body is not cached (a new max_points each time;
+        # the raw series the service keeps in memory is, after the first)
         times = []
         for mp_ in range(400, 420):
             c = http.client.HTTPConnection("127.0.0.1", port, timeout=30)
@@ -264,7 +265,7 @@ def measure(args, tmp: str, url: str, big: int, processes: int) -> list[tuple]:
             c.getresponse().read()
             times.append((time.perf_counter() - t) * 1000)
             c.close()
-        print(f"downsampling 100k points uncached (one client): median {np.median(times):.1f} ms")
+        print(f"downsampling 100k points, body uncached (one client): median {np.median(times):.1f} ms")
     finally:
         server.terminate()
         server.wait()

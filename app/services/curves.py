@@ -36,3 +36,24 @@ def mean_std_on_grid(series: Sequence[tuple[np.ndarray, np.ndarray]], points: in
         means.append(float(np.mean(vals)) if vals else None)
         stds.append(float(np.std(vals)) if vals else None)
     return {"x": grid.tolist(), "mean": means, "std": stds, "n": counts}
+
+
+def downsample(x: np.ndarray, ids: np.ndarray, values: np.ndarray, max_points: int) -> list[dict]:
+    """A series' points for a chart of ``max_points``, ordered by (x, row id). At most ``max_points``: every
+    point as it is. More: ``bucket = floor((x - lo) * max_points / (hi - lo + 1))`` (exact integers); per
+    bucket its last x, the value of its last point there (the last stored where several share that x, as on
+    the epoch axis), and the bucket's min and max value, so peaks survive."""
+    if len(x) == 0:
+        return []
+    order = np.lexsort((ids, x))
+    xs, vs = x[order], values[order]
+    if len(xs) <= max_points:
+        return [{"x": int(a), "value": float(v), "min": float(v), "max": float(v)} for a, v in zip(xs.tolist(), vs.tolist())]
+    lo, hi = int(xs[0]), int(xs[-1])
+    buckets = ((xs - lo) * max_points) // (hi - lo + 1)
+    starts = np.flatnonzero(np.r_[True, buckets[1:] != buckets[:-1]])  # xs ascending: buckets are runs
+    ends = np.r_[starts[1:], len(xs)] - 1
+    lows, highs = np.minimum.reduceat(vs, starts), np.maximum.reduceat(vs, starts)
+    return [{"x": int(a), "value": float(v), "min": float(m), "max": float(M)}
+            for a, v, m, M in zip(xs[ends].tolist(), vs[ends].tolist(), lows.tolist(), highs.tolist())]
+

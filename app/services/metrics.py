@@ -4,11 +4,12 @@ from __future__ import annotations
 
 from typing import Iterator
 
+import numpy as np
 import orjson
 from sqlalchemy import and_, func, select
 
 from app.services.cache import LruCache
-from app.services.curves import csv_chunks
+from app.services.curves import csv_chunks, downsample
 from app.services.errors import BadRequest
 from app.services.runs import RunService
 from jobs.vocabulary import XAxis
@@ -16,6 +17,7 @@ from storage.db import Database
 from storage.models import Job, MetricPoint
 
 CACHE_SIZE = 512  # series bodies (about 30 kB each at 500 points) and name lists
+RAW_CACHE_SIZE = 32  # raw series (40 bytes a point: 4 MB for 100k points)
 
 
 class MetricService:
@@ -25,6 +27,7 @@ class MetricService:
     def __init__(self, db: Database, runs: RunService) -> None:
         self.db, self.runs = db, runs
         self._cache = LruCache(CACHE_SIZE)
+        self._raws = LruCache(RAW_CACHE_SIZE)
 
     def names(self, run_id: int, run: Job | None = None) -> list[dict]:
         """The run's series and their point counts (a scan of its points: cached per run state)."""
@@ -61,28 +64,46 @@ class MetricService:
         return self._cache.get(key), key
 
     def series_json(self, run_id: int, name: str, *, max_points: int, x: XAxis) -> bytes:
-        """The series (JSON body) downsampled on the server: the x range cut into ``max_points`` buckets; per
-        bucket the last point (x and value) and the min and max of its values, so peaks survive."""
+        """The series (JSON body) downsampled on the server (``curves.downsample``): the x range cut into
+        ``max_points`` buckets; per bucket the last point (x and value) and the min and max of its values, so
+        peaks survive. The points come from the run's raw series in memory, which a write to a running run
+        extends by its new points only (``_raw``)."""
         run = self.runs.get(run_id)
         key = ("series", run_id, name, max_points, x, run.updated_at)
         hit = self._cache.get(key)
         if hit is not None:
             return hit
-        xcol = getattr(MetricPoint, x)
         # A full series name needs no look-up of the run's names (a scan of all its points, 9 ms at 100k,
         # after every write); a short name ("success_rate") or an unknown one does.
         resolved = name if self._has_series(run_id, name) else self.resolve(run_id, name, run)
-        base = and_(MetricPoint.job_id == run_id, MetricPoint.name == resolved)
-        with self.db.read() as s:  # the count, the range and the points from one snapshot
-            n, lo, hi = s.execute(select(func.count(), func.min(xcol), func.max(xcol)).where(base)).one()
-            if n <= max_points:
-                rows = s.execute(select(xcol, MetricPoint.value).where(base).order_by(xcol, MetricPoint.id)).all()
-                points = [{"x": int(r[0]), "value": r[1], "min": r[1], "max": r[1]} for r in rows]
-            else:
-                points = _bucketed(s, base, xcol, lo, hi, max_points)
-        body = orjson.dumps({"run_id": run_id, "name": resolved, "x": x, "total_points": n, "points": points,
-                             "downsampled": n > max_points})
+        raw = self._raw(run_id, resolved, run.updated_at)
+        points = downsample(raw.column(x), raw.ids, raw.values, max_points)
+        body = orjson.dumps({"run_id": run_id, "name": resolved, "x": x, "total_points": len(raw.ids), "points": points,
+                             "downsampled": len(raw.ids) > max_points})
         return self._cache.put(key, body)
+
+    def _raw(self, run_id: int, name: str, updated_at) -> RawSeries:
+        """Every point of one series, kept in memory per (run, series). A newer state of the run reads only the
+        points after the last one kept (the unique index on (job, name, env_steps) makes that a range read),
+        once the last point kept is found unchanged; a resume that discarded it (its points after a checkpoint
+        are made again, and SQLite may even reuse their row ids) makes a full read."""
+        key = (run_id, name)
+        kept: RawSeries | None = self._raws.get(key)
+        if kept is not None and kept.updated_at == updated_at:
+            return kept
+        base = and_(MetricPoint.job_id == run_id, MetricPoint.name == name)
+        columns = (MetricPoint.id, MetricPoint.env_steps, MetricPoint.epoch, MetricPoint.wall_time_s, MetricPoint.value)
+        with self.db.read() as s:
+            last = None
+            if kept is not None and len(kept.ids):
+                last = s.execute(select(*columns).where(base, MetricPoint.env_steps == int(kept.env_steps[-1]))).first()
+            if last is not None and tuple(last) == kept.last:
+                rows = s.execute(select(*columns).where(base, MetricPoint.env_steps > int(kept.env_steps[-1]))
+                                 .order_by(MetricPoint.env_steps)).all()
+                raw = kept.extended(rows, updated_at)
+            else:
+                raw = RawSeries.of(s.execute(select(*columns).where(base).order_by(MetricPoint.env_steps)).all(), updated_at)
+        return self._raws.put(key, raw)
 
     def _has_series(self, run_id: int, name: str) -> bool:
         with self.db.read() as s:
@@ -110,28 +131,31 @@ class MetricService:
         return csv_chunks(["name", "env_steps", "epoch", "wall_time_s", "value"], rows)
 
 
-def _bucketed(s, base, xcol, lo, hi, max_points) -> list[dict]:
-    """One point per bucket, ``bucket = floor((x - lo) * max_points / (hi - lo + 1))`` (integer arithmetic: the
-    same on SQLite and PostgreSQL): the bucket's last x and its value, and the bucket's min and max."""
-    span = int(hi) - int(lo) + 1
-    bucket = (((xcol - int(lo)) * max_points) // span).label("bucket")
-    inner = (
-        select(bucket, func.max(xcol).label("x_last"), func.min(MetricPoint.value).label("vmin"),
-               func.max(MetricPoint.value).label("vmax"))
-        .where(base)
-        .group_by(bucket)
-        .subquery()
-    )
-    rows = s.execute(
-        select(inner.c.x_last, MetricPoint.value, inner.c.vmin, inner.c.vmax)
-        .join(MetricPoint, and_(base, xcol == inner.c.x_last))
-        .order_by(inner.c.x_last, MetricPoint.id)
-    ).all()
-    points, seen = [], set()
-    for x_last, value, vmin, vmax in rows:
-        if x_last in seen:  # epoch axis: several points can share an x; keep the last one stored
-            points[-1]["value"] = value
-            continue
-        seen.add(x_last)
-        points.append({"x": int(x_last), "value": value, "min": vmin, "max": vmax})
-    return points
+class RawSeries:
+    """One series' points as arrays ordered by env steps (their row ids, both x axes, wall times, values)."""
+
+    def __init__(self, ids, env_steps, epochs, wall, values, updated_at) -> None:
+        self.ids, self.env_steps, self.epochs, self.wall, self.values = ids, env_steps, epochs, wall, values
+        self.updated_at = updated_at
+
+    @classmethod
+    def of(cls, rows, updated_at) -> RawSeries:
+        cols = list(zip(*rows)) if rows else [(), (), (), (), ()]
+        return cls(np.array(cols[0], np.int64), np.array(cols[1], np.int64), np.array(cols[2], np.int64),
+                   np.array(cols[3], float), np.array(cols[4], float), updated_at)
+
+    def extended(self, rows, updated_at) -> RawSeries:
+        if not rows:
+            return RawSeries(self.ids, self.env_steps, self.epochs, self.wall, self.values, updated_at)
+        new = RawSeries.of(rows, updated_at)
+        return RawSeries(*(np.concatenate([a, b]) for a, b in zip(
+            (self.ids, self.env_steps, self.epochs, self.wall, self.values), (new.ids, new.env_steps, new.epochs, new.wall, new.values))),
+            updated_at)
+
+    @property
+    def last(self) -> tuple:
+        """The last point as a row (id, env_steps, epoch, wall_time_s, value), to compare with the database's."""
+        return (int(self.ids[-1]), int(self.env_steps[-1]), int(self.epochs[-1]), float(self.wall[-1]), float(self.values[-1]))
+
+    def column(self, x: XAxis) -> np.ndarray:
+        return self.env_steps if x == "env_steps" else self.epochs
