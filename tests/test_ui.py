@@ -211,3 +211,21 @@ def test_sweep_view_lists_its_runs_and_grouped_curves(server, browser, tmp_path)
     assert meta["bands"] == 1
     assert "2 succeeded" in browser.execute_script("return document.querySelector('#sweep-counts').textContent")
     shot(browser, tmp_path, "sweep")
+
+
+def test_the_ui_modules_escape_by_default_and_take_their_names_from_the_api(server, browser):
+    browser.get(server.base + "/#/runs")
+    wait_js(browser, "return document.querySelector('#runs-table') !== null", what="the runs view")
+    out = browser.execute_async_script("""
+        const done = arguments[arguments.length - 1];
+        Promise.all([import('/js/html.js'), fetch('/api/meta').then((r) => r.json())]).then(([m, meta]) => {
+          const name = '<img src=x onerror=alert(1)>';
+          const row = m.html`<td>${name}</td>${[m.html`<b>${'a&b'}</b>`, m.raw('<i>ok</i>')]}${null}${false}`;
+          const statuses = [...document.querySelectorAll('select[name=status] option')].map((o) => o.value).filter(Boolean);
+          const spaces = [...document.querySelectorAll('select[name=action_space] option')].map((o) => o.value).filter(Boolean);
+          done({ row: String(row), statuses, spaces, meta });
+        }).catch((e) => done({ error: String(e) }));
+    """)
+    assert "error" not in out, out
+    assert out["row"] == "<td>&lt;img src=x onerror=alert(1)&gt;</td><b>a&amp;b</b><i>ok</i>"
+    assert out["statuses"] == out["meta"]["statuses"] and out["spaces"] == out["meta"]["action_spaces"]

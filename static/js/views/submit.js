@@ -1,0 +1,69 @@
+// The forms: a training run, an evaluation, a sweep; a 422's errors shown beside their fields.
+import { api } from "/js/api.js";
+import { esc, num } from "/js/format.js";
+import { fieldErrorSpans, showFieldErrors } from "/js/forms.js";
+import { loadMeta, options } from "/js/meta.js";
+import { stop } from "/js/view.js";
+
+export async function render(root, { query: p }) {
+  const run = p.get("run") || "";
+  const m = await loadMeta();
+  root.innerHTML = `
+    <h1>Submit</h1>
+    <h2>Training run</h2>
+    <form id="run-form" class="card grid" novalidate>
+      <label>action space <select name="action_space">${options(m.action_spaces)}</select></label>
+      <label>clearance (mm) <input name="clearance_mm" type="number" step="any" value="2"></label>
+      <label>seed <input name="seed" type="number" value="0"></label>
+      <label>preset <select name="preset">${options(m.presets, "fast")}</select></label>
+      <label>total env steps (blank: preset's) <input name="total_timesteps" type="number"></label>
+      <label>initial offset <input name="initial_offset" type="number" step="any" value="0.1"></label>
+      <label>cartesian orientation <select name="cartesian_orientation">${options(m.cartesian_orientations, "action")}</select></label>
+      <label>priority <input name="priority" type="number" value="0"></label>
+      <div><button type="submit">Queue run</button><div class="form-error error"></div></div>
+    </form>
+    <h2>Evaluation</h2>
+    <form id="eval-form" class="card grid" novalidate>
+      <label>run id <input name="run_id" type="number" value="${esc(run)}"></label>
+      <label>kind <select name="kind">${options(m.evaluation_kinds)}</select></label>
+      <label>settings (N or mm, comma-separated) <input name="settings" placeholder="5,10,20"></label>
+      <label>episodes per setting <input name="episodes" type="number" value="10"></label>
+      <label>seed <input name="seed" type="number" value="0"></label>
+      <label>record (first N episodes) <input name="record" type="number" value="1"></label>
+      <div><button type="submit">Queue evaluation</button><div class="form-error error"></div></div>
+    </form>
+    <h2>Sweep</h2>
+    <form id="sweep-form" class="card" novalidate>
+      <label>name <input name="name" placeholder="optional"></label>
+      <label>base (JSON) <textarea name="base" rows="2">{"preset": "fast", "clearance_mm": 2}</textarea></label>
+      <label>grid (JSON) <textarea name="grid" rows="2">{"action_space": ["joint_position", "cartesian_impedance", "variable_impedance"], "seed": [0, 1]}</textarea></label>
+      <div><button type="submit">Queue sweep</button><div class="form-error error"></div></div>
+    </form>`;
+  for (const f of root.querySelectorAll("form")) fieldErrorSpans(f);
+
+  const runForm = root.querySelector("#run-form");
+  runForm.onsubmit = async (ev) => {
+    ev.preventDefault();
+    const f = Object.fromEntries(new FormData(runForm));
+    const body = { action_space: f.action_space, clearance_mm: num(f.clearance_mm), seed: num(f.seed), preset: f.preset,
+      total_timesteps: num(f.total_timesteps), initial_offset: num(f.initial_offset), cartesian_orientation: f.cartesian_orientation, priority: num(f.priority) };
+    try { const r = await api.post("/api/runs", body); location.hash = `#/runs/${r.id}`; } catch (err) { showFieldErrors(runForm, err); }
+  };
+  const evalForm = root.querySelector("#eval-form");
+  evalForm.onsubmit = async (ev) => {
+    ev.preventDefault();
+    const f = Object.fromEntries(new FormData(evalForm));
+    const body = { kind: f.kind, episodes: num(f.episodes), seed: num(f.seed), record: num(f.record),
+      settings: f.settings.trim() ? f.settings.split(",").map((v) => Number(v.trim())) : [] };
+    try { await api.post(`/api/runs/${num(f.run_id)}/evaluations`, body); location.hash = `#/runs/${num(f.run_id)}`; } catch (err) { showFieldErrors(evalForm, err); }
+  };
+  const sweepForm = root.querySelector("#sweep-form");
+  sweepForm.onsubmit = async (ev) => {
+    ev.preventDefault();
+    const f = Object.fromEntries(new FormData(sweepForm));
+    let body;
+    try { body = { name: f.name || undefined, base: JSON.parse(f.base), grid: JSON.parse(f.grid) }; } catch (err) { showFieldErrors(sweepForm, `invalid JSON: ${err.message}`); return; }
+    try { const s = await api.post("/api/sweeps", body); location.hash = `#/sweeps/${s.id}`; } catch (err) { showFieldErrors(sweepForm, err); }
+  };
+  return () => stop(root);
+}

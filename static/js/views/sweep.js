@@ -1,0 +1,51 @@
+// One sweep: its runs and its curves (mean ± std over seeds per group).
+import { api, query } from "/js/api.js";
+import { lineChart } from "/js/charts.js";
+import { esc, fmt, progressBar, statusBadge } from "/js/format.js";
+import { REFRESH_MS, every, stop } from "/js/view.js";
+
+// meanStd on another grid -> values at the points of `grid` (null outside its range)
+function resample(ms, grid) {
+  const at = (arr, gx) => {
+    const xs = ms.x;
+    if (!xs.length || gx < xs[0] || gx > xs[xs.length - 1]) return null;
+    let j = 0;
+    while (j < xs.length - 1 && xs[j + 1] < gx) j++;
+    const a = arr[j], b = arr[Math.min(j + 1, xs.length - 1)];
+    if (a === null || b === null) return a ?? b;
+    const x0 = xs[j], x1 = xs[Math.min(j + 1, xs.length - 1)];
+    return x1 === x0 ? a : a + ((b - a) * (gx - x0)) / (x1 - x0);
+  };
+  return { mean: grid.map((g) => at(ms.mean, g)), std: grid.map((g) => at(ms.std, g)) };
+}
+
+export async function render(root, { id }) {
+  const sweep = await api.get(`/api/sweeps/${id}`);
+  root.innerHTML = `
+    <h1>Sweep ${id}${sweep.name ? `: ${esc(sweep.name)}` : ""}</h1>
+    <div class="card"><dl class="kv"><dt>base</dt><dd><code>${esc(JSON.stringify(sweep.base))}</code></dd>
+      <dt>grid</dt><dd><code>${esc(JSON.stringify(sweep.grid))}</code></dd>
+      <dt>runs</dt><dd id="sweep-counts"></dd></dl></div>
+    <div class="filters"><label>x-axis <select id="sw-x"><option value="env_steps">env steps</option><option value="epoch">epochs</option></select></label></div>
+    <div class="card"><h3>evaluation success rate, mean ± std over seeds</h3><div id="sweep-chart"></div></div>
+    <table id="sweep-runs"><thead><tr><th>id</th><th>name</th><th>status</th><th>progress</th><th>success</th></tr></thead><tbody></tbody></table>`;
+  root.querySelector("#sw-x").onchange = () => draw();
+  async function draw() {
+    const [s, runs, curves] = await Promise.all([
+      api.get(`/api/sweeps/${id}`), api.get(`/api/runs${query({ sweep: id, limit: 500, sort: "id" })}`),
+      api.get(`/api/sweeps/${id}/curves${query({ name: "eval/success_rate", x: root.querySelector("#sw-x").value, points: 100 })}`),
+    ]);
+    if (!root.querySelector("#sweep-runs")) return;
+    root.querySelector("#sweep-counts").textContent = Object.entries(s.status_counts).map(([k, v]) => `${v} ${k}`).join(", ");
+    root.querySelector("#sweep-runs tbody").innerHTML = runs.items.map((r) => `<tr><td><a href="#/runs/${r.id}">${r.id}</a></td><td>${esc(r.name)}</td><td>${statusBadge(r.status)}</td><td>${progressBar(r.progress)}</td><td>${fmt(r.latest_success_rate)}</td></tr>`).join("");
+    const groups = curves.groups.filter((g) => g.x.length);
+    const el = root.querySelector("#sweep-chart");
+    if (!groups.length) { el.innerHTML = `<p class="muted">no evaluations yet</p>`; return; }
+    const grid = groups.reduce((a, b) => (b.x[b.x.length - 1] > a.x[a.x.length - 1] ? b : a)).x;
+    const bands = groups.map((g) => ({ label: Object.values(g.group).join(" · ") || "all", x: grid, ...resample({ x: g.x, mean: g.mean, std: g.std }, grid) }));
+    lineChart(el, "sweep", { xLabel: root.querySelector("#sw-x").value, yLabel: "success rate", yRange: [0, 1], bands });
+  }
+  await draw();
+  every(root, REFRESH_MS * 2, () => draw().catch(() => {}));
+  return () => stop(root);
+}
