@@ -86,3 +86,25 @@ def wait_healthy(port: int, timeout: float = 30.0) -> None:
             return
         except OSError:
             time.sleep(0.25)
+
+
+# --- one trained model for the whole test run ----------------------------------------------------------
+@pytest.fixture(scope="session")
+def trained_run(tmp_path_factory):
+    """A data dir holding one finished smoke run (a real worker trained it) and its recorded disturbance
+    evaluation: ``(settings, run_id, evaluation_id)``. Trained once per test run; tests that change the data
+    copy the directory first."""
+    from fastapi.testclient import TestClient
+
+    from app.main import create_app
+    from app.settings import Settings
+    from worker.loop import Worker, WorkerOptions
+
+    tmp = tmp_path_factory.mktemp("trained")
+    settings = Settings(data_dir=tmp, heartbeat_s=0.5, lease_s=5, poll_s=0.2, retry_backoff_s=0)
+    with TestClient(create_app(settings)) as c:
+        run = c.post("/api/runs", json={"action_space": "cartesian_impedance", "clearance_mm": 2.0, "seed": 0, "preset": "smoke"}).json()
+        ev = c.post(f"/api/runs/{run['id']}/evaluations", json={"kind": "disturbance", "settings": [0, 25], "episodes": 2, "record": 1}).json()
+    Worker(WorkerOptions(database_url=settings.resolved_database_url, artifacts_dir=settings.resolved_artifacts_dir,
+                         heartbeat_s=0.5, lease_s=5, poll_s=0.2, retry_backoff_s=0, exit_when_idle=True)).run()
+    return settings, run["id"], ev["id"]

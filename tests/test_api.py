@@ -15,7 +15,6 @@ from sqlalchemy import insert
 from app.main import create_app
 from app.settings import Settings
 from storage.models import Job, MetricPoint
-from worker.loop import Worker, WorkerOptions
 
 SMOKE = {"action_space": "cartesian_impedance", "clearance_mm": 2.0, "seed": 0, "preset": "smoke"}
 
@@ -25,17 +24,9 @@ def make_settings(tmp, **kw) -> Settings:
 
 
 @pytest.fixture(scope="module")
-def finished(tmp_path_factory):
-    """A data dir holding one finished smoke run and its recorded disturbance evaluation (a real worker)."""
-    tmp = tmp_path_factory.mktemp("api")
-    settings = make_settings(tmp)
-    with TestClient(create_app(settings)) as c:
-        run = c.post("/api/runs", json=SMOKE).json()
-        ev = c.post(f"/api/runs/{run['id']}/evaluations", json={"kind": "disturbance", "settings": [0, 25], "episodes": 2, "record": 1}).json()
-    options = WorkerOptions(database_url=settings.resolved_database_url, artifacts_dir=settings.resolved_artifacts_dir,
-                            heartbeat_s=0.5, lease_s=5, poll_s=0.2, retry_backoff_s=0, exit_when_idle=True)
-    Worker(options).run()
-    return settings, run["id"], ev["id"]
+def finished(trained_run):
+    """A data dir holding one finished smoke run and its recorded disturbance evaluation (conftest's, shared)."""
+    return trained_run
 
 
 @pytest.fixture

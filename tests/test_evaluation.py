@@ -7,19 +7,18 @@ from pydantic import ValidationError
 from jobs.config import TrainConfig
 from jobs.evaluation import EvaluationConfig
 from worker.training.evaluation import evaluate, make_eval_env, summarize
-from worker.training.train import train
+from jobs.artifacts import run_artifact_key
 
 SMOKE = TrainConfig(action_space="cartesian_impedance", clearance_mm=2.0, seed=0, preset="smoke")
 
 
 @pytest.fixture(scope="module")
-def model_and_env(tmp_path_factory):
+def model_and_env(trained_run):
     from stable_baselines3 import SAC
 
-    run = tmp_path_factory.mktemp("run")
-    result = train(SMOKE, run)
+    settings, run_id, _ = trained_run  # the test run's one trained smoke model (conftest), trained with SMOKE
     env = make_eval_env(SMOKE.env_options(), SMOKE.resolved_preset().env.max_episode_steps)
-    model = SAC.load(result.model_path, env=env)
+    model = SAC.load(settings.resolved_artifacts_dir / run_artifact_key(run_id, "final"), env=env)
     yield model, env
     env.close()
 
