@@ -2,5 +2,5 @@
 replay server and the HTTP client's commands.
 
 The API process never imports torch or stable-baselines3, and nothing here imports ``worker``: work that needs
-them runs in a worker (``tests/test_layers.py``, ``tests/test_api.py``).
+them runs in a worker (``tests/test_layers.py``, ``tests/app/test_api.py``).
 """

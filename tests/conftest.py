@@ -108,3 +108,31 @@ def trained_run(tmp_path_factory):
     Worker(WorkerOptions(database_url=settings.resolved_database_url, artifacts_dir=settings.resolved_artifacts_dir,
                          heartbeat_s=0.5, lease_s=5, poll_s=0.2, retry_backoff_s=0, exit_when_idle=True)).run()
     return settings, run["id"], ev["id"]
+
+
+# --- processes ------------------------------------------------------------------------------------------
+def children_of(pid: int) -> list[int]:
+    """The ids of ``pid``'s child processes (from /proc)."""
+    from pathlib import Path
+
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def alive(pid: int) -> bool:
+    """Whether ``pid`` runs (a zombie does not)."""
+    from pathlib import Path
+
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+

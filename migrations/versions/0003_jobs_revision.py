@@ -15,7 +15,7 @@ update two jobs in opposite orders).
 
 Trap for later migrations: SQLite's batch mode (``op.batch_alter_table("jobs")``) copies the table and
 drops the old one, and its triggers with it. A migration that batch-alters ``jobs`` must create the
-triggers again (``create_jobs_triggers()`` below); tests/test_queue.py checks them at head.
+triggers again (``create_jobs_triggers()`` below); tests/storage/test_queue.py checks them at head.
 """
 import sqlalchemy as sa
 from alembic import op

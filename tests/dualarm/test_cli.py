@@ -3,6 +3,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 DUALARM = str(Path(sys.executable).with_name("dualarm"))
 
 
@@ -75,3 +77,64 @@ def test_client_creates_retry_on_connection_errors_with_one_idempotency_key(monk
     finally:
         server.shutdown()
         server.server_close()
+
+
+@pytest.fixture(scope="module")
+def live_server(tmp_path_factory):
+    """`dualarm serve --workers 0` on a free port (a real uvicorn server; nothing trains)."""
+    from tests.conftest import free_port, wait_healthy
+
+    tmp = tmp_path_factory.mktemp("cli-server")
+    port = free_port()
+    env = {**os.environ, "DUALARM_DATA_DIR": str(tmp), "DUALARM_PORT": str(port), "DUALARM_WORKERS": "0", "DUALARM_VISER_PORT": "0"}
+    env.pop("DUALARM_API_TOKEN", None)
+    proc = subprocess.Popen([sys.executable, "-m", "dualarm.cli", "serve"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        wait_healthy(port)
+        yield f"http://127.0.0.1:{port}", tmp
+    finally:
+        proc.terminate()
+        proc.wait(timeout=60)
+
+
+def _cli(url, *args):
+    return subprocess.run([DUALARM, *args, "--url", url], capture_output=True, text=True, timeout=120)
+
+
+def test_the_client_commands_and_their_exit_codes(live_server):
+    import json
+    import re
+
+    url, tmp = live_server
+    out = _cli(url, "submit", "--action-space", "joint_position", "--clearance-mm", "2", "--seed", "4", "--preset", "smoke")
+    assert out.returncode == 0, out.stderr
+    run_id = int(re.match(r"run (\d+) queued: joint_position-2mm-smoke-seed4", out.stdout).group(1))
+    out = _cli(url, "runs")
+    assert out.returncode == 0 and "joint_position-2mm-smoke-seed4" in out.stdout and "1 of 1 runs" in out.stdout
+    out = _cli(url, "show", str(run_id))
+    assert out.returncode == 0 and json.loads(out.stdout)["config"]["seed"] == 4
+    out = _cli(url, "eval", str(run_id), "--kind", "disturbance", "--settings", "0,20", "--episodes", "2")
+    assert out.returncode == 0 and f"of run {run_id} queued (disturbance)" in out.stdout, out.stderr
+    sweep = tmp / "sweep.json"
+    sweep.write_text(json.dumps({"base": {"preset": "smoke", "clearance_mm": 2, "action_space": "cartesian_impedance"},
+                                 "grid": {"seed": [0, 1]}}))
+    out = _cli(url, "sweep", str(sweep))
+    assert out.returncode == 0 and re.match(r"sweep \d+: 2 runs queued", out.stdout), out.stderr
+    out = _cli(url, "cancel", str(run_id))
+    assert out.returncode == 0 and f"run {run_id}: cancelled" in out.stdout
+    # 2: the server refused the request, and says why
+    out = _cli(url, "submit", "--action-space", "joint_position", "--clearance-mm", "99", "--seed", "0")
+    assert out.returncode == 2 and "clearance_mm" in out.stderr
+    out = _cli(url, "show", "999999")
+    assert out.returncode == 2 and "no run with id 999999" in out.stderr
+    out = _cli(url, "cancel", str(run_id))  # already cancelled: 409
+    assert out.returncode == 2 and "already cancelled" in out.stderr
+    out = _cli(url, "eval", str(run_id), "--kind", "peg_offset", "--settings", "a,b")
+    assert out.returncode == 2 and "--settings must be numbers" in out.stderr
+    out = _cli(url, "sweep", str(tmp / "missing.json"))
+    assert out.returncode == 2 and "cannot read sweep file" in out.stderr
+    # 3: nothing listens there
+    from tests.conftest import free_port
+
+    out = _cli(f"http://127.0.0.1:{free_port()}", "runs")
+    assert out.returncode == 3 and out.stderr

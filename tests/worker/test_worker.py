@@ -17,6 +17,7 @@ from storage.artifacts import LocalArtifactStore
 from storage.db import Database
 from storage.models import Artifact, EvaluationEpisode, Job, MetricPoint, RecordedEpisode, Worker
 from jobs.enqueue import enqueue_evaluation, enqueue_training
+from tests.conftest import alive, children_of
 
 SMOKE = {"action_space": "cartesian_impedance", "clearance_mm": 2.0, "seed": 0, "preset": "smoke"}
 pytestmark = pytest.mark.slow
@@ -81,24 +82,6 @@ def metric_steps(db, job_id, name="train/episode_success"):
         return list(s.scalars(select(MetricPoint.env_steps).where(MetricPoint.job_id == job_id, MetricPoint.name == name).order_by(MetricPoint.id)))
 
 
-def children_of(pid: int) -> list[int]:
-    out = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if int(fields[1]) == pid:
-            out.append(int(stat.parent.name))
-    return out
-
-
-def alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return False
-    return state != "Z"
 
 
 def test_training_and_evaluation_jobs_end_to_end(service):

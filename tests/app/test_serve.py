@@ -9,8 +9,7 @@ import time
 
 import pytest
 
-from tests.conftest import free_port, wait_healthy
-from tests.test_worker import alive, children_of
+from tests.conftest import alive, children_of, free_port, wait_healthy
 
 
 @pytest.mark.slow

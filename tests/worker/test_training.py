@@ -155,7 +155,7 @@ def test_paper_networks_have_4_and_3_linear_layers():
 
 
 def test_a_preset_file_with_an_unknown_key_is_an_error(tmp_path):
-    text = (Path(__file__).parents[1] / "jobs" / "presets" / "smoke.toml").read_text()
+    text = (Path(__file__).parents[2] / "jobs" / "presets" / "smoke.toml").read_text()
     bad = tmp_path / "bad.toml"
     bad.write_text(text.replace("[sac]", "[sac]\nlearning_rat = 0.1"))
     with pytest.raises(ValueError, match="learning_rat") as err:
