@@ -1,7 +1,7 @@
 // Runs side by side: overlaid, or grouped by action space and clearance (mean ± std over seeds).
 import { api, query } from "/js/api.js";
 import { lineChart, linspace, meanStd } from "/js/charts.js";
-import { esc } from "/js/format.js";
+import { html } from "/js/html.js";
 import { REFRESH_MS, every, stop } from "/js/view.js";
 
 export async function render(root, { query: p }) {
@@ -9,13 +9,13 @@ export async function render(root, { query: p }) {
   const mode = p.get("mode") || "overlay";
   const x = p.get("x") || "env_steps";
   const name = p.get("name") || "eval/success_rate";
-  root.innerHTML = `
+  root.innerHTML = html`
     <h1>Compare</h1>
     <div class="filters">
       <label>runs (ids) <input id="cmp-ids" value="${ids.join(",")}" placeholder="1,2,3"></label>
       <label>view <select id="cmp-mode"><option value="overlay">overlay</option><option value="grouped">grouped: action space × clearance, mean ± std over seeds</option></select></label>
       <label>x-axis <select id="cmp-x"><option value="env_steps">env steps</option><option value="epoch">epochs</option></select></label>
-      <label>series <input id="cmp-name" value="${esc(name)}"></label>
+      <label>series <input id="cmp-name" value="${name}"></label>
       <button id="cmp-go">Show</button>
     </div>
     <div class="card"><div id="compare-chart"></div></div><div id="compare-legend" class="muted"></div>`;
@@ -24,7 +24,7 @@ export async function render(root, { query: p }) {
   root.querySelector("#cmp-go").onclick = () => {
     location.hash = `#/compare${query({ ids: root.querySelector("#cmp-ids").value.replace(/\s/g, ""), mode: root.querySelector("#cmp-mode").value, x: root.querySelector("#cmp-x").value, name: root.querySelector("#cmp-name").value })}`;
   };
-  if (!ids.length) { root.querySelector("#compare-chart").innerHTML = `<p class="muted">Select runs in the Runs table, or type their ids.</p>`; return () => stop(root); }
+  if (!ids.length) { root.querySelector("#compare-chart").innerHTML = html`<p class="muted">Select runs in the Runs table, or type their ids.</p>`; return () => stop(root); }
   async function draw() {
     const runs = await Promise.all(ids.map((id) => api.get(`/api/runs/${id}`)));
     const series = await Promise.all(ids.map((id) => api.get(`/api/runs/${id}/metrics${query({ name, max_points: 500, x })}`).catch(() => ({ points: [] }))));

@@ -1,7 +1,8 @@
 // One recorded episode: the policy's joint targets (or actions) and the goal distance over time.
 import { api } from "/js/api.js";
 import { lineChart } from "/js/charts.js";
-import { esc, fmt } from "/js/format.js";
+import { fmt } from "/js/format.js";
+import { html } from "/js/html.js";
 import { stop } from "/js/view.js";
 
 export async function render(root, { id }) {
@@ -22,13 +23,13 @@ export async function render(root, { id }) {
   const jp = space === "joint_position";
   const jointTitle = !jp ? "actions" : t.q_target ? "desired joint positions q_desired (the policy's targets)" : "desired joint positions: q + 0.05 rad · action";
   const penetration = ep.meta.max_penetration_mm;
-  root.innerHTML = `
+  root.innerHTML = html`
     <h1>Episode ${id}</h1>
     <div class="card"><dl class="kv">
-      <dt>run</dt><dd><a href="#/runs/${ep.run_id}">run ${ep.run_id}</a>, evaluation #${ep.evaluation_id} (${esc(ep.meta.evaluation_kind || "")}, setting ${ep.setting})</dd>
+      <dt>run</dt><dd><a href="#/runs/${ep.run_id}">run ${ep.run_id}</a>, evaluation #${ep.evaluation_id} (${ep.meta.evaluation_kind || ""}, setting ${ep.setting})</dd>
       <dt>outcome</dt><dd>${ep.success ? "inserted" : "not inserted"} after ${ep.n_steps} steps (${(ep.n_steps * dt).toFixed(2)} s)</dd>
       <dt>physical</dt><dd id="ep-physical">${ep.meta.physical_success === undefined || ep.meta.physical_success === null ? "not recorded" : ep.meta.physical_success ? "yes" : "no"}${penetration === undefined || penetration === null ? "" : `; deepest contact penetration ${fmt(penetration, 3)} mm`}</dd>
-      <dt>action space</dt><dd>${esc(space)}${jp && ep.meta.config.joint_target ? ` (${esc(ep.meta.config.joint_target)} targets)` : ""}</dd>
+      <dt>action space</dt><dd>${space}${jp && ep.meta.config.joint_target ? ` (${ep.meta.config.joint_target} targets)` : ""}</dd>
       <dt>replay</dt><dd><a class="replay" href="${ep.replay_url}" target="_blank" rel="noopener">replay in 3D</a></dd>
     </dl></div>
     <div class="charts">

@@ -1,7 +1,8 @@
 // One run: its summary, curves, evaluations and recorded episodes; refreshed while shown.
 import { api, query } from "/js/api.js";
 import { lineChart } from "/js/charts.js";
-import { duration, esc, fmt, progressBar, statusBadge, when } from "/js/format.js";
+import { duration, fmt, progressBar, statusBadge, when } from "/js/format.js";
+import { html } from "/js/html.js";
 import { REFRESH_MS, every, showError, stop } from "/js/view.js";
 
 const RUN_CURVES = [
@@ -13,11 +14,11 @@ const RUN_CURVES = [
 
 export async function render(root, { id }) {
   let run = await api.get(`/api/runs/${id}`);
-  root.innerHTML = `
-    <h1>Run ${id}: <span id="run-name">${esc(run.name)}</span></h1>
+  root.innerHTML = html`
+    <h1>Run ${id}: <span id="run-name">${run.name}</span></h1>
     <div class="card" id="run-summary"></div>
     <div class="filters"><label>x-axis <select id="x-axis"><option value="env_steps">env steps</option><option value="epoch">epochs</option></select></label></div>
-    <div class="charts">${RUN_CURVES.map(([name, title], i) => `<div class="chart card"><h3>${title}</h3><div id="curve-${i}" data-metric="${name}"></div></div>`).join("")}</div>
+    <div class="charts">${RUN_CURVES.map(([name, title], i) => html`<div class="chart card"><h3>${title}</h3><div id="curve-${i}" data-metric="${name}"></div></div>`)}</div>
     <h2>Evaluations</h2><div id="evaluations"></div>
     <h2>Recorded episodes</h2><div id="episodes"></div>`;
   const xSel = root.querySelector("#x-axis");
@@ -26,20 +27,20 @@ export async function render(root, { id }) {
   function summary() {
     const r = run;
     const result = r.result || {};
-    root.querySelector("#run-summary").innerHTML = `
+    root.querySelector("#run-summary").innerHTML = html`
       <dl class="kv">
         <dt>status</dt><dd>${statusBadge(r.status)} ${r.cancel_requested && r.status === "running" ? "(stopping)" : ""}</dd>
         <dt>progress</dt><dd>${progressBar(r.progress)} ${r.timesteps_done} / ${r.total_timesteps ?? "?"} env steps</dd>
         <dt>latest eval success</dt><dd id="latest-success">${fmt(r.latest_success_rate)}</dd>
         <dt>attempts</dt><dd>${r.attempts} of ${r.max_attempts}</dd>
         <dt>started / finished</dt><dd>${when(r.started_at)} / ${when(r.finished_at)} (${duration(r.duration_s)})</dd>
-        ${result.best_success_rate !== undefined ? `<dt>best / final success</dt><dd>${fmt(result.best_success_rate)} / ${fmt(result.final_success_rate)}</dd>` : ""}
-        <dt>config</dt><dd><code>${esc(JSON.stringify(r.config))}</code></dd>
+        ${result.best_success_rate !== undefined ? html`<dt>best / final success</dt><dd>${fmt(result.best_success_rate)} / ${fmt(result.final_success_rate)}</dd>` : ""}
+        <dt>config</dt><dd><code>${JSON.stringify(r.config)}</code></dd>
       </dl>
-      ${r.error ? `<pre class="error-box" id="run-error">${esc(r.error)}</pre>` : ""}
+      ${r.error ? html`<pre class="error-box" id="run-error">${r.error}</pre>` : ""}
       <p>
-        ${["queued", "running"].includes(r.status) ? `<button id="cancel-run">Cancel</button>` : ""}
-        ${r.status === "succeeded" || r.timesteps_done > 0 ? `<a href="/api/runs/${id}/model" id="model-link" download>download model (SB3 zip)</a>` : ""}
+        ${["queued", "running"].includes(r.status) ? html`<button id="cancel-run">Cancel</button>` : ""}
+        ${r.status === "succeeded" || r.timesteps_done > 0 ? html`<a href="/api/runs/${id}/model" id="model-link" download>download model (SB3 zip)</a>` : ""}
         · <a href="#/submit?run=${id}">evaluate…</a> · <a href="/api/runs/${id}/metrics?format=csv">metrics CSV</a>
       </p>`;
     const cancel = root.querySelector("#cancel-run");
@@ -55,7 +56,7 @@ export async function render(root, { id }) {
       if (!el) return;
       let series;
       try { series = await api.get(`/api/runs/${id}/metrics${query({ name, max_points: 500, x })}`); } catch { return; }
-      if (!series.points.length) { el.innerHTML = `<p class="muted">no points yet</p>`; return; }
+      if (!series.points.length) { el.innerHTML = html`<p class="muted">no points yet</p>`; return; }
       lineChart(el, `run-${name}`, { xLabel: x === "epoch" ? "epoch" : "env steps", yLabel: title, yRange,
         series: [{ label: name, points: series.points.map((p) => [p.x, p.value]) }] });
     }));
@@ -72,13 +73,13 @@ export async function render(root, { id }) {
     const snapshot = JSON.stringify(evals);
     if (snapshot === shownEvals) return;
     shownEvals = snapshot;
-    if (!evals.length) { el.innerHTML = `<p class="muted">none yet</p>`; return; }
-    el.innerHTML = evals.map((e) => `
+    if (!evals.length) { el.innerHTML = html`<p class="muted">none yet</p>`; return; }
+    el.innerHTML = evals.map((e) => html`
       <div class="card" data-evaluation-id="${e.id}">
-        <b>#${e.id} ${esc(e.config.kind)}</b> ${statusBadge(e.status)} ${progressBar(e.progress)} ${e.episodes_done}/${e.episodes_total} episodes
-        ${e.error ? `<pre class="error-box">${esc(e.error)}</pre>` : ""}
-        ${e.summary ? `<table><thead><tr><th>setting</th><th>episodes</th><th>success</th><th title="inserted, and no contact deeper than half the clearance while inserted">physical success</th><th>mean length</th><th>mean first success</th><th>mean EE offset (mm)</th><th>max penetration (mm)</th></tr></thead><tbody>
-          ${e.summary.map((s) => `<tr><td>${s.setting}</td><td>${s.episodes}</td><td>${fmt(s.success_rate)}</td><td>${fmt(s.physical_success_rate)}</td><td>${fmt(s.mean_episode_length, 0)}</td><td>${fmt(s.mean_first_success_step, 0)}</td><td>${fmt(s.mean_ee_offset_mm, 1)}</td><td>${fmt(s.max_penetration_mm, 3)}</td></tr>`).join("")}
+        <b>#${e.id} ${e.config.kind}</b> ${statusBadge(e.status)} ${progressBar(e.progress)} ${e.episodes_done}/${e.episodes_total} episodes
+        ${e.error ? html`<pre class="error-box">${e.error}</pre>` : ""}
+        ${e.summary ? html`<table><thead><tr><th>setting</th><th>episodes</th><th>success</th><th title="inserted, and no contact deeper than half the clearance while inserted">physical success</th><th>mean length</th><th>mean first success</th><th>mean EE offset (mm)</th><th>max penetration (mm)</th></tr></thead><tbody>
+          ${e.summary.map((s) => html`<tr><td>${s.setting}</td><td>${s.episodes}</td><td>${fmt(s.success_rate)}</td><td>${fmt(s.physical_success_rate)}</td><td>${fmt(s.mean_episode_length, 0)}</td><td>${fmt(s.mean_first_success_step, 0)}</td><td>${fmt(s.mean_ee_offset_mm, 1)}</td><td>${fmt(s.max_penetration_mm, 3)}</td></tr>`)}
         </tbody></table>
         <details class="evaluation-episodes" data-evaluation-id="${e.id}"><summary>every episode</summary><div class="episode-rows"></div></details><div class="charts"><div class="chart" id="eval-${e.id}-success"></div><div class="chart" id="eval-${e.id}-length"></div></div>` : ""}
       </div>`).join("");
@@ -88,8 +89,8 @@ export async function render(root, { id }) {
         if (!d.open || d.dataset.loaded) return;
         const full = await api.get(`/api/evaluations/${d.dataset.evaluationId}`);
         d.dataset.loaded = "1";
-        d.querySelector(".episode-rows").innerHTML = `<table><thead><tr><th>setting</th><th>episode</th><th>seed</th><th>steps</th><th>inserted</th><th>physical</th><th>first success</th><th>final distance (mm)</th><th>max penetration (mm)</th><th>while inserted (mm)</th></tr></thead><tbody>
-          ${full.episodes.map((x) => `<tr class="evaluation-episode"><td>${x.setting}</td><td>${x.episode}</td><td>${x.seed}</td><td>${x.episode_length}</td><td>${x.success ? "yes" : "no"}</td><td>${x.physical_success === null ? "-" : x.physical_success ? "yes" : "no"}</td><td>${x.first_success_step ?? "-"}</td><td>${fmt(x.final_goal_distance_mm, 1)}</td><td>${fmt(x.max_penetration_mm, 3)}</td><td>${fmt(x.max_penetration_inserted_mm, 3)}</td></tr>`).join("")}</tbody></table>`;
+        d.querySelector(".episode-rows").innerHTML = html`<table><thead><tr><th>setting</th><th>episode</th><th>seed</th><th>steps</th><th>inserted</th><th>physical</th><th>first success</th><th>final distance (mm)</th><th>max penetration (mm)</th><th>while inserted (mm)</th></tr></thead><tbody>
+          ${full.episodes.map((x) => html`<tr class="evaluation-episode"><td>${x.setting}</td><td>${x.episode}</td><td>${x.seed}</td><td>${x.episode_length}</td><td>${x.success ? "yes" : "no"}</td><td>${x.physical_success === null ? "-" : x.physical_success ? "yes" : "no"}</td><td>${x.first_success_step ?? "-"}</td><td>${fmt(x.final_goal_distance_mm, 1)}</td><td>${fmt(x.max_penetration_mm, 3)}</td><td>${fmt(x.max_penetration_inserted_mm, 3)}</td></tr>`)}</tbody></table>`;
       });
       if (openEpisodeLists.has(d.dataset.evaluationId)) d.open = true;
     }
@@ -108,9 +109,9 @@ export async function render(root, { id }) {
     const eps = await api.get(`/api/runs/${id}/episodes`);
     const el = root.querySelector("#episodes");
     if (!el) return;
-    el.innerHTML = eps.length ? `<table><thead><tr><th>id</th><th>evaluation</th><th>setting</th><th>episode</th><th>steps</th><th>success</th><th>physical</th><th>max penetration (mm)</th><th></th></tr></thead><tbody>
-      ${eps.map((e) => `<tr data-episode-id="${e.id}"><td><a href="#/episodes/${e.id}">${e.id}</a></td><td>#${e.evaluation_id} ${esc(e.meta.evaluation_kind || "")}</td><td>${e.setting}</td><td>${e.episode}</td><td>${e.n_steps}</td><td>${e.success ? "yes" : "no"}</td><td>${e.meta.physical_success == null ? "-" : e.meta.physical_success ? "yes" : "no"}</td><td>${fmt(e.meta.max_penetration_mm, 3)}</td>
-        <td><a href="#/episodes/${e.id}">actions</a> · <a class="replay" href="${e.replay_url}" target="_blank" rel="noopener">replay in 3D</a></td></tr>`).join("")}</tbody></table>` : `<p class="muted">none (evaluate with record &gt; 0)</p>`;
+    el.innerHTML = eps.length ? html`<table><thead><tr><th>id</th><th>evaluation</th><th>setting</th><th>episode</th><th>steps</th><th>success</th><th>physical</th><th>max penetration (mm)</th><th></th></tr></thead><tbody>
+      ${eps.map((e) => html`<tr data-episode-id="${e.id}"><td><a href="#/episodes/${e.id}">${e.id}</a></td><td>#${e.evaluation_id} ${e.meta.evaluation_kind || ""}</td><td>${e.setting}</td><td>${e.episode}</td><td>${e.n_steps}</td><td>${e.success ? "yes" : "no"}</td><td>${e.meta.physical_success == null ? "-" : e.meta.physical_success ? "yes" : "no"}</td><td>${fmt(e.meta.max_penetration_mm, 3)}</td>
+        <td><a href="#/episodes/${e.id}">actions</a> · <a class="replay" href="${e.replay_url}" target="_blank" rel="noopener">replay in 3D</a></td></tr>`)}</tbody></table>` : html`<p class="muted">none (evaluate with record &gt; 0)</p>`;
   }
 
   summary();

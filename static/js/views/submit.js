@@ -1,14 +1,15 @@
 // The forms: a training run, an evaluation, a sweep; a 422's errors shown beside their fields.
 import { api } from "/js/api.js";
-import { esc, num } from "/js/format.js";
+import { num } from "/js/format.js";
 import { fieldErrorSpans, showFieldErrors } from "/js/forms.js";
+import { html } from "/js/html.js";
 import { loadMeta, options } from "/js/meta.js";
 import { stop } from "/js/view.js";
 
 export async function render(root, { query: p }) {
   const run = p.get("run") || "";
   const m = await loadMeta();
-  root.innerHTML = `
+  root.innerHTML = html`
     <h1>Submit</h1>
     <h2>Training run</h2>
     <form id="run-form" class="card grid" novalidate>
@@ -24,7 +25,7 @@ export async function render(root, { query: p }) {
     </form>
     <h2>Evaluation</h2>
     <form id="eval-form" class="card grid" novalidate>
-      <label>run id <input name="run_id" type="number" value="${esc(run)}"></label>
+      <label>run id <input name="run_id" type="number" value="${run}"></label>
       <label>kind <select name="kind">${options(m.evaluation_kinds)}</select></label>
       <label>settings (N or mm, comma-separated) <input name="settings" placeholder="5,10,20"></label>
       <label>episodes per setting <input name="episodes" type="number" value="10"></label>

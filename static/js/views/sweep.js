@@ -1,7 +1,8 @@
 // One sweep: its runs and its curves (mean ± std over seeds per group).
 import { api, query } from "/js/api.js";
 import { lineChart } from "/js/charts.js";
-import { esc, fmt, progressBar, statusBadge } from "/js/format.js";
+import { fmt, progressBar, statusBadge } from "/js/format.js";
+import { html } from "/js/html.js";
 import { REFRESH_MS, every, stop } from "/js/view.js";
 
 // meanStd on another grid -> values at the points of `grid` (null outside its range)
@@ -21,10 +22,10 @@ function resample(ms, grid) {
 
 export async function render(root, { id }) {
   const sweep = await api.get(`/api/sweeps/${id}`);
-  root.innerHTML = `
-    <h1>Sweep ${id}${sweep.name ? `: ${esc(sweep.name)}` : ""}</h1>
-    <div class="card"><dl class="kv"><dt>base</dt><dd><code>${esc(JSON.stringify(sweep.base))}</code></dd>
-      <dt>grid</dt><dd><code>${esc(JSON.stringify(sweep.grid))}</code></dd>
+  root.innerHTML = html`
+    <h1>Sweep ${id}${sweep.name ? `: ${sweep.name}` : ""}</h1>
+    <div class="card"><dl class="kv"><dt>base</dt><dd><code>${JSON.stringify(sweep.base)}</code></dd>
+      <dt>grid</dt><dd><code>${JSON.stringify(sweep.grid)}</code></dd>
       <dt>runs</dt><dd id="sweep-counts"></dd></dl></div>
     <div class="filters"><label>x-axis <select id="sw-x"><option value="env_steps">env steps</option><option value="epoch">epochs</option></select></label></div>
     <div class="card"><h3>evaluation success rate, mean ± std over seeds</h3><div id="sweep-chart"></div></div>
@@ -37,10 +38,10 @@ export async function render(root, { id }) {
     ]);
     if (!root.querySelector("#sweep-runs")) return;
     root.querySelector("#sweep-counts").textContent = Object.entries(s.status_counts).map(([k, v]) => `${v} ${k}`).join(", ");
-    root.querySelector("#sweep-runs tbody").innerHTML = runs.items.map((r) => `<tr><td><a href="#/runs/${r.id}">${r.id}</a></td><td>${esc(r.name)}</td><td>${statusBadge(r.status)}</td><td>${progressBar(r.progress)}</td><td>${fmt(r.latest_success_rate)}</td></tr>`).join("");
+    root.querySelector("#sweep-runs tbody").innerHTML = runs.items.map((r) => html`<tr><td><a href="#/runs/${r.id}">${r.id}</a></td><td>${r.name}</td><td>${statusBadge(r.status)}</td><td>${progressBar(r.progress)}</td><td>${fmt(r.latest_success_rate)}</td></tr>`).join("");
     const groups = curves.groups.filter((g) => g.x.length);
     const el = root.querySelector("#sweep-chart");
-    if (!groups.length) { el.innerHTML = `<p class="muted">no evaluations yet</p>`; return; }
+    if (!groups.length) { el.innerHTML = html`<p class="muted">no evaluations yet</p>`; return; }
     const grid = groups.reduce((a, b) => (b.x[b.x.length - 1] > a.x[a.x.length - 1] ? b : a)).x;
     const bands = groups.map((g) => ({ label: Object.values(g.group).join(" · ") || "all", x: grid, ...resample({ x: g.x, mean: g.mean, std: g.std }, grid) }));
     lineChart(el, "sweep", { xLabel: root.querySelector("#sw-x").value, yLabel: "success rate", yRange: [0, 1], bands });
