@@ -14,6 +14,7 @@ import os
 import socket
 import threading
 import time
+from pathlib import Path
 from typing import Callable
 
 SUPERVISOR_ENV = "DUALARM_SUPERVISOR_PID"
@@ -59,3 +60,38 @@ def check_port_free(host: str, port: int, setting: str) -> None:
             raise PortInUse(
                 f"port {port} on {host} is taken ({exc.strerror}); free it or choose another with {setting}"
             ) from None
+
+
+# --- the process tree (Linux /proc): what the tests and the fault campaign check after a kill ----------------
+
+
+def children_of(pid: int) -> list[int]:
+    """The ids of ``pid``'s child processes."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def descendants(pid: int) -> list[int]:
+    """Every process below ``pid``: its children, theirs, and so on."""
+    out, todo = [], [pid]
+    while todo:
+        kids = children_of(todo.pop())
+        out += kids
+        todo += kids
+    return out
+
+
+def alive(pid: int) -> bool:
+    """Whether ``pid`` runs (a zombie, dead but not yet reaped, does not)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+

@@ -45,6 +45,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+from app.supervision import alive, children_of, descendants  # noqa: E402 - the process tree, from /proc
 PY = sys.executable
 SMOKE = {"action_space": "cartesian_impedance", "clearance_mm": 2, "preset": "smoke"}
 TERMINAL = ("succeeded", "failed", "cancelled")
@@ -85,34 +86,6 @@ def wait_healthy(base: str, timeout: float = 60.0) -> float:
             pass
         time.sleep(0.1)
     raise RuntimeError(f"{base} not healthy after {timeout:.0f} s")
-
-
-def children_of(pid: int) -> list[int]:
-    out = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if int(fields[1]) == pid:
-            out.append(int(stat.parent.name))
-    return out
-
-
-def descendants(pid: int) -> list[int]:
-    out, todo = [], [pid]
-    while todo:
-        kids = children_of(todo.pop())
-        out += kids
-        todo += kids
-    return out
-
-
-def alive(pid: int) -> bool:
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
 
 
 class Service:

@@ -111,28 +111,4 @@ def trained_run(tmp_path_factory):
 
 
 # --- processes ------------------------------------------------------------------------------------------
-def children_of(pid: int) -> list[int]:
-    """The ids of ``pid``'s child processes (from /proc)."""
-    from pathlib import Path
-
-    out = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if int(fields[1]) == pid:
-            out.append(int(stat.parent.name))
-    return out
-
-
-def alive(pid: int) -> bool:
-    """Whether ``pid`` runs (a zombie does not)."""
-    from pathlib import Path
-
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return False
-    return state != "Z"
-
+from app.supervision import alive, children_of, descendants  # noqa: E402,F401 - the tests' process helpers

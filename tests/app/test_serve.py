@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from tests.conftest import alive, children_of, free_port, wait_healthy
+from tests.conftest import alive, children_of, descendants, free_port, wait_healthy
 
 
 @pytest.mark.slow
@@ -32,15 +32,6 @@ def test_serve_stops_everything_it_started(tmp_path, signum):
     finally:
         if proc.poll() is None:
             proc.kill()
-
-
-def _descendants(pid: int) -> list[int]:
-    out, todo = [], [pid]
-    while todo:
-        kids = children_of(todo.pop())
-        out += kids
-        todo += kids
-    return out
 
 
 def _serve_env(tmp_path, port: int, viser_port: int) -> dict:
@@ -74,7 +65,7 @@ def test_sigkill_of_serve_ends_its_worker_job_and_replay_server_and_gives_the_jo
             if run["timesteps_done"] > 0:
                 break
             time.sleep(0.3)
-        kids = _descendants(proc.pid)
+        kids = descendants(proc.pid)
         assert len(kids) >= 3, kids  # worker, its job process, replay server
         proc.kill()
         proc.wait(timeout=10)
@@ -90,7 +81,7 @@ def test_sigkill_of_serve_ends_its_worker_job_and_replay_server_and_gives_the_jo
         finally:
             db.dispose()
     finally:
-        for k in _descendants(proc.pid) if proc.poll() is None else []:
+        for k in descendants(proc.pid) if proc.poll() is None else []:
             os.kill(k, signal.SIGKILL)
         if proc.poll() is None:
             proc.kill()
