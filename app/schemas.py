@@ -13,6 +13,8 @@ from jobs.vocabulary import GridKey, JobStatusName, WorkerStatus, XAxis
 
 T = TypeVar("T")
 
+PROVENANCE = ("what ran the latest attempt: code (git commit, +dirty, or the package version), python, torch, "
+              "stable-baselines3, gymnasium, pybullet, numpy, host, platform, device, torch_threads, worker; null before it ran")
 Priority = Field(default=0, ge=-1000, le=1000, description="higher runs first")
 MaxAttempts = Field(default=3, ge=1, le=10, description="attempts before the job ends failed")
 
@@ -81,6 +83,7 @@ class RunOut(_Out):
     finished_at: dt.datetime | None
     updated_at: dt.datetime
     duration_s: float | None = Field(description="started to finished (or to now while running)")
+    provenance: dict[str, Any] | None = Field(None, description=PROVENANCE)
 
 
 class Page(BaseModel, Generic[T]):
@@ -142,6 +145,7 @@ class EvaluationOut(_Out):
     created_at: dt.datetime
     started_at: dt.datetime | None
     finished_at: dt.datetime | None
+    provenance: dict[str, Any] | None = Field(None, description=PROVENANCE)
     episodes: list[EvaluationEpisodeOut] | None = None
 
 

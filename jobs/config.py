@@ -225,9 +225,32 @@ def load_preset_file(path: Path) -> Preset:
         raise ValueError(f"invalid preset file {path}: {exc}") from exc
 
 
+# The options that make a run another experiment than its action space, clearance, preset and seed say, and
+# how its name shows them when they are not their defaults.
+_NAME_MARKS = {
+    "cartesian_orientation": lambda v: f"ori-{v}",
+    "joint_target": lambda v: f"{v}-targets",
+    "initial_offset": lambda v: f"spread{v:g}",
+    "disturbance_n": lambda v: f"push{v:g}N",
+    "peg_offset_mm": lambda v: f"pegoff{v:g}mm",
+    "demonstrations": lambda v: f"demos{v}",
+    "curriculum": lambda v: f"curr-{v}",
+}
+
+
 def run_name(job) -> str:
     """A run's display name from its config (``job.config``, or the config dict itself), e.g.
-    ``cartesian_impedance-2mm-fast-seed0``."""
+    ``cartesian_impedance-2mm-fast-seed0``; each option away from its default adds a mark, so that runs that
+    differ only there are told apart: ``joint_position-2mm-fast-seed0-demos10``, ``...-ori-fixed``.
+    ``joint_target`` marks only joint-position runs (the others ignore it); ``overrides`` adds ``-ov``."""
     c = job if isinstance(job, dict) else job.config
-    return f"{c.get('action_space')}-{c.get('clearance_mm'):g}mm-{c.get('preset')}-seed{c.get('seed')}"
-
+    name = f"{c.get('action_space')}-{c.get('clearance_mm'):g}mm-{c.get('preset')}-seed{c.get('seed')}"
+    fields = TrainConfig.model_fields
+    for key, mark in _NAME_MARKS.items():
+        if key == "joint_target" and c.get("action_space") != "joint_position":
+            continue
+        if key in c and c[key] != fields[key].default:
+            name += "-" + mark(c[key])
+    if any(v is not None for v in (c.get("overrides") or {}).values()):
+        name += "-ov"
+    return name

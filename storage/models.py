@@ -68,6 +68,8 @@ class Job(Base):
     cancel_requested: Mapped[bool] = mapped_column(Boolean, default=False)
     error: Mapped[str | None] = mapped_column(Text, default=None)
     result: Mapped[dict[str, Any] | None] = mapped_column(JSON, default=None)
+    # what ran the latest attempt: code version, library versions, host, device, threads (migration 0006)
+    provenance: Mapped[dict[str, Any] | None] = mapped_column(JSON, default=None)
     timesteps_done: Mapped[int] = mapped_column(BigInteger, default=0)
     total_timesteps: Mapped[int | None] = mapped_column(BigInteger, default=None)
     latest_success_rate: Mapped[float | None] = mapped_column(Float, default=None)

@@ -308,6 +308,14 @@ def cancel(db: Database, job_id: int) -> str:
         return job.status
 
 
+def set_provenance(db: Database, job_id: int, worker_id: str, provenance: dict[str, Any]) -> bool:
+    """Record what runs this attempt of a job this worker holds (the code, the libraries, the machine)."""
+    with db.transaction() as s:
+        row = s.execute(update(Job).where(_owned(job_id, worker_id)).values(provenance=provenance)
+                        .returning(Job.id).execution_options(synchronize_session=False)).first()
+    return row is not None
+
+
 def set_progress(s: Session, job_id: int, timesteps_done: int | None = None, latest_success_rate: float | None = None) -> None:
     values: dict[str, Any] = {"updated_at": utcnow()}
     if timesteps_done is not None:

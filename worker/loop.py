@@ -23,6 +23,7 @@ from pathlib import Path
 
 from jobs.outcomes import Outcome, Stopped, Succeeded
 from storage import queue
+from worker import provenance
 from storage.db import Database, retry_transient
 from worker.child import ChildArgs, child_main
 
@@ -141,6 +142,8 @@ class Worker:
         o = self.options
         log.info("worker %s: job %d (%s) attempt %d/%d", self.id, job.id, job.kind, job.attempts, job.max_attempts)
         self._safe(lambda: queue.worker_heartbeat(self.db, self.id, "busy", job.id))
+        self._safe(lambda: queue.set_provenance(self.db, job.id, self.id, provenance.collect(
+            device=self.device, torch_threads=o.torch_threads, worker_id=self.id)))
         ctx = mp.get_context("spawn")
         stop_event = ctx.Event()
         receiver, sender = ctx.Pipe(duplex=False)

@@ -20,7 +20,7 @@ def evaluation_out(job: Job, episodes: list[EvaluationEpisode] | None = None) ->
         max_attempts=job.max_attempts, error=job.error, episodes_done=job.timesteps_done,
         episodes_total=job.total_timesteps, progress=job.progress,
         summary=(job.result or {}).get("settings"), created_at=job.created_at, started_at=job.started_at,
-        finished_at=job.finished_at,
+        finished_at=job.finished_at, provenance=job.provenance,
         episodes=[EvaluationEpisodeOut.model_validate(e) for e in episodes] if episodes is not None else None,
     )
 

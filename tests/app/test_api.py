@@ -153,6 +153,23 @@ def test_deleting_a_finished_run_removes_its_evaluations_episodes_rows_and_files
     db.dispose()
 
 
+def test_runs_and_evaluations_record_what_produced_them(client, finished):
+    import importlib.metadata
+    import platform
+    import socket
+    import subprocess as sp
+
+    _, run_id, evaluation_id = finished
+    commit = sp.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
+    for path in (f"/api/runs/{run_id}", f"/api/evaluations/{evaluation_id}"):
+        p = client.get(path).json()["provenance"]
+        assert p["code"].startswith(f"git:{commit}")  # this checkout ran it (+dirty while it has changes)
+        assert p["torch"] == importlib.metadata.version("torch") and p["pybullet"] == importlib.metadata.version("pybullet")
+        assert p["stable-baselines3"] == importlib.metadata.version("stable-baselines3")
+        assert p["python"] == platform.python_version() and p["host"] == socket.gethostname()
+        assert p["device"] == "cpu" and p["torch_threads"] == 1 and p["worker"]
+
+
 def test_100k_points_are_downsampled_keeping_peaks(fresh):
     from storage.db import Database
 

@@ -1,0 +1,24 @@
+"""The domain's configs: run names tell apart runs that differ only in a non-default option."""
+
+import pytest
+
+from jobs.config import TrainConfig, run_name
+
+BASE = {"action_space": "joint_position", "clearance_mm": 2.0, "seed": 0, "preset": "fast"}
+
+
+@pytest.mark.parametrize("changes, name", [
+    ({}, "joint_position-2mm-fast-seed0"),
+    ({"demonstrations": 10}, "joint_position-2mm-fast-seed0-demos10"),
+    ({"curriculum": "start_spread"}, "joint_position-2mm-fast-seed0-curr-start_spread"),
+    ({"joint_target": "delta"}, "joint_position-2mm-fast-seed0-delta-targets"),
+    ({"action_space": "cartesian_impedance", "joint_target": "delta"}, "cartesian_impedance-2mm-fast-seed0"),  # ignored there
+    ({"action_space": "cartesian_impedance", "cartesian_orientation": "fixed"}, "cartesian_impedance-2mm-fast-seed0-ori-fixed"),
+    ({"initial_offset": 0.05, "clearance_mm": 0.5}, "joint_position-0.5mm-fast-seed0-spread0.05"),
+    ({"disturbance_n": 5.0, "peg_offset_mm": 2.0}, "joint_position-2mm-fast-seed0-push5N-pegoff2mm"),
+    ({"overrides": {"net_arch_pi": [128, 128]}}, "joint_position-2mm-fast-seed0-ov"),
+])
+def test_run_names_mark_every_option_away_from_its_default(changes, name):
+    config = TrainConfig(**{**BASE, **changes}).model_dump(mode="json")  # as stored
+    assert run_name(config) == name
+    assert run_name({**BASE, **changes}) == name  # a partial dict: the defaults are implied
