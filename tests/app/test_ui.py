@@ -173,8 +173,12 @@ def test_episode_view_shows_actions_distance_and_the_disturbance_window(server, 
     ev = server.call("POST", f"/api/runs/{run['id']}/evaluations", {"kind": "disturbance", "settings": [30], "episodes": 1, "record": 1})
     server.wait(f"/api/evaluations/{ev['id']}")
     browser.get(server.base + f"/#/runs/{run['id']}")
-    wait_js(browser, f"return document.querySelector('[data-evaluation-id=\"{ev['id']}\"]') && window.dualarmCharts['eval-{ev['id']}-success']",
-            what="the evaluation's charts")
+    # one setting: the evaluation is its numbers, not a chart of one point
+    result = wait_js(browser, f"const p = document.querySelector('p.eval-result[data-evaluation-id=\"{ev['id']}\"]'); return p && p.innerText;",
+                     what="the evaluation's result")
+    summary = server.call("GET", f"/api/evaluations/{ev['id']}")["summary"][0]
+    assert result.startswith(f"{summary['physical_success_rate']:.2f} physical success") and "over 1 episodes" in result
+    assert not browser.execute_script(f"return window.dualarmCharts['eval-{ev['id']}-success'] || null")
     episode_id = int(wait_js(browser, "const r = document.querySelector('tr[data-episode-id]'); return r && r.dataset.episodeId;"))
     # Every episode of the evaluation, with its penetration and physical success, opens under the summary.
     browser.execute_script(f"document.querySelector('details.evaluation-episodes[data-evaluation-id=\"{ev['id']}\"]').open = true")
@@ -229,3 +233,18 @@ def test_the_ui_modules_escape_by_default_and_take_their_names_from_the_api(serv
     assert "error" not in out, out
     assert out["row"] == "<td>&lt;img src=x onerror=alert(1)&gt;</td><b>a&amp;b</b><i>ok</i>"
     assert out["statuses"] == out["meta"]["statuses"] and out["spaces"] == out["meta"]["action_spaces"]
+
+
+def test_training_success_is_a_rolling_rate_with_a_smoothing_control(server, browser):
+    out = browser.execute_async_script("""
+        const done = arguments[arguments.length - 1];
+        import('/js/views/run.js').then((m) => done({
+          two: m.rollingMean([[1, 0], [2, 1], [3, 1], [4, 0]], 2),
+          one: m.rollingMean([[1, 0], [2, 1]], 1),
+          long: m.rollingMean([[1, 1], [2, 0], [3, 0]], 50),
+        })).catch((e) => done({ error: String(e) }));
+    """)
+    assert "error" not in out, out
+    assert out["two"] == [[1, 0], [2, 0.5], [3, 1], [4, 0.5]]
+    assert out["one"] == [[1, 0], [2, 1]]
+    assert out["long"][-1][0] == 3 and abs(out["long"][-1][1] - 1 / 3) < 1e-12  # fewer than the window: all so far

@@ -12,17 +12,30 @@ const RUN_CURVES = [
   ["train/final_goal_distance_mm", "training episode final goal distance (mm)", null],
 ];
 
+// The mean of each point's value and the window - 1 before it (fewer at the start): a rolling rate.
+export function rollingMean(points, window) {
+  let sum = 0;
+  return points.map(([x, v], i) => {
+    sum += v;
+    if (i >= window) sum -= points[i - window][1];
+    return [x, sum / Math.min(i + 1, window)];
+  });
+}
+
 export async function render(root, { id }) {
   let run = await api.get(`/api/runs/${id}`);
   root.innerHTML = html`
     <h1>Run ${id}: <span id="run-name">${run.name}</span></h1>
     <div class="card" id="run-summary"></div>
-    <div class="filters"><label>x-axis <select id="x-axis"><option value="env_steps">env steps</option><option value="epoch">epochs</option></select></label></div>
+    <div class="filters"><label>x-axis <select id="x-axis"><option value="env_steps">env steps</option><option value="epoch">epochs</option></select></label>
+      <label title="training success as the rate over the last N episodes (1: each episode's 0 or 1)">smoothing <select id="smoothing">${[1, 10, 50, 100, 200].map((n) => html`<option value="${n}" ${n === 50 ? "selected" : ""}>${n === 1 ? "none" : `${n} episodes`}</option>`)}</select></label></div>
     <div class="charts">${RUN_CURVES.map(([name, title], i) => html`<div class="chart card"><h3>${title}</h3><div id="curve-${i}" data-metric="${name}"></div></div>`)}</div>
     <h2>Evaluations</h2><div id="evaluations"></div>
     <h2>Recorded episodes</h2><div id="episodes"></div>`;
   const xSel = root.querySelector("#x-axis");
   xSel.onchange = () => curves();
+  const smoothSel = root.querySelector("#smoothing");
+  smoothSel.onchange = () => curves();
 
   function summary() {
     const r = run;
@@ -55,11 +68,15 @@ export async function render(root, { id }) {
     await Promise.all(RUN_CURVES.map(async ([name, title, yRange], i) => {
       const el = root.querySelector(`#curve-${i}`);
       if (!el) return;
+      const smooth = name === "train/episode_success" ? Number(smoothSel.value) : 1;
       let series;
-      try { series = await api.get(`/api/runs/${id}/metrics${query({ name, max_points: 500, x })}`); } catch { return; }
+      // a rolling rate needs every episode: up to 10,000 points unbucketed (the 0/1 of a bucket's last episode
+      // would say nothing of the others)
+      try { series = await api.get(`/api/runs/${id}/metrics${query({ name, max_points: smooth > 1 ? 10000 : 500, x })}`); } catch { return; }
       if (!series.points.length) { el.innerHTML = html`<p class="muted">no points yet</p>`; return; }
-      lineChart(el, `run-${name}`, { xLabel: x === "epoch" ? "epoch" : "env steps", yLabel: title, yRange,
-        series: [{ label: name, points: series.points.map((p) => [p.x, p.value]) }] });
+      const points = series.points.map((p) => [p.x, p.value]);
+      lineChart(el, `run-${name}`, { xLabel: x === "epoch" ? "epoch" : "env steps", yLabel: smooth > 1 ? `${title}, rate over ${smooth} episodes` : title, yRange,
+        series: [{ label: smooth > 1 ? `${name} (rate over the last ${smooth})` : name, points: smooth > 1 ? rollingMean(points, smooth) : points }] });
     }));
   }
 
@@ -82,7 +99,7 @@ export async function render(root, { id }) {
         ${e.summary ? html`<table><thead><tr><th>setting</th><th>episodes</th><th>success</th><th title="inserted, and no contact deeper than half the clearance while inserted">physical success</th><th>mean length</th><th>mean first success</th><th>mean EE offset (mm)</th><th>max penetration (mm)</th></tr></thead><tbody>
           ${e.summary.map((s) => html`<tr><td>${s.setting}</td><td>${s.episodes}</td><td>${fmt(s.success_rate)}</td><td>${fmt(s.physical_success_rate)}</td><td>${fmt(s.mean_episode_length, 0)}</td><td>${fmt(s.mean_first_success_step, 0)}</td><td>${fmt(s.mean_ee_offset_mm, 1)}</td><td>${fmt(s.max_penetration_mm, 3)}</td></tr>`)}
         </tbody></table>
-        <details class="evaluation-episodes" data-evaluation-id="${e.id}"><summary>every episode</summary><div class="episode-rows"></div></details><div class="charts"><div class="chart" id="eval-${e.id}-success"></div><div class="chart" id="eval-${e.id}-length"></div></div>` : ""}
+        <details class="evaluation-episodes" data-evaluation-id="${e.id}"><summary>every episode</summary><div class="episode-rows"></div></details>${e.summary.length > 1 ? html`<div class="charts"><div class="chart" id="eval-${e.id}-success"></div><div class="chart" id="eval-${e.id}-length"></div></div>` : html`<p class="eval-result" data-evaluation-id="${e.id}"><b>${fmt(e.summary[0].physical_success_rate ?? e.summary[0].success_rate)}</b> physical success (${fmt(e.summary[0].success_rate)} inserted) over ${e.summary[0].episodes} episodes</p>`}` : ""}
       </div>`).join("");
     for (const d of el.querySelectorAll("details.evaluation-episodes")) {
       d.addEventListener("toggle", async () => {
@@ -96,7 +113,7 @@ export async function render(root, { id }) {
       if (openEpisodeLists.has(d.dataset.evaluationId)) d.open = true;
     }
     for (const e of evals) {
-      if (!e.summary || !e.summary.length) continue;
+      if (!e.summary || e.summary.length < 2) continue; // one setting is its numbers, not a chart
       const unit = e.config.kind === "disturbance" ? "force (N)" : e.config.kind === "peg_offset" ? "peg offset (mm)" : "setting";
       lineChart(root.querySelector(`#eval-${e.id}-success`), `eval-${e.id}-success`, { xLabel: unit, yLabel: "success rate", yRange: [0, 1], height: 180,
         series: [{ label: "success rate", points: e.summary.map((s) => [s.setting, s.success_rate]) }] });
