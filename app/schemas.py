@@ -228,3 +228,15 @@ class Meta(BaseModel):
     joint_targets: list[str]
     curricula: list[str]
 
+
+class RunConfigOut(BaseModel):
+    """A run's config as it runs: the options given, the preset's values in effect (its budget and the run's
+    overrides applied), and which of them differ from their defaults."""
+
+    config: dict[str, Any] = Field(description="the training config as stored")
+    defaults: dict[str, Any] = Field(description="each option's default (where it has one)")
+    preset: dict[str, Any] = Field(description="the preset in effect: env, sac, eval, budget, checkpoint_every_epochs")
+    preset_defaults: dict[str, Any] = Field(description="the preset as its file gives it, before the run's budget and overrides")
+    changed: list[str] = Field(description="options away from their defaults, and preset values the run overrides "
+                                           "(as paths, e.g. 'demonstrations', 'sac.net_arch_pi', 'budget.total_timesteps')")
+

@@ -7,7 +7,7 @@ from fastapi.responses import FileResponse
 
 from app.deps import READ, WRITE, Flights, IdempotencyKey, JobId, Svc, small_read
 from app.errors import responses
-from app.schemas import Page, RunCreate, RunOut
+from app.schemas import Page, RunConfigOut, RunCreate, RunOut
 from app.services.runs import run_out
 from envs.config import CLEARANCE_MM_MAX, ActionSpace
 from jobs.vocabulary import Checkpoint, JobStatusName, PresetName, RunSort
@@ -51,6 +51,12 @@ async def list_runs(
 @router.get("/{run_id}", response_model=RunOut, dependencies=READ, responses=responses(401, 404))
 def get_run(run_id: JobId, svc: Svc):
     return run_out(svc.runs.get(run_id))
+
+
+@router.get("/{run_id}/config", response_model=RunConfigOut, dependencies=READ, responses=responses(401, 404))
+def run_config(run_id: JobId, svc: Svc):
+    """The run's options and the preset's values in effect, with what differs from the defaults marked."""
+    return svc.runs.config(run_id)
 
 
 @router.post("/{run_id}/cancel", status_code=202, response_model=RunOut, dependencies=WRITE, responses=responses(401, 404, 409))

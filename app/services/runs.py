@@ -7,11 +7,11 @@ from typing import Any
 import orjson
 from sqlalchemy import and_, asc, desc, func, select
 
-from app.schemas import RunOut
+from app.schemas import RunConfigOut, RunOut
 from app.services.cache import LruCache
 from app.services.errors import BadRequest, Conflict, NotFound
 from jobs.artifacts import evaluation_prefix, model_candidates, run_artifact_key, run_prefix
-from jobs.config import TrainConfig, run_name
+from jobs.config import TrainConfig, load_preset, run_name
 from jobs.enqueue import enqueue_training
 from jobs.vocabulary import FINISHED, RUN_SORT_COLUMNS, UNFINISHED, Checkpoint, JobKind
 from storage import queue, results
@@ -152,6 +152,20 @@ class RunService:
         for evaluation_id in evaluation_ids:
             self.store.delete_prefix(evaluation_prefix(evaluation_id))
         self.store.delete_prefix(run_prefix(run_id))
+
+    def config(self, run_id: int) -> RunConfigOut:
+        config = TrainConfig.model_validate(self.get(run_id).config)
+        in_effect = config.resolved_preset().model_dump(mode="json")
+        defaults = load_preset(config.preset).model_dump(mode="json")
+        changed = [k for k, field in TrainConfig.model_fields.items()
+                   if k not in ("overrides", "action_space", "clearance_mm", "seed", "preset")
+                   and getattr(config, k) != field.default]
+        changed += [f"{section}.{k}" for section, values in in_effect.items() if isinstance(values, dict)
+                    for k, v in values.items() if defaults[section].get(k) != v]
+        changed += [k for k in ("checkpoint_every_epochs",) if in_effect[k] != defaults[k]]
+        option_defaults = {k: f.default for k, f in TrainConfig.model_fields.items() if not f.is_required() and k != "overrides"}
+        return RunConfigOut(config=config.model_dump(mode="json"), defaults=option_defaults, preset=in_effect,
+                            preset_defaults=defaults, changed=changed)
 
     def model_file(self, run_id: int, checkpoint: Checkpoint | None) -> str:
         """The artifact key of a run's model: the one asked for, or (none asked) the final model, else the

@@ -170,6 +170,17 @@ def test_runs_and_evaluations_record_what_produced_them(client, finished):
         assert p["device"] == "cpu" and p["torch_threads"] == 1 and p["worker"]
 
 
+def test_a_runs_config_in_effect_marks_what_differs_from_the_defaults(fresh):
+    run = fresh.post("/api/runs", json={**SMOKE, "demonstrations": 3, "total_timesteps": 600,
+                                        "overrides": {"net_arch_pi": [8, 8], "eval_episodes": 1}}).json()
+    c = fresh.get(f"/api/runs/{run['id']}/config").json()
+    assert c["config"]["demonstrations"] == 3 and c["defaults"]["demonstrations"] == 0
+    assert c["preset"]["sac"]["net_arch_pi"] == [8, 8] and c["preset_defaults"]["sac"]["net_arch_pi"] == [16, 16]
+    assert c["preset"]["eval"]["episodes"] == 1 and c["preset"]["budget"]["total_timesteps"] == 600
+    assert set(c["changed"]) == {"demonstrations", "total_timesteps", "sac.net_arch_pi", "eval.episodes", "budget.total_timesteps"}
+    assert fresh.get("/api/runs/424242/config").status_code == 404
+
+
 def test_100k_points_are_downsampled_keeping_peaks(fresh):
     from storage.db import Database
 

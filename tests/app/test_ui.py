@@ -248,3 +248,34 @@ def test_training_success_is_a_rolling_rate_with_a_smoothing_control(server, bro
     assert out["two"] == [[1, 0], [2, 0.5], [3, 1], [4, 0.5]]
     assert out["one"] == [[1, 0], [2, 1]]
     assert out["long"][-1][0] == 3 and abs(out["long"][-1][1] - 1 / 3) < 1e-12  # fewer than the window: all so far
+
+
+def test_the_config_in_effect_and_clone_and_edit(server, browser):
+    from selenium.webdriver.common.by import By
+
+    original = server.call("POST", "/api/runs", {**SMOKE, "action_space": "joint_position", "seed": 11, "demonstrations": 2,
+                                                "curriculum": "start_spread", "overrides": {"net_arch_pi": [8, 8]}, "priority": -5})
+    browser.get(server.base + f"/#/runs/{original['id']}")
+    rows = wait_js(browser, "const t = document.querySelector('#run-config table'); return t && [...t.querySelectorAll('tr[data-key]')]"
+                            ".map((r) => [r.dataset.key, r.classList.contains('changed'), r.cells[1].textContent, r.cells[2].textContent]);",
+                   what="the config table")
+    table = {key: (changed, value, note) for key, changed, value, note in rows}
+    assert table["demonstrations"] == (True, "2", "default 0")
+    assert table["curriculum"][0] and table["sac.net_arch_pi"] == (True, "[8,8]", "default [16,16]")
+    assert table["seed"][0] is False and table["sac.learning_rate"][0] is False
+    # clone and edit: the form filled from the run; change the seed and queue it
+    browser.get(server.base + f"/#/submit?clone={original['id']}")
+    wait_js(browser, "return document.querySelector('#cloned-from') !== null", what="the filled form")
+    form = browser.find_element(By.ID, "run-form")
+    assert form.find_element(By.NAME, "demonstrations").get_attribute("value") == "2"
+    assert form.find_element(By.NAME, "curriculum").get_attribute("value") == "start_spread"
+    seed = form.find_element(By.NAME, "seed")
+    seed.clear()
+    seed.send_keys("12")
+    form.find_element(By.CSS_SELECTOR, "button[type=submit]").click()
+    clone_id = int(wait_js(browser, "const m = location.hash.match(/^#\\/runs\\/(\\d+)$/); return m && m[1];", what="the new run's page"))
+    assert clone_id != original["id"]
+    first, second = (server.call("GET", f"/api/runs/{i}")["config"] for i in (original["id"], clone_id))
+    assert second == {**first, "seed": 12}
+    for run_id in (original["id"], clone_id):
+        server.call("POST", f"/api/runs/{run_id}/cancel")

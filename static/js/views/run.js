@@ -22,6 +22,22 @@ export function rollingMean(points, window) {
   });
 }
 
+const show = (v) => (v === null || v === undefined ? "–" : typeof v === "object" ? JSON.stringify(v) : String(v));
+
+// The run's options and the preset's values in effect; what differs from its default is marked, with the default.
+export function configTable(c) {
+  const changed = new Set(c.changed);
+  const row = (key, value, fallback) => html`<tr class="${changed.has(key) ? "changed" : ""}" data-key="${key}"><td>${key}</td>
+    <td>${show(value)}</td><td class="muted">${changed.has(key) ? `default ${show(fallback)}` : ""}</td></tr>`;
+  const options = Object.entries(c.config).filter(([k]) => k !== "overrides").map(([k, v]) => row(k, v, c.defaults[k]));
+  const preset = Object.entries(c.preset).flatMap(([section, values]) => (values !== null && typeof values === "object"
+    ? Object.entries(values).map(([k, v]) => row(`${section}.${k}`, v, c.preset_defaults[section][k]))
+    : [row(section, values, c.preset_defaults[section])]));
+  return html`<table class="config"><thead><tr><th>option</th><th>value</th><th></th></tr></thead><tbody>${options}
+    <tr><th colspan="3">the ${c.config.preset} preset in effect (its budget and this run's overrides applied)</th></tr>${preset}</tbody></table>
+    <p class="muted">marked: away from its default (the option's, or the preset file's)</p>`;
+}
+
 export async function render(root, { id }) {
   let run = await api.get(`/api/runs/${id}`);
   root.innerHTML = html`
@@ -30,6 +46,7 @@ export async function render(root, { id }) {
     <div class="filters"><label>x-axis <select id="x-axis"><option value="env_steps">env steps</option><option value="epoch">epochs</option></select></label>
       <label title="training success as the rate over the last N episodes (1: each episode's 0 or 1)">smoothing <select id="smoothing">${[1, 10, 50, 100, 200].map((n) => html`<option value="${n}" ${n === 50 ? "selected" : ""}>${n === 1 ? "none" : `${n} episodes`}</option>`)}</select></label></div>
     <div class="charts">${RUN_CURVES.map(([name, title], i) => html`<div class="chart card"><h3>${title}</h3><div id="curve-${i}" data-metric="${name}"></div></div>`)}</div>
+    <h2>Config in effect</h2><div class="card" id="run-config"></div>
     <h2>Evaluations</h2><div id="evaluations"></div>
     <h2>Recorded episodes</h2><div id="episodes"></div>`;
   const xSel = root.querySelector("#x-axis");
@@ -48,14 +65,13 @@ export async function render(root, { id }) {
         <dt>attempts</dt><dd>${r.attempts} of ${r.max_attempts}</dd>
         <dt>started / finished</dt><dd>${when(r.started_at)} / ${when(r.finished_at)} (${duration(r.duration_s)})</dd>
         ${result.best_success_rate !== undefined ? html`<dt>best / final success</dt><dd>${fmt(result.best_success_rate)} / ${fmt(result.final_success_rate)}</dd>` : ""}
-        <dt>config</dt><dd><code>${JSON.stringify(r.config)}</code></dd>
         <dt>ran with</dt><dd id="run-provenance">${r.provenance ? html`<code>${r.provenance.code}</code> · Python ${r.provenance.python} · torch ${r.provenance.torch} · SB3 ${r.provenance["stable-baselines3"]} · gymnasium ${r.provenance.gymnasium} · pybullet ${r.provenance.pybullet} · ${r.provenance.host} (${r.provenance.device}, ${r.provenance.torch_threads ?? "all"} torch threads)` : "not recorded (before it ran, or before provenance was recorded)"}</dd>
       </dl>
       ${r.error ? html`<pre class="error-box" id="run-error">${r.error}</pre>` : ""}
       <p>
         ${["queued", "running"].includes(r.status) ? html`<button id="cancel-run">Cancel</button>` : ""}
         ${r.status === "succeeded" || r.timesteps_done > 0 ? html`<a href="/api/runs/${id}/model" id="model-link" download>download model (SB3 zip)</a>` : ""}
-        · <a href="#/submit?run=${id}">evaluate…</a> · <a href="/api/runs/${id}/metrics?format=csv">metrics CSV</a>
+        · <a href="#/submit?run=${id}">evaluate…</a> · <a href="#/submit?clone=${id}" id="clone-run">clone and edit…</a> · <a href="/api/runs/${id}/metrics?format=csv">metrics CSV</a>
       </p>`;
     const cancel = root.querySelector("#cancel-run");
     if (cancel) cancel.onclick = async () => {
@@ -133,6 +149,10 @@ export async function render(root, { id }) {
   }
 
   summary();
+  api.get(`/api/runs/${id}/config`).then((c) => {
+    const el = root.querySelector("#run-config");
+    if (el) el.innerHTML = configTable(c);
+  }).catch((err) => showError(root, err));
   await Promise.all([curves(), evaluations(), episodes()]);
   every(root, REFRESH_MS, async () => {
     const before = run.status;

@@ -20,6 +20,12 @@ export async function render(root, { query: p }) {
       <label>total env steps (blank: preset's) <input name="total_timesteps" type="number"></label>
       <label>initial offset <input name="initial_offset" type="number" step="any" value="0.1"></label>
       <label>cartesian orientation <select name="cartesian_orientation">${options(m.cartesian_orientations, "action")}</select></label>
+      <label>joint target (joint position) <select name="joint_target">${options(m.joint_targets, "absolute")}</select></label>
+      <label>demonstrations (oracle episodes) <input name="demonstrations" type="number" min="0" value="0"></label>
+      <label>curriculum <select name="curriculum">${options(m.curricula, "none")}</select></label>
+      <label>training disturbance (N) <input name="disturbance_n" type="number" step="any" value="0"></label>
+      <label>training peg offset (mm) <input name="peg_offset_mm" type="number" step="any" value="0"></label>
+      <label>preset overrides (JSON) <textarea name="overrides" rows="2" placeholder='{"net_arch_pi": [128, 128]}'></textarea></label>
       <label>priority <input name="priority" type="number" value="0"></label>
       <div><button type="submit">Queue run</button><div class="form-error error"></div></div>
     </form>
@@ -43,11 +49,17 @@ export async function render(root, { query: p }) {
   for (const f of root.querySelectorAll("form")) fieldErrorSpans(f);
 
   const runForm = root.querySelector("#run-form");
+  const clone = p.get("clone");
+  if (clone) await fillFrom(runForm, clone);
   runForm.onsubmit = async (ev) => {
     ev.preventDefault();
     const f = Object.fromEntries(new FormData(runForm));
+    let overrides;
+    try { overrides = f.overrides.trim() ? JSON.parse(f.overrides) : undefined; } catch (err) { showFieldErrors(runForm, `overrides: invalid JSON: ${err.message}`); return; }
     const body = { action_space: f.action_space, clearance_mm: num(f.clearance_mm), seed: num(f.seed), preset: f.preset,
-      total_timesteps: num(f.total_timesteps), initial_offset: num(f.initial_offset), cartesian_orientation: f.cartesian_orientation, priority: num(f.priority) };
+      total_timesteps: num(f.total_timesteps), initial_offset: num(f.initial_offset), cartesian_orientation: f.cartesian_orientation,
+      joint_target: f.joint_target, demonstrations: num(f.demonstrations), curriculum: f.curriculum, disturbance_n: num(f.disturbance_n),
+      peg_offset_mm: num(f.peg_offset_mm), overrides, priority: num(f.priority) };
     try { const r = await api.post("/api/runs", body); location.hash = `#/runs/${r.id}`; } catch (err) { showFieldErrors(runForm, err); }
   };
   const evalForm = root.querySelector("#eval-form");
@@ -68,3 +80,18 @@ export async function render(root, { query: p }) {
   };
   return () => stop(root);
 }
+
+// "clone and edit": the form filled with a run's options (its overrides as JSON), to change and queue as a new run
+async function fillFrom(form, runId) {
+  const { config } = await api.get(`/api/runs/${runId}/config`);
+  for (const el of form.querySelectorAll("[name]")) {
+    if (el.name === "overrides") {
+      const set = Object.fromEntries(Object.entries(config.overrides || {}).filter(([, v]) => v !== null));
+      el.value = Object.keys(set).length ? JSON.stringify(set) : "";
+    } else if (el.name in config) {
+      el.value = config[el.name] ?? "";
+    }
+  }
+  form.insertAdjacentHTML("afterbegin", html`<p class="muted" id="cloned-from">filled from run ${runId}: change what you like and queue it as a new run</p>`);
+}
+
