@@ -12,7 +12,7 @@ import time
 from app.supervision import PortInUse
 from envs.recording import EpisodeRecording
 from jobs.config import run_name
-from replay.scene import EpisodeScene
+from replay.scene import EpisodeScene, camera_framing
 
 
 @dataclasses.dataclass
@@ -111,6 +111,8 @@ class ReplayServer:
         state.scene = EpisodeScene(client, recording, prefix=f"/episode{episode_id}")
         state.episode = ep
         state.frame = 0
+        position, look_at = camera_framing(recording)  # framed on the two arms, as the exported replay opens
+        client.camera.position, client.camera.look_at = tuple(position), tuple(look_at)
         return state.scene
 
     def _describe(self, state, info) -> None:

@@ -125,6 +125,23 @@ class EpisodeScene:
                 handle.remove()
 
 
+def camera_framing(recording: EpisodeRecording) -> tuple[np.ndarray, np.ndarray]:
+    """(camera position, look-at point) that frame both arms: the look-at point is the middle of the two bases
+    and the two end-effectors at the start; the camera stands in front of the arms (on the side their
+    end-effectors reach to from the bases), back and up by a multiple of the scene's span."""
+    bases = np.array([arm["base_position"] for arm in recording.meta["arms"]], dtype=np.float64)
+    ees = np.asarray(recording.ee_pose[0, :, :3], dtype=np.float64)
+    points = np.vstack([bases, ees])
+    look_at = points.mean(axis=0)
+    span = max(float(np.max(np.linalg.norm(points[:, None] - points[None], axis=-1))), 0.5)
+    front = ees.mean(axis=0) - bases.mean(axis=0)
+    front[2] = 0.0
+    if np.linalg.norm(front) < 1e-6:  # no horizontal reach: look across the line between the bases
+        front = np.cross([0.0, 0.0, 1.0], bases[1] - bases[0])
+    front /= np.linalg.norm(front)
+    return look_at + 1.3 * span * front + np.array([0.0, 0.0, 0.7 * span]), look_at
+
+
 _EXPORT_LOCK = threading.Lock()
 
 
@@ -136,6 +153,9 @@ def export_viser(recording: EpisodeRecording) -> bytes:
     with _EXPORT_LOCK:  # one temporary server at a time
         server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
         try:
+            position, look_at = camera_framing(recording)  # the replay opens framed on the two arms
+            server.initial_camera.position = tuple(position)
+            server.initial_camera.look_at = tuple(look_at)
             ser = server.get_scene_serializer()
             scene = EpisodeScene(server, recording)
             dt = float(recording.meta.get("policy_dt_s", 1.0 / 60.0))

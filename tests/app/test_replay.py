@@ -16,7 +16,7 @@ from sqlalchemy import insert
 
 from app.main import create_app
 from app.replay_server import ReplayServer
-from replay.scene import EE_LINK_NAME, forward_ee_poses
+from replay.scene import EE_LINK_NAME, camera_framing, forward_ee_poses
 from app.services import Services
 from app.settings import Settings
 from envs.oracle import InsertionOracle
@@ -117,6 +117,23 @@ def test_replay_link_serves_viser_client_and_a_cached_recording(stored, recordin
     assert types["CylinderMessage"] == 2 and types["BoxMessage"] == 32  # peg + hole bottom, the hole's 32 walls
     peg_moves = [m for _, m in payload["messages"] if m["type"] == "SetPositionMessage" and m["name"] == "/episode/peg"]
     assert len(peg_moves) >= recording.n_steps  # one pose per frame
+    # it opens framed on the two arms (viser's default camera stands so far off that they fill a few percent)
+    position, look_at = camera_framing(recording)
+    cams = {m["type"]: m for _, m in payload["messages"] if m["type"] in ("SetCameraPositionMessage", "SetCameraLookAtMessage")}
+    assert cams["SetCameraPositionMessage"]["position"] == pytest.approx(list(position))
+    assert cams["SetCameraLookAtMessage"]["look_at"] == pytest.approx(list(look_at))
+
+
+def test_the_replay_camera_frames_both_arms_from_the_side_they_reach_to(recording):
+    position, look_at = camera_framing(recording)
+    bases = np.array([a["base_position"] for a in recording.meta["arms"]])
+    ees = recording.ee_pose[0, :, :3]
+    assert np.linalg.norm(look_at[:2] - np.vstack([bases, ees])[:, :2].mean(axis=0)) < 1e-9
+    span = np.linalg.norm(bases[0] - bases[1])
+    distance = np.linalg.norm(position - look_at)
+    assert 1.0 * span < distance < 3.0 * span  # close enough that the arms fill the view, far enough for both
+    reach = ees.mean(axis=0)[:2] - bases.mean(axis=0)[:2]
+    assert np.dot(position[:2] - look_at[:2], reach) > 0 and position[2] > look_at[2]  # in front of them, above
 
 
 def _frames(ws, seconds: float) -> list[dict]:
