@@ -218,6 +218,7 @@ class Meta(BaseModel):
     action_spaces: list[str]
     presets: list[str]
     statuses: list[str]
+    unfinished_statuses: list[str] = Field(description="the statuses a job can still leave (it may be cancelled)")
     evaluation_kinds: list[str]
     model_choices: list[str]
     checkpoints: list[str]

@@ -9,3 +9,6 @@ export function loadMeta() {
   return meta;
 }
 export const options = (values, selected) => html`${values.map((v) => html`<option ${v === selected ? "selected" : ""}>${v}</option>`)}`;
+const AXIS_LABELS = { env_steps: "env steps", epoch: "epochs" };
+export const axisOptions = (m) => html`${m.x_axes.map((x) => html`<option value="${x}">${AXIS_LABELS[x] ?? x}</option>`)}`;
+

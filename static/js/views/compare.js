@@ -2,9 +2,11 @@
 import { api, query } from "/js/api.js";
 import { lineChart, linspace, meanStd } from "/js/charts.js";
 import { html } from "/js/html.js";
+import { axisOptions, loadMeta } from "/js/meta.js";
 import { REFRESH_MS, every, stop } from "/js/view.js";
 
 export async function render(root, { query: p }) {
+  const m = await loadMeta();
   const ids = (p.get("ids") || "").split(",").filter(Boolean).map(Number);
   const mode = p.get("mode") || "overlay";
   const x = p.get("x") || "env_steps";
@@ -14,7 +16,7 @@ export async function render(root, { query: p }) {
     <div class="filters">
       <label>runs (ids) <input id="cmp-ids" value="${ids.join(",")}" placeholder="1,2,3"></label>
       <label>view <select id="cmp-mode"><option value="overlay">overlay</option><option value="grouped">grouped: action space × clearance, mean ± std over seeds</option></select></label>
-      <label>x-axis <select id="cmp-x"><option value="env_steps">env steps</option><option value="epoch">epochs</option></select></label>
+      <label>x-axis <select id="cmp-x">${axisOptions(m)}</select></label>
       <label>series <input id="cmp-name" value="${name}"></label>
       <button id="cmp-go">Show</button>
     </div>

@@ -3,6 +3,7 @@ import { api, query } from "/js/api.js";
 import { lineChart } from "/js/charts.js";
 import { duration, fmt, progressBar, statusBadge, when } from "/js/format.js";
 import { html } from "/js/html.js";
+import { axisOptions, loadMeta } from "/js/meta.js";
 import { REFRESH_MS, every, showError, stop } from "/js/view.js";
 
 const RUN_CURVES = [
@@ -39,11 +40,12 @@ export function configTable(c) {
 }
 
 export async function render(root, { id }) {
+  const m = await loadMeta();
   let run = await api.get(`/api/runs/${id}`);
   root.innerHTML = html`
     <h1>Run ${id}: <span id="run-name">${run.name}</span></h1>
     <div class="card" id="run-summary"></div>
-    <div class="filters"><label>x-axis <select id="x-axis"><option value="env_steps">env steps</option><option value="epoch">epochs</option></select></label>
+    <div class="filters"><label>x-axis <select id="x-axis">${axisOptions(m)}</select></label>
       <label title="training success as the rate over the last N episodes (1: each episode's 0 or 1)">smoothing <select id="smoothing">${[1, 10, 50, 100, 200].map((n) => html`<option value="${n}" ${n === 50 ? "selected" : ""}>${n === 1 ? "none" : `${n} episodes`}</option>`)}</select></label></div>
     <div class="charts">${RUN_CURVES.map(([name, title], i) => html`<div class="chart card"><h3>${title}</h3><div id="curve-${i}" data-metric="${name}"></div></div>`)}</div>
     <h2>Config in effect</h2><div class="card" id="run-config"></div>
@@ -69,7 +71,7 @@ export async function render(root, { id }) {
       </dl>
       ${r.error ? html`<pre class="error-box" id="run-error">${r.error}</pre>` : ""}
       <p>
-        ${["queued", "running"].includes(r.status) ? html`<button id="cancel-run">Cancel</button>` : ""}
+        ${m.unfinished_statuses.includes(r.status) ? html`<button id="cancel-run">Cancel</button>` : ""}
         ${r.status === "succeeded" || r.timesteps_done > 0 ? html`<a href="/api/runs/${id}/model" id="model-link" download>download model (SB3 zip)</a>` : ""}
         · <a href="#/submit?run=${id}">evaluate…</a> · <a href="#/submit?clone=${id}" id="clone-run">clone and edit…</a> · <a href="/api/runs/${id}/metrics?format=csv">metrics CSV</a>
       </p>`;
@@ -158,7 +160,7 @@ export async function render(root, { id }) {
     const before = run.status;
     try { run = await api.get(`/api/runs/${id}`); } catch { return; }
     summary();
-    if (["queued", "running"].includes(run.status) || before !== run.status) await curves();
+    if (m.unfinished_statuses.includes(run.status) || before !== run.status) await curves();
     await evaluations();
     await episodes();
   });

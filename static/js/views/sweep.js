@@ -3,6 +3,7 @@ import { api, query } from "/js/api.js";
 import { lineChart } from "/js/charts.js";
 import { fmt, progressBar, statusBadge } from "/js/format.js";
 import { html } from "/js/html.js";
+import { axisOptions, loadMeta } from "/js/meta.js";
 import { REFRESH_MS, every, stop } from "/js/view.js";
 
 // meanStd on another grid -> values at the points of `grid` (null outside its range)
@@ -21,13 +22,14 @@ function resample(ms, grid) {
 }
 
 export async function render(root, { id }) {
+  const m = await loadMeta();
   const sweep = await api.get(`/api/sweeps/${id}`);
   root.innerHTML = html`
     <h1>Sweep ${id}${sweep.name ? `: ${sweep.name}` : ""}</h1>
     <div class="card"><dl class="kv"><dt>base</dt><dd><code>${JSON.stringify(sweep.base)}</code></dd>
       <dt>grid</dt><dd><code>${JSON.stringify(sweep.grid)}</code></dd>
       <dt>runs</dt><dd id="sweep-counts"></dd></dl></div>
-    <div class="filters"><label>x-axis <select id="sw-x"><option value="env_steps">env steps</option><option value="epoch">epochs</option></select></label></div>
+    <div class="filters"><label>x-axis <select id="sw-x">${axisOptions(m)}</select></label></div>
     <div class="card"><h3>evaluation success rate, mean ± std over seeds</h3><div id="sweep-chart"></div></div>
     <table id="sweep-runs"><thead><tr><th>id</th><th>name</th><th>status</th><th>progress</th><th>success</th></tr></thead><tbody></tbody></table>`;
   root.querySelector("#sw-x").onchange = () => draw();
