@@ -33,6 +33,10 @@ def test_smoke_run_writes_metrics_checkpoints_and_a_plain_loadable_model(tmp_pat
     assert all(b.wall_time_s >= a.wall_time_s for a, b in zip(points, points[1:]))
     for name in ("model.zip", "replay_buffer.npz", "counters.json"):
         assert (run / "checkpoints" / "latest" / name).stat().st_size > 0
+    from jobs.artifacts import RUN_FILES
+
+    # the layout the training function writes is the one the service reads (jobs.artifacts)
+    assert sorted(k for k, rel in RUN_FILES.items() if not (run / rel).is_file()) == []
     assert Counters.load(run / "checkpoints" / "latest" / "counters.json").env_steps == 300
     assert (run / "checkpoints" / "best" / "model.zip").exists()
     assert json.loads((run / "config.json").read_text())["config"]["action_space"] == "cartesian_impedance"
