@@ -1,5 +1,6 @@
 """The fault campaign (bench/fault_campaign.py) at its quick size, for the faults that no other test makes: the
-data disk full and read-only, a run whose artifact disk fills up, and ``kill -9`` of ``dualarm serve``.
+data disk full and read-only, and a run whose artifact disk fills up. (``kill -9`` of ``dualarm serve``:
+tests/app/test_serve.py.)
 The API-restart, worker-kill and PostgreSQL-restart phases are run at full size for docs/RELIABILITY.md; their
 mechanisms have tests of their own (test_api's idempotency tests, test_worker, test_queue's sink outage)."""
 
@@ -29,19 +30,15 @@ def _can_mount_tmpfs(tmp_path: Path) -> str | None:
 
 
 @pytest.mark.slow
-def test_full_and_read_only_disks_and_serve_sigkill(tmp_path):
+def test_full_and_read_only_disks(tmp_path):
     why = _can_mount_tmpfs(tmp_path)
     if why:
         pytest.skip(why)
     out = tmp_path / "campaign.json"
-    done = subprocess.run([sys.executable, "bench/fault_campaign.py", "--only", "serve,disk", "--quick", "--out", str(out)],
+    done = subprocess.run([sys.executable, "bench/fault_campaign.py", "--only", "disk", "--quick", "--out", str(out)],
                           cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     phases = json.loads(out.read_text())["phases"]
-
-    serve = phases["serve"]
-    assert not serve["any_left_alive"] and serve["all_gone_s_max"] < 5
-    assert all(r["processes_started"] >= 3 and r["job_status_after"] == "queued" for r in serve["repeats"])
 
     disk = phases["disk"]["database_disk"]
     assert disk["before"] == {"201": 3}
