@@ -17,7 +17,6 @@ from jobs.vocabulary import JOB_KINDS
 def _env_demo(args: argparse.Namespace) -> int:
     # Imported here: the CLI (and later the API process) must start without loading pybullet.
     import gymnasium as gym
-    import numpy as np
 
     import envs
     from envs.oracle import InsertionOracle

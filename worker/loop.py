@@ -110,8 +110,8 @@ class Worker:
                     self.execute(job)
                 except Exception as exc:  # noqa: BLE001 - e.g. the job process could not be started (EAGAIN, ENOMEM)
                     log.exception("worker %s: job %d could not be run", self.id, job.id)
-                    self._safe(lambda: queue.fail(self.db, job.id, self.id, f"the worker could not run the job: {type(exc).__name__}: {exc}",
-                                                  backoff_s=o.retry_backoff_s))
+                    error = f"the worker could not run the job: {type(exc).__name__}: {exc}"
+                    self._safe(lambda: queue.fail(self.db, job.id, self.id, error, backoff_s=o.retry_backoff_s))
                 self.jobs_done += 1
         finally:
             self._safe(lambda: queue.worker_heartbeat(self.db, self.id, "stopped", None))

@@ -3,7 +3,6 @@ server over a real websocket, and the replay page in headless Chromium (WebGL)."
 
 import collections
 import io
-import json
 import shutil
 import time
 
@@ -20,7 +19,6 @@ from replay.scene import EE_LINK_NAME, camera_framing, forward_ee_poses
 from app.services import Services
 from app.settings import Settings
 from envs.oracle import InsertionOracle
-from envs.recording import EpisodeRecording
 from envs.rotations import quat_to_matrix
 from storage.artifacts import LocalArtifactStore
 from storage.db import Database

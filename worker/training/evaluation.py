@@ -17,7 +17,7 @@ setting.
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable, Iterable, Literal
+from typing import Callable, Iterable
 
 import gymnasium as gym
 import numpy as np
