@@ -7,7 +7,7 @@ A run writes into its folder ``runs/<id>/`` (``run_prefix``): ``model.zip`` (the
 
 from __future__ import annotations
 
-from jobs.vocabulary import ArtifactKind, Checkpoint, ModelChoice
+from jobs.vocabulary import CHECKPOINTS, ArtifactKind, Checkpoint, ModelChoice
 
 # Inside a run's folder (the training function writes these paths; the worker registers them).
 RUN_FILES: dict[str, str] = {
@@ -18,7 +18,7 @@ RUN_FILES: dict[str, str] = {
     "best_model": "checkpoints/best/model.zip",
 }
 CHECKPOINT_FILES: dict[str, ArtifactKind] = {"final": "model", "latest": "checkpoint_model", "best": "best_model"}
-assert set(CHECKPOINT_FILES) == {"final", "latest", "best"}
+assert set(CHECKPOINT_FILES) == set(CHECKPOINTS)
 
 
 def run_prefix(run_id: int) -> str:

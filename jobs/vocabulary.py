@@ -21,7 +21,7 @@ class JobStatus(StrEnum):
 
 FINISHED = frozenset({JobStatus.SUCCEEDED, JobStatus.FAILED, JobStatus.CANCELLED})  # terminal: nothing changes them
 UNFINISHED = frozenset({JobStatus.QUEUED, JobStatus.RUNNING})
-JobStatusName = Literal["queued", "running", "succeeded", "failed", "cancelled"]  # the same, as a field type
+JobStatusName = Literal[tuple(s.value for s in JobStatus)]  # the same, as a field type
 
 JobKind = Literal["train", "evaluate"]
 JOB_KINDS = get_args(JobKind)

@@ -109,12 +109,12 @@ class MetricService:
         with self.db.read() as s:
             return s.scalar(select(MetricPoint.id).where(MetricPoint.job_id == run_id, MetricPoint.name == name).limit(1)) is not None
 
-    def points(self, run_id: int, name: str, x: XAxis) -> list[tuple[float, float]]:
-        """Every point of one series, ordered by x (the sweeps' curves)."""
-        xcol = getattr(MetricPoint, x)
-        with self.db.read() as s:
-            return [tuple(r) for r in s.execute(select(xcol, MetricPoint.value)
-                                                .where(MetricPoint.job_id == run_id, MetricPoint.name == name).order_by(xcol))]
+    def curve(self, run: Job, name: str, x: XAxis) -> tuple[np.ndarray, np.ndarray]:
+        """Every point of one series as (x, values), ordered by (x, row id): the sweeps' curves, from the same
+        raw series in memory as the downsampled ones."""
+        raw = self._raw(run.id, name, run.updated_at)
+        order = np.lexsort((raw.ids, raw.column(x)))
+        return raw.column(x)[order].astype(float), raw.values[order]
 
     def csv(self, run_id: int, name: str | None) -> Iterator[str]:
         """The full series (all of a run's series without ``name``) as CSV chunks. Checks and the query run

@@ -102,5 +102,4 @@ class SweepService:
             metric = self.metrics.resolve(run.id, name, run)
         except BadRequest:  # a run that has points, but none of this series yet: an empty series
             return np.zeros(0), np.zeros(0)
-        rows = self.metrics.points(run.id, metric, x)
-        return np.array([r[0] for r in rows], float), np.array([r[1] for r in rows], float)
+        return self.metrics.curve(run, metric, x)
