@@ -9,7 +9,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from jobs.config import TrainConfig
 from jobs.evaluation import EvaluationConfig
-from jobs.vocabulary import GridKey, JobStatusName, WorkerStatus, XAxis
+from jobs.vocabulary import GridKey, JobStatusName, StudyName, StudyPanel, Verdict, WorkerStatus, XAxis
 
 T = TypeVar("T")
 
@@ -51,6 +51,19 @@ class SweepCreate(BaseModel):
     )
     priority: int = Priority
     max_attempts: int = MaxAttempts
+
+
+class StudyCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    study: StudyName = Field(description="a built-in definition (jobs/studies/<name>.toml; GET /api/meta lists them)")
+    name: str | None = Field(default=None, max_length=200)
+    overrides: dict[str, Any] = Field(
+        default_factory=dict,
+        description="changes to the definition, merged table by table (null removes a key): e.g. "
+                    "{\"grid\": {\"seed\": [0]}, \"run\": {\"total_timesteps\": 5000}, \"evaluations\": {\"transfer\": null}}",
+    )
+    priority: int = Priority
 
 
 class _Out(BaseModel):
@@ -173,6 +186,49 @@ class SweepOut(BaseModel):
     status_counts: dict[str, int]
 
 
+class StudyOut(BaseModel):
+    id: int
+    name: str | None
+    definition: str
+    spec: dict[str, Any] = Field(description="the definition as resolved and validated, overrides applied")
+    created_at: dt.datetime
+    cancelled_at: dt.datetime | None
+    status: str = Field(description="queued, running, finished (every job finished) or cancelled")
+    runs: dict[str, int] = Field(description="training runs per status")
+    evaluations: dict[str, int] = Field(description="evaluations queued so far, per status")
+    evaluations_planned: int = Field(description="evaluations the study queues in all (one per run and evaluation it applies to)")
+    run_ids: list[int]
+    evaluation_ids: list[int]
+    jobs_total: int
+    jobs_finished: int
+    progress: float = Field(description="0-1 over every planned job, each job's own progress counted")
+
+
+class StudyClaim(BaseModel):
+    claim: str
+    verdict: Verdict
+    why: str
+
+
+class StudyPanelOut(BaseModel):
+    panel: StudyPanel
+    title: str
+    claim: str = Field(description="the paper's claims for the panel, in words")
+    verdict: Verdict = Field(description="pending if any claim is, else refuted if any is, else reproduced (shown: no comparison)")
+    claims: list[StudyClaim]
+    missing: list[str] = Field(description="the jobs the panel still waits for")
+    data: dict[str, Any]
+    csv_url: str
+    note: str | None = None
+
+
+class StudyReport(BaseModel):
+    study: StudyOut
+    panels: dict[StudyPanel, StudyPanelOut]
+    provenance: dict[str, Any] = Field(description="code versions (with job counts), library versions and hosts of the jobs that ran")
+    generated_at: dt.datetime
+
+
 class WorkerOut(_Out):
     id: str
     hostname: str
@@ -228,6 +284,8 @@ class Meta(BaseModel):
     cartesian_orientations: list[str]
     joint_targets: list[str]
     curricula: list[str]
+    studies: list[dict[str, Any]] = Field(description="the built-in study definitions: name, description, preset, runs, evaluation jobs and episodes")
+    study_panels: list[str]
 
 
 class RunConfigOut(BaseModel):

@@ -52,12 +52,13 @@ def total_timesteps(config: TrainConfig) -> int:
 
 def enqueue_training(
     db: Database, config: TrainConfig | dict[str, Any], *, priority: int = 0,
-    max_attempts: int = DEFAULT_MAX_ATTEMPTS, sweep_id: int | None = None, idempotency: KeyClaim | None = None,
+    max_attempts: int = DEFAULT_MAX_ATTEMPTS, sweep_id: int | None = None, study_id: int | None = None,
+    idempotency: KeyClaim | None = None,
 ) -> Job:
     cfg = config if isinstance(config, TrainConfig) else validate_train_config(config)
     return enqueue(
         db, "train", cfg.model_dump(mode="json"), priority=priority, max_attempts=max_attempts,
-        sweep_id=sweep_id, total_timesteps=total_timesteps(cfg), idempotency=idempotency,
+        sweep_id=sweep_id, study_id=study_id, total_timesteps=total_timesteps(cfg), idempotency=idempotency,
         labels={"action_space": cfg.action_space, "clearance_mm": cfg.clearance_mm, "seed": cfg.seed, "preset": cfg.preset},
     )
 
@@ -75,9 +76,8 @@ def enqueue_evaluation(
     if run.kind != "train":
         raise InvalidJobConfig(f"invalid evaluation config: run_id: job {cfg.run_id} is a {run.kind} job, not a training run",
                                [{"loc": ["run_id"], "msg": "not a training run", "input": cfg.run_id}])
-    n_settings = len(cfg.setting_values)
     return enqueue(
         db, "evaluate", cfg.model_dump(mode="json"), priority=priority, max_attempts=max_attempts,
-        run_id=cfg.run_id, total_timesteps=n_settings * cfg.episodes,  # progress counts episodes here
+        run_id=cfg.run_id, total_timesteps=cfg.total_episodes,  # progress counts episodes here
         idempotency=idempotency,
     )

@@ -29,8 +29,16 @@ JOB_KINDS = get_args(JobKind)
 PresetName = Literal["paper", "fast", "smoke"]
 PRESET_NAMES = get_args(PresetName)
 
-EvalKind = Literal["standard", "disturbance", "peg_offset", "transfer"]
+EvalKind = Literal["standard", "disturbance", "peg_offset", "transfer", "disturbance_recovery"]
 EVAL_KINDS = get_args(EvalKind)
+
+StudyName = Literal["paper", "paper-reduced", "smoke"]  # the built-in study definitions, jobs/studies/<name>.toml
+STUDY_NAMES = get_args(StudyName)
+StudyPanel = Literal["learning", "disturbance", "peg_offset", "q_desired", "transfer"]  # the report's panels
+STUDY_PANELS = get_args(StudyPanel)
+StudyEvaluation = Literal["disturbance", "peg_offset", "transfer"]  # the panels fed by evaluations queued per run
+STUDY_EVALUATIONS = get_args(StudyEvaluation)
+Verdict = Literal["reproduced", "refuted", "pending", "shown"]  # shown: a claim that is not a comparison
 
 Checkpoint = Literal["final", "latest", "best"]  # the models a run stores
 CHECKPOINTS = get_args(Checkpoint)

@@ -42,7 +42,7 @@ class UTCDateTime(TypeDecorator):
 
 
 class Base(DeclarativeBase):
-    type_annotation_map = {dict[str, Any]: JSON, dt.datetime: UTCDateTime}
+    type_annotation_map = {dict[str, Any]: JSON, list[Any]: JSON, dt.datetime: UTCDateTime}
 
 
 class Job(Base):
@@ -55,6 +55,8 @@ class Job(Base):
     config: Mapped[dict[str, Any]] = mapped_column(JSON)
     run_id: Mapped[int | None] = mapped_column(ForeignKey("jobs.id", ondelete="CASCADE"), default=None)
     sweep_id: Mapped[int | None] = mapped_column(ForeignKey("sweeps.id", ondelete="SET NULL"), default=None)
+    # Migration 0007: the study the job belongs to (its training runs and the evaluations queued on them).
+    study_id: Mapped[int | None] = mapped_column(ForeignKey("studies.id", ondelete="SET NULL"), default=None)
     # A training run's main config keys, copied out of ``config`` for filtering and sorting (None for evaluations).
     action_space: Mapped[str | None] = mapped_column(String(32), default=None)
     clearance_mm: Mapped[float | None] = mapped_column(Float, default=None)
@@ -83,6 +85,7 @@ class Job(Base):
         Index("ix_jobs_kind_status", "kind", "status"),
         Index("ix_jobs_run_id", "run_id"),
         Index("ix_jobs_sweep_id", "sweep_id"),
+        Index("ix_jobs_study_id", "study_id"),
         Index("ix_jobs_kind_created", "kind", "created_at"),
         Index("ix_jobs_kind_id", "kind", "id"),  # the runs page's default order (newest first) without a sort
         Index("ix_jobs_kind_action_space", "kind", "action_space"),
@@ -107,6 +110,23 @@ class Sweep(Base):
     base: Mapped[dict[str, Any]] = mapped_column(JSON)
     grid: Mapped[dict[str, Any]] = mapped_column(JSON)
     created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+
+
+class Study(Base):
+    """A study (migration 0007): a definition's training grid and the evaluations queued on each of its runs
+    when the run succeeds. ``spec``: the resolved definition as validated (``jobs.study.StudySpec``);
+    ``evaluations``: per evaluation, its config without ``run_id`` and the run options it applies to, as
+    ``storage.studies.queue_evaluations`` queues them."""
+
+    __tablename__ = "studies"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    name: Mapped[str | None] = mapped_column(String(200), default=None)
+    definition: Mapped[str] = mapped_column(String(64))
+    spec: Mapped[dict[str, Any]] = mapped_column(JSON)
+    evaluations: Mapped[list[Any]] = mapped_column(JSON)
+    created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+    cancelled_at: Mapped[dt.datetime | None] = mapped_column(default=None)
 
 
 class IdempotencyKey(Base):
@@ -158,6 +178,7 @@ class EvaluationEpisode(Base):
     physical_success: Mapped[bool | None] = mapped_column(Boolean, default=None)
     max_penetration_mm: Mapped[float | None] = mapped_column(Float, default=None)
     max_penetration_inserted_mm: Mapped[float | None] = mapped_column(Float, default=None)
+    disturbance_n: Mapped[float | None] = mapped_column(Float, default=None)  # migration 0007: the force drawn
     recorded_episode_id: Mapped[int | None] = mapped_column(ForeignKey("recorded_episodes.id", ondelete="SET NULL"), default=None)
 
     __table_args__ = (UniqueConstraint("job_id", "setting", "episode", name="uq_evaluation_episodes_job_setting_episode"),)

@@ -22,6 +22,7 @@ from storage.idempotency import KeyClaim
 from storage.idempotency import record as record_key
 from jobs.vocabulary import FINISHED, JOB_KINDS, JobStatus
 from storage.models import Job, Revision, Worker, utcnow
+from storage.studies import queue_evaluations
 
 DEFAULT_MAX_ATTEMPTS = 3
 RUN_LABELS = ("action_space", "clearance_mm", "seed", "preset")
@@ -62,6 +63,7 @@ def enqueue(
     max_attempts: int = DEFAULT_MAX_ATTEMPTS,
     run_id: int | None = None,
     sweep_id: int | None = None,
+    study_id: int | None = None,
     total_timesteps: int | None = None,
     labels: dict[str, Any] | None = None,
     idempotency: KeyClaim | None = None,
@@ -80,7 +82,7 @@ def enqueue(
     with db.transaction() as s:
         job = Job(
             kind=kind, config=config, priority=priority, max_attempts=max_attempts, run_id=run_id,
-            sweep_id=sweep_id, total_timesteps=total_timesteps, available_at=_now(db), **labels,
+            sweep_id=sweep_id, study_id=study_id, total_timesteps=total_timesteps, available_at=_now(db), **labels,
         )
         s.add(job)
         s.flush()
@@ -225,8 +227,15 @@ def _update_owned_in(s: Session, job_id: int, owner: str, now, **values) -> bool
 
 
 def complete(db: Database, job_id: int, worker_id: str, result: dict[str, Any] | None = None) -> bool:
-    """``running -> succeeded``. False if this worker no longer holds the job (nothing changed)."""
-    return _update_owned(db, job_id, worker_id, status=JobStatus.SUCCEEDED.value, result=result, error=None, finished_at=_now(db))
+    """``running -> succeeded``, and a study's run gets its study's evaluations queued in the same transaction
+    (``storage.studies``). False if this worker no longer holds the job (nothing changed)."""
+    now = _now(db)
+    with db.transaction() as s:
+        if not _update_owned_in(s, job_id, worker_id, now, status=JobStatus.SUCCEEDED.value, result=result, error=None,
+                                finished_at=now):
+            return False
+        queue_evaluations(s, job_id, now)
+        return True
 
 
 def mark_cancelled(db: Database, job_id: int, worker_id: str, result: dict[str, Any] | None = None) -> bool:

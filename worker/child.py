@@ -184,7 +184,8 @@ def run_evaluation(db: Database, store: LocalArtifactStore, args: ChildArgs, sto
         done_rows = s.scalars(select(EvaluationEpisode).where(EvaluationEpisode.job_id == args.job_id)).all()
         done = [_row_result(r) for r in done_rows]
     preset = train_config.resolved_preset()
-    env = make_eval_env({**train_config.env_options(), "disturbance_n": 0.0, "peg_offset_mm": 0.0}, preset.env.max_episode_steps)
+    env = make_eval_env({**train_config.env_options(), "disturbance_n": 0.0, "peg_offset_mm": 0.0}, preset.env.max_episode_steps,
+                        config)
     try:
         key = model_key_for(store, config.run_id, config.model)
         with store.open(key) as f:
@@ -208,7 +209,8 @@ def run_evaluation(db: Database, store: LocalArtifactStore, args: ChildArgs, sto
                             on_episode=on_episode, stop_requested=stop_requested)
     finally:
         env.close()
-    summary = {"kind": config.kind, "model_key": key, "settings": summarize(results_so_far, config.kind)}
+    summary = {"kind": config.kind, "model_key": key, "max_episode_steps": preset.env.max_episode_steps,
+               "settings": summarize(results_so_far, config.kind)}
     return Succeeded(summary) if finished else Stopped(summary)
 
 
@@ -219,5 +221,5 @@ def _row_result(row: EvaluationEpisode):
         setting=row.setting, episode=row.episode, seed=row.seed, success=row.success, episode_length=row.episode_length,
         first_success_step=row.first_success_step, final_goal_distance_mm=row.final_goal_distance_mm,
         ee_offset_mm=row.ee_offset_mm, physical_success=row.physical_success, max_penetration_mm=row.max_penetration_mm,
-        max_penetration_inserted_mm=row.max_penetration_inserted_mm,
+        max_penetration_inserted_mm=row.max_penetration_inserted_mm, disturbance_n=row.disturbance_n,
     )

@@ -11,6 +11,7 @@ from app.services.evaluations import EvaluationService
 from app.services.idempotent import idempotent
 from app.services.metrics import MetricService
 from app.services.runs import Jobs, RunService
+from app.services.studies import StudyService
 from app.services.sweeps import SweepService
 from app.services.workers import WorkerService
 from storage.artifacts import LocalArtifactStore
@@ -26,6 +27,7 @@ class Services:
         self.evaluations = EvaluationService(db, jobs)
         self.episodes = EpisodeService(db, store, jobs)
         self.sweeps = SweepService(db, self.runs, self.metrics, max_runs=max_sweep_runs)
+        self.studies = StudyService(db, store, self.runs, self.metrics, max_runs=max_sweep_runs)
         self.workers = WorkerService(db, alive_s=worker_alive_s)
 
     def idempotent(self, scope: str, key: str | None, request, create, replay) -> dict:

@@ -69,9 +69,9 @@ class RunService:
         self._pages = LruCache(PAGE_CACHE_SIZE)
 
     def create(self, config: TrainConfig | dict[str, Any], *, priority: int, max_attempts: int, sweep_id: int | None = None,
-               idempotency: KeyClaim | None = None) -> Job:
+               study_id: int | None = None, idempotency: KeyClaim | None = None) -> Job:
         return enqueue_training(self.db, config, priority=priority, max_attempts=max_attempts, sweep_id=sweep_id,
-                                idempotency=idempotency)
+                                study_id=study_id, idempotency=idempotency)
 
     def get(self, run_id: int) -> Job:
         return self.jobs.get(run_id, "train")

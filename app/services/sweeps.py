@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import collections
-import itertools
-import math
 from typing import Any
 
 import numpy as np
@@ -15,8 +13,8 @@ from app.services.errors import BadRequest, NotFound
 from app.services.metrics import MetricService
 from app.services.runs import RunService
 from jobs.config import TrainConfig
-from jobs.enqueue import InvalidJobConfig, validate_train_config
-from jobs.vocabulary import GRID_KEYS, XAxis
+from jobs.grid import GridError, expand_grid
+from jobs.vocabulary import XAxis
 from storage.db import Database
 from storage.idempotency import KeyClaim
 from storage.idempotency import record as record_key
@@ -24,27 +22,11 @@ from storage.models import Job, Sweep
 
 
 def grid_configs(base: dict[str, Any], grid: dict[str, list], max_runs: int) -> list[TrainConfig]:
-    """Every combination of the grid over ``base``, each validated (all or nothing); a 422 naming the key
-    for an unknown key, an empty list, a key in both, or a grid of more than ``max_runs`` runs."""
-    for key, values in grid.items():
-        if key not in GRID_KEYS:
-            raise BadRequest(["body", "grid", key], f"grid keys must be among {list(GRID_KEYS)} (got {key!r})", key)
-        if not values:
-            raise BadRequest(["body", "grid", key], "each grid key needs at least one value", values)
-        if key in base:
-            raise BadRequest(["body", "grid", key], f"{key!r} is both in base and in grid: give it in one of them", key)
-    size = math.prod(len(v) for v in grid.values())  # exact integers: numpy's int64 product can wrap
-    if size > max_runs:
-        raise BadRequest(["body", "grid"], f"the grid makes {size} runs; at most {max_runs} are allowed (DUALARM_MAX_SWEEP_RUNS)", size)
-    keys = list(grid)
-    out = []
-    for i, combo in enumerate(itertools.product(*(grid[k] for k in keys))):
-        config = {**base, **dict(zip(keys, combo))}
-        try:
-            out.append(validate_train_config(config))
-        except InvalidJobConfig as exc:
-            raise InvalidJobConfig(f"sweep run {i} ({dict(zip(keys, combo))}): {exc}", exc.errors) from None
-    return out
+    """``jobs.grid.expand_grid`` with a 422 naming the key (``body.grid.<key>``) for a grid that cannot be expanded."""
+    try:
+        return expand_grid(base, grid, max_runs, limit_name="DUALARM_MAX_SWEEP_RUNS")
+    except GridError as exc:
+        raise BadRequest(["body", "grid", *exc.loc], str(exc), exc.input) from None
 
 
 class SweepService:

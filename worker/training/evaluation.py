@@ -8,10 +8,14 @@ deeper than half the clearance while inserted: ``info["is_physical_success"]``, 
   Fig. 7/8). Each episode also reports how far the push moved the peg arm's end-effector: the largest
   distance between its path and the path of the same episode (same seed) without the force.
 - ``peg_offset``: the peg displaced sideways on its end-effector by each offset (mm), unknown to the policy.
+- ``disturbance_recovery``: the paper's protocol (``jobs.evaluation``): per episode a force of a magnitude
+  drawn uniformly from [0, setting] N (``disturbance_magnitude``) during steps [10, 40), the episode ending at
+  its first insertion; the end-effector offset as for ``disturbance`` (the undisturbed episode from the same
+  start is the reference), the force drawn reported as ``disturbance_n``.
 - ``transfer``: the ``real_safe`` controller profile (1 kHz, safety limits) with the paper's 5% initial
   joint deviation; one setting, 0.
-Episode ``i`` of every setting starts from the same seed (``seed + i``), so settings differ only in the
-setting.
+Episode ``i`` of every setting starts from the same seed (``seed + i``; ``i`` runs over episodes x cycles),
+so settings differ only in the setting.
 """
 
 from __future__ import annotations
@@ -37,18 +41,27 @@ class EpisodeResult:
     episode_length: int
     first_success_step: int | None
     final_goal_distance_mm: float
-    ee_offset_mm: float | None  # disturbance only
+    ee_offset_mm: float | None  # disturbance kinds only
     # Inserted at the last step, and no contact sank deeper than half the clearance while inserted (the
     # success that counts; at 2 mm nearly always the same as ``success``). None on rows stored before it.
     physical_success: bool | None = None
     max_penetration_mm: float | None = None  # the deepest contact of the episode
     max_penetration_inserted_mm: float | None = None  # ... while the peg was inserted
+    disturbance_n: float | None = None  # the force's magnitude (disturbance kinds)
 
 
-def episode_options(kind: str, setting: float) -> dict:
-    """``reset(options=...)`` for one setting of an evaluation kind."""
+def disturbance_magnitude(setting: float, seed: int) -> float:
+    """The force (N) of a ``disturbance_recovery`` episode: uniform in [0, setting], drawn from its seed alone
+    (so the same episode of another evaluation, or of another run, gets the same force)."""
+    return float(np.random.default_rng([seed, 7]).uniform(0.0, setting))
+
+
+def episode_options(kind: str, setting: float, seed: int = 0) -> dict:
+    """``reset(options=...)`` for one setting of an evaluation kind (``seed``: the episode's)."""
     if kind == "disturbance":
         return {"disturbance_n": setting}
+    if kind == "disturbance_recovery":
+        return {"disturbance_n": disturbance_magnitude(setting, seed)}
     if kind == "peg_offset":
         return {"peg_offset_mm": setting}
     if kind == "transfer":
@@ -83,16 +96,16 @@ def evaluate(
     ended it early (resume by passing the finished pairs as ``done``)."""
     finished = set(done)
     references: dict[int, np.ndarray] = {}  # seed -> the undisturbed end-effector path (disturbance only)
+    need_path = config.kind in ("disturbance", "disturbance_recovery")
     for setting in config.setting_values:
-        options = episode_options(config.kind, setting)
-        for episode in range(config.episodes):
+        for episode in range(config.episodes_per_setting):
             if (setting, episode) in finished:
                 continue
             if stop_requested():
                 return False
             seed = config.seed + episode
+            options = episode_options(config.kind, setting, seed)
             keep = episode < config.record_per_setting
-            need_path = config.kind == "disturbance"
             info, recording, first_success, steps = run_episode(model, env, seed, {**options, "record": keep or need_path})
             ee_offset = None
             if need_path:
@@ -106,6 +119,7 @@ def evaluate(
                 ee_offset_mm=ee_offset, physical_success=bool(info["is_physical_success"]),
                 max_penetration_mm=float(info["max_penetration_mm"]),
                 max_penetration_inserted_mm=float(info["max_penetration_inserted_mm"]),
+                disturbance_n=options.get("disturbance_n"),
             )
             on_episode(result, recording if keep else None)
     return True
@@ -145,5 +159,8 @@ def summarize(results: list[EpisodeResult], kind: str) -> list[dict]:
     return out
 
 
-def make_eval_env(env_options: dict, max_episode_steps: int) -> gym.Env:
+def make_eval_env(env_options: dict, max_episode_steps: int, config: EvaluationConfig | None = None) -> gym.Env:
+    """The env an evaluation runs in: the run's own options; one that ends at success where ``config`` says so."""
+    if config is not None and config.ends_at_success:
+        env_options = {**env_options, "terminate_on_success": True}
     return gym.make(envs.ENV_ID, max_episode_steps=max_episode_steps, **env_options)

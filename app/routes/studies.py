@@ -1,0 +1,51 @@
+"""``/api/studies``: the paper's study as one object (docs/STUDIES.md)."""
+
+from fastapi import APIRouter
+from fastapi.responses import StreamingResponse
+from starlette.concurrency import run_in_threadpool
+
+from app.deps import READ, WRITE, IdempotencyKey, JobId, Svc
+from app.errors import responses
+from app.schemas import StudyCreate, StudyOut, StudyReport
+from jobs.vocabulary import StudyPanel
+
+router = APIRouter(prefix="/api/studies", tags=["studies"])
+
+
+@router.post("", status_code=201, response_model=StudyOut, dependencies=WRITE, responses=responses(401))
+def create_study(body: StudyCreate, svc: Svc, key: IdempotencyKey = None):
+    def create(claim):
+        return StudyOut.model_validate(svc.studies.create(body.study, name=body.name, overrides=body.overrides,
+                                                          priority=body.priority, idempotency=claim)).model_dump(mode="json")
+
+    return svc.idempotent("studies", key, body.model_dump(mode="json"), create=create,
+                          replay=lambda study_id: StudyOut.model_validate(svc.studies.get(study_id)).model_dump(mode="json"))
+
+
+@router.get("", response_model=list[StudyOut], dependencies=READ, responses=responses(401))
+def list_studies(svc: Svc):
+    return svc.studies.list()
+
+
+@router.get("/{study_id}", response_model=StudyOut, dependencies=READ, responses=responses(401, 404))
+def get_study(study_id: JobId, svc: Svc):
+    return svc.studies.get(study_id)
+
+
+@router.post("/{study_id}/cancel", status_code=202, response_model=StudyOut, dependencies=WRITE, responses=responses(401, 404))
+def cancel_study(study_id: JobId, svc: Svc):
+    return svc.studies.cancel(study_id)
+
+
+@router.get("/{study_id}/report", response_model=StudyReport, dependencies=READ, responses=responses(401, 404))
+def study_report(study_id: JobId, svc: Svc):
+    return svc.studies.report(study_id)
+
+
+@router.get("/{study_id}/report/{panel}.csv", dependencies=READ, responses={
+    200: {"content": {"text/csv": {}}, "description": "the panel's data as one table, with the code versions behind each row"},
+    **responses(401, 404)})
+async def study_report_csv(study_id: JobId, panel: StudyPanel, svc: Svc):
+    chunks = await run_in_threadpool(svc.studies.csv, study_id, panel)
+    return StreamingResponse(chunks, media_type="text/csv",
+                             headers={"Content-Disposition": f'attachment; filename="study{study_id}_{panel}.csv"'})

@@ -1,0 +1,212 @@
+"""Studies: a definition's training grid queued as runs, the evaluations queued on each run as it succeeds
+(``storage.studies``), their progress, cancel, and the report with the paper's five panels
+(``app.services.study_report``)."""
+
+from __future__ import annotations
+
+import collections
+import datetime as dt
+from typing import Any, Iterator
+
+import numpy as np
+from sqlalchemy import select, update
+
+from app.services import study_report as report
+from app.services.curves import csv_chunks
+from app.services.errors import BadRequest, NotFound
+from app.services.metrics import MetricService
+from app.services.runs import RunService
+from envs.recording import EpisodeRecording
+from jobs.enqueue import InvalidJobConfig, validate_train_config
+from jobs.study import StudyError, applies, plan
+from jobs.vocabulary import FINISHED, STUDY_PANELS
+from storage import queue
+from storage.artifacts import LocalArtifactStore
+from storage.db import Database
+from storage.idempotency import KeyClaim
+from storage.idempotency import record as record_key
+from storage.models import EvaluationEpisode, Job, RecordedEpisode, Study, utcnow
+from storage.studies import create_study, lock_study
+
+LEARNING_METRIC = "eval/physical_success_rate"
+PANEL_OF_KIND = {"disturbance_recovery": "disturbance", "peg_offset": "peg_offset", "transfer": "transfer"}
+
+
+class StudyService:
+    def __init__(self, db: Database, store: LocalArtifactStore, runs: RunService, metrics: MetricService, *, max_runs: int) -> None:
+        self.db, self.store, self.runs, self.metrics, self.max_runs = db, store, runs, metrics, max_runs
+
+    # --- create, read, cancel --------------------------------------------------------------------
+
+    def create(self, definition: str, *, name: str | None, overrides: dict[str, Any], priority: int,
+               idempotency: KeyClaim | None = None) -> dict:
+        try:
+            p = plan(definition, overrides, max_runs=self.max_runs)
+        except StudyError as exc:
+            raise InvalidJobConfig(str(exc), [{**e, "loc": ["overrides", *e["loc"]]} for e in exc.errors]) from None
+        evaluations = [{"panel": e.panel, "config": e.config, "only": e.only, "episodes": e.episodes} for e in p.evaluations]
+        with self.db.transaction() as s:
+            study = create_study(s, name=name, definition=definition, spec=p.spec.model_dump(mode="json"), evaluations=evaluations)
+            study_id = study.id
+            if idempotency is not None:
+                record_key(s, idempotency, study_id)  # the runs follow: a retry of a study cut short returns it as it is
+        for config in p.runs:
+            self.runs.create(config, priority=priority, max_attempts=p.spec.max_attempts, study_id=study_id)
+        return self.get(study_id)
+
+    def row(self, study_id: int) -> Study:
+        with self.db.read() as s:
+            study = s.get(Study, study_id)
+        if study is None:
+            raise NotFound(f"no study with id {study_id}")
+        return study
+
+    def _jobs(self, study_id: int) -> list[Job]:
+        with self.db.read() as s:
+            return list(s.scalars(select(Job).where(Job.study_id == study_id).order_by(Job.id)))
+
+    def list(self, limit: int = 100) -> list[dict]:
+        with self.db.read() as s:
+            studies = list(s.scalars(select(Study).order_by(Study.id.desc()).limit(limit)))
+        return [self._out(study, self._jobs(study.id)) for study in studies]
+
+    def get(self, study_id: int) -> dict:
+        study = self.row(study_id)
+        return self._out(study, self._jobs(study_id))
+
+    def _out(self, study: Study, jobs: list[Job]) -> dict:
+        runs = [j for j in jobs if j.kind == "train"]
+        evals = [j for j in jobs if j.kind == "evaluate"]
+        planned = sum(1 for r in runs for e in study.evaluations if applies(e["only"], r.config))
+        # Progress: every job planned counts one, a job part-done its fraction (evaluations not queued yet: 0).
+        done = sum(j.progress for j in jobs)
+        total = len(runs) + planned
+        finished = all(j.status in FINISHED for j in jobs) and len(evals) >= planned
+        if study.cancelled_at is not None:
+            status = "cancelled"
+        elif finished:
+            status = "finished"
+        elif any(j.status == "running" for j in jobs):
+            status = "running"
+        else:
+            status = "queued"
+        return {
+            "id": study.id, "name": study.name, "definition": study.definition, "spec": study.spec,
+            "created_at": study.created_at, "cancelled_at": study.cancelled_at, "status": status,
+            "runs": dict(collections.Counter(r.status for r in runs)),
+            "evaluations": dict(collections.Counter(e.status for e in evals)),
+            "evaluations_planned": planned, "run_ids": [r.id for r in runs], "evaluation_ids": [e.id for e in evals],
+            "jobs_total": total, "jobs_finished": sum(1 for j in jobs if j.status in FINISHED),
+            "progress": (done / total) if total else 1.0,
+        }
+
+    def cancel(self, study_id: int) -> dict:
+        """Stop a study: nothing more is queued for it, and each of its unfinished jobs is cancelled (a running
+        one stops at its next check and keeps what it wrote)."""
+        self.row(study_id)
+        with self.db.transaction() as s:
+            study = lock_study(s, study_id)
+            if study.cancelled_at is None:
+                s.execute(update(Study).where(Study.id == study_id).values(cancelled_at=utcnow()))
+        for job in self._jobs(study_id):
+            if job.status not in FINISHED:
+                try:
+                    queue.cancel(self.db, job.id)
+                except queue.JobFinished:
+                    pass  # it finished meanwhile
+        return self.get(study_id)
+
+    # --- the report ----------------------------------------------------------------------------------
+
+    def report(self, study_id: int) -> dict:
+        study = self.row(study_id)
+        jobs = self._jobs(study_id)
+        runs_jobs = [j for j in jobs if j.kind == "train"]
+        runs = [report.RunInfo(id=j.id, action_space=j.action_space, clearance_mm=float(j.clearance_mm), seed=int(j.seed),
+                               status=j.status, max_episode_steps=_max_steps(j), code=(j.provenance or {}).get("code"))
+                for j in runs_jobs]
+        evals = [report.EvalInfo(id=j.id, run_id=j.run_id, panel=PANEL_OF_KIND.get(j.config.get("kind"), "other"), status=j.status)
+                 for j in jobs if j.kind == "evaluate"]
+        episodes = self._episodes([e.id for e in evals])
+        only = {e["panel"]: e["only"] for e in study.evaluations}
+        config_of = {j.id: j.config for j in runs_jobs}
+
+        def applies_to(panel):
+            return lambda r: panel in only and applies(only[panel], config_of[r.id])
+
+        settings = study.spec.get("report", {})
+        series = {j.id: {x: self._series(j, x) for x in ("env_steps", "epoch")} for j in runs_jobs}
+        disturbance = report.disturbance_panel(runs, evals, episodes, edges=settings.get("disturbance_bins_mm", [0.0, 10.0, 20.0, 40.0, 80.0, 160.0]),
+                                               recovered=settings.get("recovered", 0.5), applies=applies_to("disturbance"))
+        jp_missing, _ = report._missing_evaluations([r for r in runs if r.action_space == "joint_position"], evals, "disturbance",
+                                                    applies_to("disturbance"))
+        panels = {
+            "learning": report.learning_panel(runs, series, converged=settings.get("converged", 0.9)),
+            "disturbance": disturbance,
+            "peg_offset": report.peg_offset_panel(runs, evals, episodes, applies=applies_to("peg_offset")),
+            "q_desired": report.q_desired_panel(runs, self._q_desired(runs, evals, episodes), jp_missing),
+            "transfer": report.transfer_panel(runs, evals, episodes, applies=applies_to("transfer")),
+        }
+        for name, panel in panels.items():
+            panel["csv_url"] = f"/api/studies/{study_id}/report/{name}.csv"
+        provenance = collections.Counter((j.provenance or {}).get("code") or "unknown" for j in jobs if j.status != "queued")
+        versions = {}
+        for j in jobs:
+            for key in ("python", "torch", "stable_baselines3", "gymnasium", "pybullet", "numpy"):
+                if j.provenance and j.provenance.get(key):
+                    versions.setdefault(key, set()).add(j.provenance[key])
+        return {"study": self._out(study, jobs), "panels": panels,
+                "provenance": {"code": dict(provenance), **{k: sorted(v) for k, v in versions.items()},
+                               "hosts": sorted({(j.provenance or {}).get("host") for j in jobs if j.provenance and j.provenance.get("host")})},
+                "generated_at": dt.datetime.now(dt.timezone.utc)}
+
+    def csv(self, study_id: int, panel: str) -> Iterator[str]:
+        if panel not in STUDY_PANELS:
+            raise BadRequest(["path", "panel"], f"panel must be one of {list(STUDY_PANELS)}", panel)
+        data = self.report(study_id)
+        jobs = {j.id: j for j in self._jobs(study_id)}
+        code_of = {i: (j.provenance or {}).get("code") for i, j in jobs.items()}
+        header, rows = report.panel_rows(data["panels"][panel], code_of)
+        return csv_chunks(header, rows)
+
+    def _series(self, run: Job, x: str) -> tuple[np.ndarray, np.ndarray]:
+        try:
+            metric = self.metrics.resolve(run.id, LEARNING_METRIC, run)
+        except BadRequest:  # no evaluation yet
+            return np.zeros(0), np.zeros(0)
+        return self.metrics.curve(run, metric, x)
+
+    def _episodes(self, evaluation_ids: list[int]) -> dict[int, list[dict]]:
+        out: dict[int, list[dict]] = collections.defaultdict(list)
+        if not evaluation_ids:
+            return out
+        with self.db.read() as s:
+            rows = s.scalars(select(EvaluationEpisode).where(EvaluationEpisode.job_id.in_(evaluation_ids))
+                             .order_by(EvaluationEpisode.job_id, EvaluationEpisode.setting, EvaluationEpisode.episode)).all()
+        for r in rows:
+            out[r.job_id].append({"setting": r.setting, "episode": r.episode, "success": r.success, "physical_success": r.physical_success,
+                                  "first_success_step": r.first_success_step, "episode_length": r.episode_length,
+                                  "ee_offset_mm": r.ee_offset_mm, "disturbance_n": r.disturbance_n})
+        return out
+
+    def _q_desired(self, runs: list[report.RunInfo], evals: list[report.EvalInfo], episodes: dict[int, list[dict]]) -> dict | None:
+        """The first recorded disturbance episode of a joint-position run (lowest run id, then episode)."""
+        jp = {r.id for r in runs if r.action_space == "joint_position"}
+        ids = [e.id for e in evals if e.panel == "disturbance" and e.run_id in jp]
+        if not ids:
+            return None
+        with self.db.read() as s:
+            ep = s.scalars(select(RecordedEpisode).where(RecordedEpisode.job_id.in_(ids))
+                           .order_by(RecordedEpisode.run_id, RecordedEpisode.episode)).first()
+        if ep is None or not self.store.exists(ep.artifact_key):
+            return None
+        rec = EpisodeRecording.from_bytes(self.store.get_bytes(ep.artifact_key))
+        if np.isnan(rec.q_target).all():  # a recording from before q_desired was kept
+            return None
+        force = next((row["disturbance_n"] for row in episodes.get(ep.job_id, []) if row["episode"] == ep.episode), None)
+        return {"run_id": ep.run_id, "evaluation_id": ep.job_id, "episode_id": ep.id, "disturbance_n": force,
+                "q_desired": rec.q_target, "disturbance_active": rec.disturbance_active}
+
+
+def _max_steps(job: Job) -> int:
+    return validate_train_config(job.config).resolved_preset().env.max_episode_steps

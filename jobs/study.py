@@ -1,0 +1,201 @@
+"""Study definitions (``studies/<name>.toml``): a training grid, the evaluations queued on every run of it when
+the run succeeds, and how the report judges the paper's claims (docs/STUDIES.md).
+
+A definition, or the overrides a request applies to it, with an unknown key, a wrong type or a value out of
+range is a ``StudyError`` naming the field (its ``loc`` is relative to the definition), the value and what is
+allowed. Nothing here imports torch or SB3 (the API process uses it).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import tomllib
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from jobs.config import TrainConfig
+from jobs.enqueue import InvalidJobConfig
+from jobs.evaluation import EvaluationConfig
+from jobs.grid import GridError, expand_grid
+from jobs.vocabulary import STUDY_NAMES, GridKey, ModelChoice, PresetName, StudyEvaluation
+
+STUDY_DIR = Path(__file__).with_name("studies")
+MAX_STUDY_EPISODES = 200_000  # evaluation episodes of one study (the paper's: 24 runs x ~350)
+
+# The evaluation kind behind each panel fed by evaluations.
+PANEL_KIND = {"disturbance": "disturbance_recovery", "peg_offset": "peg_offset", "transfer": "transfer"}
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+
+class StudyEvaluationSpec(_Strict):
+    """One evaluation queued on every run it applies to, when the run succeeds (``EvaluationConfig``'s fields,
+    the kind given by the panel)."""
+
+    settings: list[float] = Field(default_factory=list, max_length=64)
+    episodes: int = Field(ge=1, le=1000)
+    cycles: int = Field(default=1, ge=1, le=100)
+    seed: int = Field(default=1_000_000, ge=0, le=2**31 - 1, description="episode i starts from seed + i")
+    record: int = Field(default=0, ge=0, le=1000)
+    model: ModelChoice = "best"
+    only: dict[GridKey, list[Any]] = Field(
+        default_factory=dict, description="the run options it applies to (e.g. clearance_mm = [2.0]); empty: every run"
+    )
+
+
+class ReportSettings(_Strict):
+    converged: float = Field(default=0.9, gt=0.0, le=1.0, description="a run converged: its last evaluation at least this")
+    recovered: float = Field(default=0.5, gt=0.0, le=1.0, description="an action space recovers: this share of disturbed episodes inserted")
+    disturbance_bins_mm: list[float] = Field(
+        default_factory=lambda: [0.0, 10.0, 20.0, 40.0, 80.0, 160.0], min_length=2, max_length=32,
+        description="edges of the end-effector offset bins, mm, ascending; offsets past the last edge fall in the last bin",
+    )
+
+    @model_validator(mode="after")
+    def _ascending(self):
+        edges = self.disturbance_bins_mm
+        if any(b <= a for a, b in zip(edges, edges[1:])) or edges[0] < 0:
+            raise ValueError(f"disturbance_bins_mm must ascend strictly from >= 0 (got {edges})")
+        return self
+
+
+class StudySpec(_Strict):
+    name: str
+    description: str
+    preset: PresetName
+    run: dict[str, Any] = Field(default_factory=dict, description="options every run shares (TrainConfig fields)")
+    grid: dict[GridKey, list[Any]]
+    evaluations: dict[StudyEvaluation, StudyEvaluationSpec] = Field(default_factory=dict)
+    report: ReportSettings = ReportSettings()
+    max_attempts: int = Field(default=3, ge=1, le=100)
+
+
+class StudyError(ValueError):
+    """A definition or overrides that cannot make a study: ``errors`` as ``InvalidJobConfig``'s (``loc``
+    relative to the definition: ``grid.seed``, ``evaluations.peg_offset.episodes``, ...)."""
+
+    def __init__(self, message: str, errors: list[dict[str, Any]]) -> None:
+        super().__init__(message)
+        self.errors = errors
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannedEvaluation:
+    panel: str
+    config: dict[str, Any]  # an EvaluationConfig's JSON without run_id
+    only: dict[str, list[Any]]
+    episodes: int  # per run
+
+    def applies_to(self, run_config: dict[str, Any]) -> bool:
+        return applies(self.only, run_config)
+
+
+def applies(only: dict[str, list[Any]], run_config: dict[str, Any]) -> bool:
+    return all(run_config.get(key) in values for key, values in only.items())
+
+
+@dataclasses.dataclass(frozen=True)
+class StudyPlan:
+    spec: StudySpec
+    runs: list[TrainConfig]
+    evaluations: list[PlannedEvaluation]
+
+    @property
+    def evaluation_episodes(self) -> int:
+        return sum(e.episodes for r in self.runs for e in self.evaluations if e.applies_to(r.model_dump(mode="json")))
+
+    @property
+    def evaluation_jobs(self) -> int:
+        return sum(1 for r in self.runs for e in self.evaluations if e.applies_to(r.model_dump(mode="json")))
+
+
+def _error(loc: list, msg: str, value: Any) -> StudyError:
+    where = ".".join(map(str, loc)) or "study"
+    return StudyError(f"invalid study: {where}: {msg} (got {value!r})", [{"loc": loc, "msg": msg, "input": value}])
+
+
+@lru_cache(maxsize=None)
+def definition_data(name: str) -> dict[str, Any]:
+    """The raw data of a built-in definition (``studies/<name>.toml``)."""
+    if name not in STUDY_NAMES:
+        raise _error(["study"], f"must be one of {list(STUDY_NAMES)}", name)
+    with open(STUDY_DIR / f"{name}.toml", "rb") as f:
+        return {"name": name, **tomllib.load(f)}
+
+
+def merge(data: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+    """``overrides`` applied to a definition's data: tables merge key by key, any other value replaces,
+    ``None`` removes the key (e.g. ``{"evaluations": {"transfer": None}}`` drops that evaluation)."""
+    out = copy.deepcopy(data)
+    for key, value in overrides.items():
+        if value is None:
+            out.pop(key, None)
+        elif isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def plan(name: str, overrides: dict[str, Any] | None = None, *, max_runs: int) -> StudyPlan:
+    """A built-in definition with ``overrides``, validated whole: the spec, every run's config and every
+    evaluation's config (checked as an ``EvaluationConfig``). ``StudyError`` names what is wrong."""
+    data = definition_data(name)
+    if overrides:
+        if "name" in overrides:
+            raise _error(["name"], "the definition's name cannot be overridden (POST another study instead)", overrides["name"])
+        data = merge(data, overrides)
+    return plan_from_data(data, max_runs=max_runs)
+
+
+def plan_from_data(data: dict[str, Any], *, max_runs: int) -> StudyPlan:
+    try:
+        spec = StudySpec.model_validate(data)
+    except ValidationError as exc:
+        errors = [{"loc": list(e["loc"]), "msg": e["msg"], "input": e.get("input")} for e in exc.errors(include_url=False)]
+        lines = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']} (got {e['input']!r})" for e in errors)
+        raise StudyError(f"invalid study: {lines}", errors) from None
+    if "preset" in spec.run:
+        raise _error(["run", "preset"], "give the preset as the study's own 'preset'", spec.run["preset"])
+    try:
+        runs = expand_grid({"preset": spec.preset, **spec.run}, spec.grid, max_runs, limit_name="DUALARM_MAX_SWEEP_RUNS")
+    except GridError as exc:
+        raise _error(["grid", *exc.loc], str(exc), exc.input) from None
+    except InvalidJobConfig as exc:
+        raise StudyError(f"invalid study: {exc}", [{**e, "loc": ["run", *e["loc"]]} for e in exc.errors]) from None
+    evaluations = []
+    for panel, ev in spec.evaluations.items():
+        for key in ev.only:
+            if key not in spec.grid and key not in spec.run:
+                raise _error(["evaluations", panel, "only", key], "must be a key of the grid or of run", key)
+        fields = ev.model_dump(exclude={"only"})
+        try:
+            config = EvaluationConfig.model_validate({"run_id": 1, "kind": PANEL_KIND[panel], **fields})
+        except ValidationError as exc:
+            e = exc.errors(include_url=False)[0]
+            raise _error(["evaluations", panel, *e["loc"]], e["msg"], e.get("input")) from None
+        body = config.model_dump(mode="json")
+        del body["run_id"]
+        evaluations.append(PlannedEvaluation(panel=panel, config=body, only=dict(ev.only), episodes=config.total_episodes))
+    out = StudyPlan(spec=spec, runs=runs, evaluations=evaluations)
+    if out.evaluation_episodes > MAX_STUDY_EPISODES:
+        raise _error(["evaluations"], f"the study's evaluations make {out.evaluation_episodes} episodes; at most {MAX_STUDY_EPISODES} are allowed",
+                     out.evaluation_episodes)
+    return out
+
+
+@lru_cache(maxsize=1)
+def definitions() -> list[dict[str, Any]]:
+    """Every built-in definition's name, description and sizes (``GET /api/meta``)."""
+    out = []
+    for name in STUDY_NAMES:
+        p = plan(name, max_runs=10**6)
+        out.append({"name": name, "description": p.spec.description, "preset": p.spec.preset, "runs": len(p.runs),
+                    "evaluation_jobs": p.evaluation_jobs, "evaluation_episodes": p.evaluation_episodes})
+    return out
