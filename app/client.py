@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from app.run_args import add_run_config_args, run_config_from_args
-from jobs.vocabulary import EVAL_KINDS, MODEL_CHOICES, JobStatus
+from jobs.vocabulary import EVAL_KINDS, MODEL_CHOICES, STUDY_NAMES, JobStatus
 
 FINISHED = ("succeeded", "failed", "cancelled")
 CREATE_RETRIES = 4
@@ -146,7 +146,7 @@ def cmd_show(args) -> int:
 
 def cmd_eval(args) -> int:
     client = _client(args)
-    body: dict[str, Any] = {"kind": args.kind, "episodes": args.episodes, "seed": args.seed, "record": args.record,
+    body: dict[str, Any] = {"kind": args.kind, "episodes": args.episodes, "cycles": args.cycles, "seed": args.seed, "record": args.record,
                             "model": args.model}
     if args.settings:
         try:
@@ -173,6 +173,68 @@ def cmd_sweep(args) -> int:
     sweep = _client(args).create("/api/sweeps", body)
     print(f"sweep {sweep['id']}: {len(sweep['run_ids'])} runs queued: {sweep['run_ids']}")
     return 0
+
+
+def _parse_set(items: list[str]) -> dict[str, Any]:
+    """``a.b=value`` pairs as nested overrides; each value is JSON where it parses (``2``, ``[0, 1]``, ``null``),
+    else the string itself."""
+    out: dict[str, Any] = {}
+    for item in items:
+        path, sep, raw = item.partition("=")
+        if not sep or not path:
+            raise ValueError(f"--set takes key=value, e.g. grid.seed=[0] (got {item!r})")
+        try:
+            value = json.loads(raw)
+        except ValueError:
+            value = raw
+        node = out
+        *parents, leaf = path.split(".")
+        for key in parents:
+            node = node.setdefault(key, {})
+        node[leaf] = value
+    return out
+
+
+def cmd_study(args) -> int:
+    client = _client(args)
+    try:
+        overrides = _parse_set(args.set or [])
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    body = {"study": args.definition, "overrides": overrides, "priority": args.priority}
+    if args.name:
+        body["name"] = args.name
+    study = client.create("/api/studies", body)
+    print(f"study {study['id']} ({study['definition']}): {len(study['run_ids'])} runs queued, "
+          f"{study['evaluations_planned']} evaluations to follow as they succeed; report: /api/studies/{study['id']}/report, "
+          f"#/studies/{study['id']} in the UI")
+    if not args.wait:
+        return 0
+    study = _wait_study(client, study["id"])
+    report = client.get(f"/api/studies/{study['id']}/report")
+    for name, panel in report["panels"].items():
+        print(f"  {name:<12} {panel['verdict']:<11} " + " | ".join(f"{c['verdict']}: {c['why']}" for c in panel["claims"]))
+    return 0 if study["status"] == "finished" and not study["runs"].get("failed") else 1
+
+
+def _wait_study(client: Client, study_id: int, poll_s: float = 5.0) -> dict:
+    from tqdm import tqdm
+
+    path = f"/api/studies/{study_id}"
+    study = client.get(path)
+    with tqdm(total=1000, desc=f"study {study_id}", unit="‰", bar_format="{desc} {bar} {percentage:3.0f}% [{elapsed}] {postfix}") as bar:
+        while True:
+            bar.n = int(1000 * study["progress"])
+            runs_done = sum(v for k, v in study["runs"].items() if k in FINISHED)
+            evals_done = sum(v for k, v in study["evaluations"].items() if k in FINISHED)
+            bar.set_postfix_str(f"{study['status']}: runs {runs_done}/{len(study['run_ids'])}, "
+                                f"evaluations {evals_done}/{study['evaluations_planned']}")
+            bar.refresh()
+            if study["status"] in ("finished", "cancelled"):
+                return study
+            time.sleep(poll_s)
+            study = client.get(path)
 
 
 def cmd_cancel(args) -> int:
@@ -223,6 +285,7 @@ def add_client_commands(sub) -> None:
     p.add_argument("--kind", required=True, choices=EVAL_KINDS)
     p.add_argument("--settings", help="comma-separated forces (N) or offsets (mm), e.g. 5,10,20")
     p.add_argument("--episodes", type=int, default=10, help="per setting")
+    p.add_argument("--cycles", type=int, default=1, help="test cycles (each setting runs episodes x cycles episodes)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--record", type=int, default=0, help="record the first N episodes of each setting")
     p.add_argument("--model", default="auto", choices=MODEL_CHOICES)
@@ -232,6 +295,15 @@ def add_client_commands(sub) -> None:
     p = common(sub.add_parser("sweep", help="queue a sweep from a JSON file ({base, grid, name})"))
     p.add_argument("file")
     p.set_defaults(func=_guard(cmd_sweep))
+
+    p = common(sub.add_parser("study", help="queue a study (its runs now, its evaluations as each run succeeds)"))
+    p.add_argument("definition", choices=STUDY_NAMES, help="a built-in study definition (jobs/studies/)")
+    p.add_argument("--name", help="a label for the study")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override the definition, e.g. grid.seed=[0] run.total_timesteps=5000 evaluations.transfer=null (repeatable)")
+    p.add_argument("--priority", type=int, default=0)
+    p.add_argument("--wait", action="store_true", help="show the progress over all its jobs until it ends, then the verdicts")
+    p.set_defaults(func=_guard(cmd_study))
 
     p = common(sub.add_parser("cancel", help="cancel a run"))
     p.add_argument("id", type=int)

@@ -186,6 +186,12 @@ def _missing_evaluations(runs: list[RunInfo], evals: list[EvalInfo], panel: str,
     return missing, members
 
 
+def _absent(spaces: set[str]) -> str | None:
+    """The claims compare the three action spaces: what is missing for that, or None."""
+    absent = [SHORT[s] for s in SPACES if s not in spaces]
+    return f"the comparison needs all three action spaces; the study has no {', '.join(absent)} results" if absent else None
+
+
 def _space_order(space: str) -> int:
     return SPACES.index(space) if space in SPACES else len(SPACES)
 
@@ -247,6 +253,9 @@ def _disturbance_claims(stats: dict, missing: list[str], recovered: float) -> li
         return [_claim(t, "pending", why) for t in texts]
     if not stats:
         return [_claim(t, "pending", "no disturbance episodes") for t in texts]
+    absent = _absent({s for s, _ in stats})
+    if absent:
+        return [_claim(t, "pending", absent) for t in texts]
     clearances = sorted({c for _, c in stats}, reverse=True)
     fails = [f"{SHORT.get(s, s)} {c:g} mm inserted {v[1]:.0%}" for (s, c), v in stats.items() if v[1] < recovered]
     rec = _claim(texts[0], "refuted" if fails else "reproduced",
@@ -300,6 +309,9 @@ def _peg_claims(points: list[dict], missing: list[str]) -> list[dict]:
     if missing or not points:
         why = (f"{len(missing)} missing: " + "; ".join(missing[:5])) if missing else "no peg-offset episodes"
         return [_claim(t, "pending", why) for t in texts]
+    absent = _absent({p["action_space"] for p in points})
+    if absent:
+        return [_claim(t, "pending", absent) for t in texts]
     m = {(p["action_space"], p["clearance_mm"], p["offset_mm"]): p["mean_success"] for p in points}
     offsets = sorted({k[2] for k in m})
     clearances = sorted({k[1] for k in m})
@@ -320,9 +332,9 @@ def _peg_claims(points: list[dict], missing: list[str]) -> list[dict]:
                                                else "non-increasing in the offset at each clearance, and no higher at the smaller clearance"))
     overall = {s: float(np.mean([v for k, v in m.items() if k[0] == s])) for s in SPACES if any(k[0] == s for k in m)}
     order = ", ".join(f"{SHORT[s]} {v:.2f}" for s, v in overall.items())
-    ok = len(overall) == 3 and overall["joint_position"] > overall["cartesian_impedance"] > overall["variable_impedance"]
+    ok = overall["joint_position"] > overall["cartesian_impedance"] > overall["variable_impedance"]
     second = _claim(texts[1], "reproduced" if ok else "refuted",
-                    f"mean success over offsets and clearances: {order}" + ("" if len(overall) == 3 else " (not all three action spaces)"))
+                    f"mean success over offsets and clearances: {order}")
     return [first, second]
 
 
@@ -369,8 +381,9 @@ def transfer_panel(runs: list[RunInfo], evals: list[EvalInfo], episodes: dict[in
         bars.append({"action_space": space, "runs": len(per[space]), "run_ids": sorted(per[space]),
                      "clearances_mm": sorted({run_of[i].clearance_mm for i in per[space]}), "mean_success": mean, "std_success": std})
     texts = CLAIMS["transfer"]
-    if missing or len(bars) < 3:
-        why = (f"{len(missing)} missing: " + "; ".join(missing[:5])) if missing else "not all three action spaces evaluated"
+    absent = _absent({b["action_space"] for b in bars})
+    if missing or absent:
+        why = (f"{len(missing)} missing: " + "; ".join(missing[:5])) if missing else absent
         claims = [_claim(t, "pending", why) for t in texts]
     else:
         m = {b["action_space"]: b["mean_success"] for b in bars}

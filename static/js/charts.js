@@ -112,3 +112,103 @@ export function meanStd(seriesList, grid) {
 }
 
 export const linspace = (top, count) => Array.from({ length: count }, (_, k) => (count === 1 ? top : (top * k) / (count - 1)));
+
+// meanStd on another grid -> values at the points of `grid` (null outside its range)
+export function resample(ms, grid) {
+  const at = (arr, gx) => {
+    const xs = ms.x;
+    if (!xs.length || gx < xs[0] || gx > xs[xs.length - 1]) return null;
+    let j = 0;
+    while (j < xs.length - 1 && xs[j + 1] < gx) j++;
+    const a = arr[j], b = arr[Math.min(j + 1, xs.length - 1)];
+    if (a === null || b === null) return a ?? b;
+    const x0 = xs[j], x1 = xs[Math.min(j + 1, xs.length - 1)];
+    return x1 === x0 ? a : a + ((b - a) * (gx - x0)) / (x1 - x0);
+  };
+  return { mean: grid.map((g) => at(ms.mean, g)), std: grid.map((g) => at(ms.std, g)) };
+}
+
+/**
+ * barChart(el, id, {bars: [{label, mean, std}], yLabel, yRange}): bars with +-std whiskers on a canvas,
+ * registered like the line charts (chart.data: [labels, means, stds]).
+ */
+export function barChart(el, id, opts) {
+  const width = Math.max(320, el.clientWidth || 480), height = opts.height || 240;
+  const canvas = document.createElement("canvas");
+  const ratio = window.devicePixelRatio || 1;
+  canvas.width = width * ratio; canvas.height = height * ratio;
+  canvas.style.width = `${width}px`; canvas.style.height = `${height}px`;
+  const ctx = canvas.getContext("2d");
+  ctx.scale(ratio, ratio);
+  const [lo, hi] = opts.yRange || [0, Math.max(1e-9, ...opts.bars.map((b) => (b.mean ?? 0) + (b.std ?? 0)))];
+  const left = 56, bottom = 30, top = 10, plotH = height - bottom - top, plotW = width - left - 10;
+  const y = (v) => top + plotH * (1 - (v - lo) / (hi - lo));
+  ctx.fillStyle = "#fff"; ctx.fillRect(0, 0, width, height);
+  ctx.strokeStyle = "#999"; ctx.fillStyle = "#333"; ctx.font = "12px sans-serif"; ctx.textAlign = "right";
+  for (let k = 0; k <= 4; k++) {
+    const v = lo + ((hi - lo) * k) / 4;
+    ctx.fillText(v.toFixed(2), left - 6, y(v) + 4);
+    ctx.beginPath(); ctx.moveTo(left, y(v)); ctx.lineTo(left + plotW, y(v)); ctx.strokeStyle = "#eee"; ctx.stroke();
+  }
+  const slot = plotW / Math.max(1, opts.bars.length);
+  opts.bars.forEach((b, i) => {
+    const x0 = left + slot * i + slot * 0.2, w = slot * 0.6;
+    ctx.fillStyle = color(i);
+    if (b.mean !== null && b.mean !== undefined) {
+      ctx.fillRect(x0, y(b.mean), w, y(lo) - y(b.mean));
+      if (b.std) {
+        ctx.strokeStyle = "#333"; ctx.beginPath();
+        ctx.moveTo(x0 + w / 2, y(Math.max(lo, b.mean - b.std))); ctx.lineTo(x0 + w / 2, y(Math.min(hi, b.mean + b.std))); ctx.stroke();
+      }
+    }
+    ctx.fillStyle = "#333"; ctx.textAlign = "center";
+    ctx.fillText(`${b.label} ${b.mean === null || b.mean === undefined ? "–" : b.mean.toFixed(2)}`, x0 + w / 2, height - 10);
+  });
+  ctx.save(); ctx.translate(14, top + plotH / 2); ctx.rotate(-Math.PI / 2); ctx.textAlign = "center"; ctx.fillText(opts.yLabel || "", 0, 0); ctx.restore();
+  const old = window.dualarmCharts[id];
+  if (old) old.destroy();
+  el.replaceChildren(canvas);
+  const chart = { data: [opts.bars.map((b) => b.label), opts.bars.map((b) => b.mean), opts.bars.map((b) => b.std)],
+                  dualarm: { id, bars: opts.bars.length }, destroy: () => canvas.remove() };
+  window.dualarmCharts[id] = chart;
+  return chart;
+}
+
+// The charts inside el as one PNG (stacked, each with its legend and the title on top); returns a data URL.
+export function chartsPng(el, title) {
+  const charts = Object.values(window.dualarmCharts).filter((c) => c.root && el.contains(c.root));
+  const canvases = [...el.querySelectorAll("canvas")];
+  const legendH = 18, titleH = 26;
+  const w = Math.max(320, ...canvases.map((c) => c.width));
+  const h = titleH + canvases.reduce((a, c) => a + c.height + legendH, 0);
+  const out = document.createElement("canvas");
+  out.width = w; out.height = h;
+  const ctx = out.getContext("2d");
+  ctx.fillStyle = "#fff"; ctx.fillRect(0, 0, w, h);
+  ctx.fillStyle = "#111"; ctx.font = "bold 15px sans-serif"; ctx.fillText(title, 8, 18);
+  let y = titleH;
+  for (const c of canvases) {
+    ctx.drawImage(c, 0, y);
+    y += c.height;
+    const chart = charts.find((ch) => ch.root && ch.root.contains(c));
+    if (chart) {
+      let x = 8;
+      ctx.font = "12px sans-serif";
+      for (const s of chart.series.slice(1)) {
+        if (!s.label || /[+-]std$/.test(s.label)) continue;
+        ctx.fillStyle = typeof s.stroke === "function" ? s.stroke(chart, 1) : s.stroke || "#333";
+        ctx.fillRect(x, y + 5, 10, 10);
+        ctx.fillStyle = "#333"; ctx.fillText(s.label, x + 14, y + 14);
+        x += 24 + ctx.measureText(s.label).width;
+      }
+    }
+    y += legendH;
+  }
+  return out.toDataURL("image/png");
+}
+
+export function download(url, filename) {
+  const a = document.createElement("a");
+  a.href = url; a.download = filename;
+  document.body.appendChild(a); a.click(); a.remove();
+}

@@ -7,6 +7,8 @@ import * as compare from "/js/views/compare.js";
 import * as episode from "/js/views/episode.js";
 import * as run from "/js/views/run.js";
 import * as runs from "/js/views/runs.js";
+import * as studies from "/js/views/studies.js";
+import * as study from "/js/views/study.js";
 import * as submit from "/js/views/submit.js";
 import * as sweep from "/js/views/sweep.js";
 import * as sweeps from "/js/views/sweeps.js";
@@ -17,6 +19,8 @@ const routes = [
   [/^#\/episodes\/(\d+)$/, episode],
   [/^#\/sweeps\/(\d+)$/, sweep],
   [/^#\/sweeps$/, sweeps],
+  [/^#\/studies\/(\d+)$/, study],
+  [/^#\/studies$/, studies],
   [/^#\/compare$/, compare],
   [/^#\/submit$/, submit],
   [/^#\/runs$/, runs],

@@ -71,6 +71,7 @@ def browser():
     options.binary_location = CHROMIUM
     for arg in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", "--window-size=1400,1000"):
         options.add_argument(arg)
+    options.set_capability("goog:loggingPrefs", {"browser": "ALL"})  # console_errors() reads them
     driver = webdriver.Chrome(service=Service(DRIVER), options=options)
     driver.set_script_timeout(30)
     yield driver
@@ -86,6 +87,11 @@ def wait_js(driver, script: str, timeout: float = 30, what: str = ""):
             return value
         time.sleep(0.2)
     raise AssertionError(f"timed out waiting for {what or script} (last value {value!r})")
+
+
+def console_errors(driver) -> list[str]:
+    """The page's console errors since the last call (a missing favicon is not one)."""
+    return [e["message"] for e in driver.get_log("browser") if e["level"] == "SEVERE" and "favicon.ico" not in e["message"]]
 
 
 def shot(driver, tmp_path, name):

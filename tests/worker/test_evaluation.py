@@ -76,3 +76,41 @@ def test_skips_finished_episodes_and_stops_on_request(model_and_env):
 def test_bad_evaluation_configs_name_the_field(cfg, field):
     with pytest.raises(ValidationError, match=field):
         EvaluationConfig(run_id=1, **cfg)
+
+
+class _OracleModel:
+    """The scripted oracle behind SB3's predict(): an evaluation whose episodes do insert."""
+
+    def __init__(self, env) -> None:
+        from envs.oracle import InsertionOracle
+
+        self.env, self.oracle = env, InsertionOracle(env)
+
+    def predict(self, obs, deterministic=True):
+        if self.env.unwrapped._step_count == 0:  # a new episode
+            self.oracle.reset()
+        return self.oracle.act(), None
+
+
+def test_disturbance_recovery_draws_forces_ends_at_success_and_measures_the_push():
+    from worker.training.evaluation import disturbance_magnitude
+
+    ci = TrainConfig(action_space="cartesian_impedance", clearance_mm=2.0, seed=0, preset="paper")  # 400-step episodes
+    config = EvaluationConfig(run_id=1, kind="disturbance_recovery", settings=[30.0], episodes=2, cycles=2, seed=11, record=1)
+    env = make_eval_env(ci.env_options(), ci.resolved_preset().env.max_episode_steps, config)
+    try:
+        assert env.unwrapped.config.terminate_on_success  # the protocol's episodes end at the first insertion
+        results, recordings = [], []
+        assert evaluate(_OracleModel(env), env, config, on_episode=lambda r, rec: (results.append(r), recordings.append(rec)))
+    finally:
+        env.close()
+    assert [r.episode for r in results] == [0, 1, 2, 3] and [r.seed for r in results] == [11, 12, 13, 14]  # episodes x cycles
+    forces = [r.disturbance_n for r in results]
+    assert all(0.0 <= f <= 30.0 for f in forces) and len(set(forces)) == 4
+    assert forces == [disturbance_magnitude(30.0, s) for s in (11, 12, 13, 14)]  # from the seed alone
+    for r in results:
+        assert r.success and r.first_success_step == r.episode_length < 400  # it ended at the insertion
+        assert r.ee_offset_mm > 0.0  # the push moved the end-effector off the undisturbed path
+    assert recordings[0] is not None and recordings[0].disturbance_active.any() and all(rec is None for rec in recordings[1:])
+    rows = summarize(results, "disturbance_recovery")
+    assert rows[0]["episodes"] == 4 and rows[0]["success_rate"] == 1.0

@@ -1,25 +1,10 @@
 // One sweep: its runs and its curves (mean ± std over seeds per group).
 import { api, query } from "/js/api.js";
-import { lineChart } from "/js/charts.js";
+import { lineChart, resample } from "/js/charts.js";
 import { fmt, progressBar, statusBadge } from "/js/format.js";
 import { html } from "/js/html.js";
 import { axisOptions, loadMeta } from "/js/meta.js";
 import { REFRESH_MS, every, stop } from "/js/view.js";
-
-// meanStd on another grid -> values at the points of `grid` (null outside its range)
-function resample(ms, grid) {
-  const at = (arr, gx) => {
-    const xs = ms.x;
-    if (!xs.length || gx < xs[0] || gx > xs[xs.length - 1]) return null;
-    let j = 0;
-    while (j < xs.length - 1 && xs[j + 1] < gx) j++;
-    const a = arr[j], b = arr[Math.min(j + 1, xs.length - 1)];
-    if (a === null || b === null) return a ?? b;
-    const x0 = xs[j], x1 = xs[Math.min(j + 1, xs.length - 1)];
-    return x1 === x0 ? a : a + ((b - a) * (gx - x0)) / (x1 - x0);
-  };
-  return { mean: grid.map((g) => at(ms.mean, g)), std: grid.map((g) => at(ms.std, g)) };
-}
 
 export async function render(root, { id }) {
   const m = await loadMeta();

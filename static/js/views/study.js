@@ -1,0 +1,151 @@
+// One study's report: the paper's five panels drawn like its figures, each with the paper's claims and the
+// verdicts computed from the data (GET /api/studies/{id}/report), filling in live as runs and evaluations end.
+import { api } from "/js/api.js";
+import { barChart, chartsPng, download, lineChart, resample } from "/js/charts.js";
+import { fmt, progressBar, when } from "/js/format.js";
+import { html } from "/js/html.js";
+import { REFRESH_MS, every, stop } from "/js/view.js";
+
+const SHORT = { joint_position: "JP", cartesian_impedance: "CI", variable_impedance: "VCI" };
+const ORDER = ["learning", "disturbance", "peg_offset", "q_desired", "transfer"];
+const runLinks = (ids) => html`${ids.map((id, i) => html`${i ? " " : ""}<a href="#/runs/${id}">${id}</a>`)}`;
+const counts = (c) => Object.entries(c).map(([k, v]) => `${v} ${k}`).join(", ") || "none";
+const clearances = (items) => [...new Set(items.map((g) => g.clearance_mm))].sort((a, b) => b - a);
+
+function claimsHtml(panel) {
+  return html`<ul class="claims">${panel.claims.map((c) => html`<li><span class="verdict ${c.verdict}">${c.verdict}</span> ${c.claim}<br><span class="muted">${c.why}</span></li>`)}</ul>
+    ${panel.missing.length ? html`<details class="muted"><summary>waiting for ${panel.missing.length}</summary><ul>${panel.missing.map((m) => html`<li>${m}</li>`)}</ul></details>` : ""}
+    ${panel.note ? html`<p class="note">${panel.note}</p>` : ""}`;
+}
+
+function chartBox(id, title) {
+  return html`<div class="chart"><h3>${title}</h3><div id="${id}"></div></div>`;
+}
+
+function drawLearning(el, panel, xAxis) {
+  const groups = panel.data.groups;
+  const cls = clearances(groups);
+  el.querySelector(".panel-charts").innerHTML = html`${cls.map((c) => chartBox(`study-learning-${c}`, `${c} mm clearance`))}`;
+  for (const c of cls) {
+    const mine = groups.filter((g) => g.clearance_mm === c && g[xAxis].x.length);
+    const box = el.querySelector(`[id="study-learning-${c}"]`);
+    if (!mine.length) { box.innerHTML = html`<p class="muted">no evaluations yet</p>`; continue; }
+    const grid = mine.reduce((a, b) => (b[xAxis].x[b[xAxis].x.length - 1] > a[xAxis].x[a[xAxis].x.length - 1] ? b : a))[xAxis].x;
+    const bands = mine.map((g) => ({ label: `${SHORT[g.action_space] ?? g.action_space} (${g.run_ids.length} seeds)`, x: grid, ...resample(g[xAxis], grid) }));
+    lineChart(box, `study-learning-${c}`, { xLabel: xAxis === "epoch" ? "epochs" : "env steps", yLabel: "physical success", yRange: [0, 1], bands });
+  }
+  el.querySelector(".panel-table").innerHTML = html`<table><thead><tr><th>action space</th><th>clearance</th><th>last evaluation, mean ± std</th><th>converged runs</th><th>runs</th></tr></thead><tbody>
+    ${groups.map((g) => html`<tr><td>${g.action_space}</td><td>${g.clearance_mm} mm</td><td>${fmt(g.final.mean)} ± ${fmt(g.final.std)}</td><td>${g.final.converged_runs} of ${g.run_ids.length}</td><td>${runLinks(g.run_ids)}</td></tr>`)}</tbody></table>`;
+}
+
+function drawDisturbance(el, panel) {
+  const groups = panel.data.groups;
+  const cls = clearances(groups);
+  el.querySelector(".panel-charts").innerHTML = cls.length ? html`${cls.map((c) => chartBox(`study-disturbance-${c}`, `${c} mm clearance`))}` : html`<p class="muted">no disturbance episodes yet</p>`;
+  const edges = panel.data.edges_mm;
+  const centers = edges.slice(0, -1).map((e, i) => (e + edges[i + 1]) / 2);
+  for (const c of cls) {
+    const mine = groups.filter((g) => g.clearance_mm === c);
+    const bands = mine.map((g) => ({ label: SHORT[g.action_space] ?? g.action_space, x: centers,
+      mean: g.bins.map((b) => b.mean_duration), std: g.bins.map((b) => b.std_duration ?? 0) }));
+    lineChart(el.querySelector(`[id="study-disturbance-${c}"]`), `study-disturbance-${c}`, { xLabel: "end-effector offset, mm (bin centre)", yLabel: "episode duration, steps", bands });
+  }
+  el.querySelector(".panel-table").innerHTML = html`<table><thead><tr><th>action space</th><th>clearance</th><th>episodes</th><th>inserted</th><th>duration, mean ± std</th><th>per bin (mm: mean, n)</th><th>runs</th></tr></thead><tbody>
+    ${groups.map((g) => html`<tr><td>${g.action_space}</td><td>${g.clearance_mm} mm</td><td>${g.episodes}</td><td>${fmt(g.inserted)}</td><td>${fmt(g.mean_duration, 1)} ± ${fmt(g.std_duration, 1)}</td>
+      <td>${g.bins.filter((b) => b.episodes).map((b) => `${b.lo_mm}-${b.hi_mm}: ${fmt(b.mean_duration, 0)} (${b.episodes})`).join(", ")}</td><td>${runLinks(g.run_ids)}</td></tr>`)}</tbody></table>`;
+}
+
+function drawPegOffset(el, panel) {
+  const points = panel.data.points;
+  const cls = clearances(points);
+  el.querySelector(".panel-charts").innerHTML = cls.length ? html`${cls.map((c) => chartBox(`study-peg_offset-${c}`, `${c} mm clearance`))}` : html`<p class="muted">no peg-offset episodes yet</p>`;
+  for (const c of cls) {
+    const mine = points.filter((p) => p.clearance_mm === c);
+    const xs = [...new Set(mine.map((p) => p.offset_mm))].sort((a, b) => a - b);
+    const spaces = [...new Set(mine.map((p) => p.action_space))];
+    const bands = spaces.map((s) => {
+      const at = (x) => mine.find((p) => p.action_space === s && p.offset_mm === x);
+      return { label: SHORT[s] ?? s, x: xs, mean: xs.map((x) => at(x)?.mean_success ?? null), std: xs.map((x) => at(x)?.std_success ?? 0) };
+    });
+    lineChart(el.querySelector(`[id="study-peg_offset-${c}"]`), `study-peg_offset-${c}`, { xLabel: "peg offset, mm", yLabel: "physical success", yRange: [0, 1], bands });
+  }
+  el.querySelector(".panel-table").innerHTML = html`<table><thead><tr><th>action space</th><th>clearance</th><th>offset</th><th>success, mean ± std over runs</th><th>runs</th></tr></thead><tbody>
+    ${points.map((p) => html`<tr><td>${p.action_space}</td><td>${p.clearance_mm} mm</td><td>${p.offset_mm} mm</td><td>${fmt(p.mean_success)} ± ${fmt(p.std_success)}</td><td>${runLinks(p.run_ids)}</td></tr>`)}</tbody></table>`;
+}
+
+function drawQDesired(el, panel) {
+  const d = panel.data;
+  if (!d.arms) { el.querySelector(".panel-charts").innerHTML = html`<p class="muted">no recorded disturbance episode of a joint-position run yet</p>`; el.querySelector(".panel-table").innerHTML = ""; return; }
+  el.querySelector(".panel-charts").innerHTML = html`${d.arms.map((a) => chartBox(`study-q_desired-${a.arm}`, `arm ${a.arm} (${a.arm === 0 ? "peg" : "hole"})`))}`;
+  for (const a of d.arms) {
+    const series = a.joints.map((values, j) => ({ label: `q${j + 1}`, points: values.map((v, k) => [d.steps[k], v]) }));
+    lineChart(el.querySelector(`[id="study-q_desired-${a.arm}"]`), `study-q_desired-${a.arm}`, { xLabel: "step", yLabel: "q_desired, rad", series, shade: d.window ? [d.window] : [] });
+  }
+  el.querySelector(".panel-table").innerHTML = html`<p class="muted">run <a href="#/runs/${d.run_id}">${d.run_id}</a>, evaluation ${d.evaluation_id}, episode <a href="#/episodes/${d.episode_id}">${d.episode_id}</a> (3D replay there);
+    push ${fmt(d.disturbance_n, 1)} N during steps ${d.window ? `${d.window[0] + 1}-${d.window[1]}` : "–"} (shaded)</p>`;
+}
+
+function drawTransfer(el, panel) {
+  const bars = panel.data.bars;
+  el.querySelector(".panel-charts").innerHTML = html`${chartBox("study-transfer", "simulation, real_safe profile, 5% start deviation")}`;
+  barChart(el.querySelector("#study-transfer"), "study-transfer", { yLabel: "physical success", yRange: [0, 1],
+    bars: bars.map((b) => ({ label: SHORT[b.action_space] ?? b.action_space, mean: b.mean_success, std: b.std_success })) });
+  el.querySelector(".panel-table").innerHTML = html`<table><thead><tr><th>action space</th><th>success, mean ± std over runs</th><th>runs</th></tr></thead><tbody>
+    ${bars.map((b) => html`<tr><td>${b.action_space}</td><td>${fmt(b.mean_success)} ± ${fmt(b.std_success)}</td><td>${runLinks(b.run_ids)}</td></tr>`)}</tbody></table>`;
+}
+
+const DRAW = { learning: drawLearning, disturbance: drawDisturbance, peg_offset: drawPegOffset, q_desired: drawQDesired, transfer: drawTransfer };
+
+export async function render(root, { id }) {
+  let report = await api.get(`/api/studies/${id}/report`);
+  const s = report.study;
+  root.innerHTML = html`<h1>Study ${id}${s.name ? `: ${s.name}` : ""} <span class="muted">(${s.definition})</span></h1>
+    <div class="card"><dl class="kv"><dt>status</dt><dd id="study-status"></dd><dt>progress</dt><dd id="study-progress"></dd>
+      <dt>runs</dt><dd id="study-runs"></dd><dt>evaluations</dt><dd id="study-evals"></dd><dt>definition</dt><dd class="muted">${s.spec.description}</dd></dl>
+      <p><button id="study-cancel" class="secondary">Cancel study</button></p></div>
+    ${ORDER.map((name) => html`<section class="card panel" data-panel="${name}"><h2><span class="title"></span> <span class="verdict"></span></h2>
+      <div class="panel-claims"></div>
+      ${name === "learning" ? html`<div class="filters"><label>x-axis <select class="x-axis"><option value="env_steps">env steps</option><option value="epoch">epochs</option></select></label></div>` : ""}
+      <div class="charts panel-charts"></div><div class="panel-table"></div>
+      <p><button class="secondary png">PNG</button> <a class="csv" href="/api/studies/${id}/report/${name}.csv" download>CSV</a></p></section>`)}
+    <footer class="card muted" id="study-provenance"></footer>`;
+  root.querySelector("#study-cancel").onclick = async () => {
+    if (!confirm("Cancel every unfinished job of this study?")) return;
+    await api.post(`/api/studies/${id}/cancel`);
+    report = await api.get(`/api/studies/${id}/report`);
+    draw();
+  };
+  for (const sec of root.querySelectorAll("section.panel")) {
+    sec.querySelector(".png").onclick = () => download(chartsPng(sec.querySelector(".panel-charts"), sec.querySelector(".title").textContent), `study${id}_${sec.dataset.panel}.png`);
+  }
+  const xSel = root.querySelector(".x-axis");
+  xSel.onchange = () => DRAW.learning(root.querySelector('[data-panel="learning"]'), report.panels.learning, xSel.value);
+
+  function draw() {
+    const st = report.study;
+    root.querySelector("#study-status").textContent = st.status;
+    root.querySelector("#study-progress").innerHTML = html`${progressBar(st.progress)} ${(100 * st.progress).toFixed(0)}% (${st.jobs_finished} of ${st.jobs_total} jobs finished)`;
+    root.querySelector("#study-runs").textContent = counts(st.runs);
+    root.querySelector("#study-evals").textContent = `${counts(st.evaluations)} (${st.evaluations_planned} planned)`;
+    root.querySelector("#study-cancel").disabled = st.status === "finished" || st.status === "cancelled";
+    for (const name of ORDER) {
+      const panel = report.panels[name];
+      const sec = root.querySelector(`[data-panel="${name}"]`);
+      sec.querySelector(".title").textContent = panel.title;
+      const v = sec.querySelector("h2 .verdict");
+      v.className = `verdict ${panel.verdict}`; v.textContent = panel.verdict;
+      sec.querySelector(".panel-claims").innerHTML = claimsHtml(panel);
+      if (name === "learning") DRAW.learning(sec, panel, xSel.value); else DRAW[name](sec, panel);
+    }
+    const p = report.provenance;
+    root.querySelector("#study-provenance").innerHTML = html`Provenance: code ${Object.entries(p.code).map(([k, v]) => `${k} (${v} jobs)`).join(", ") || "–"};
+      ${["python", "torch", "stable_baselines3", "gymnasium", "pybullet", "numpy"].filter((k) => p[k]).map((k) => `${k} ${p[k].join("/")}`).join(", ")}; hosts ${(p.hosts || []).join(", ") || "–"}. Report made ${when(report.generated_at)}.`;
+  }
+  draw();
+  every(root, REFRESH_MS * 3, async () => {
+    if (report.study.status === "finished" || report.study.status === "cancelled") return;
+    report = await api.get(`/api/studies/${id}/report`);
+    if (root.isConnected) draw();
+  });
+  return () => stop(root);
+}

@@ -1,0 +1,76 @@
+"""Study definitions: the built-ins are valid and of the sizes they say; overrides merge; every bad input is
+an error naming its field."""
+
+import pytest
+
+from jobs.evaluation import MAX_EPISODES, EvaluationConfig
+from jobs.study import StudyError, merge, plan
+from jobs.vocabulary import STUDY_NAMES
+
+
+def test_built_in_definitions_are_valid_with_the_papers_grid():
+    paper = plan("paper", max_runs=1000)
+    assert len(paper.runs) == 3 * 2 * 4 and {r.preset for r in paper.runs} == {"paper"}
+    assert {(r.action_space, r.clearance_mm) for r in paper.runs} == {
+        (s, c) for s in ("joint_position", "cartesian_impedance", "variable_impedance") for c in (2.0, 0.5)}
+    by_panel = {e.panel: e for e in paper.evaluations}
+    assert by_panel["disturbance"].config["kind"] == "disturbance_recovery"
+    assert (by_panel["disturbance"].config["episodes"], by_panel["disturbance"].config["cycles"]) == (60, 3)
+    assert by_panel["peg_offset"].config["settings"] == [2.5, 5.0, 10.0] and by_panel["peg_offset"].config["episodes"] == 50
+    assert by_panel["transfer"].only == {"clearance_mm": [2.0]}
+    # transfer only on the 12 runs at 2 mm: 24 + 24 + 12 evaluations
+    assert paper.evaluation_jobs == 60
+    assert paper.evaluation_episodes == 24 * 180 + 24 * 150 + 12 * 50
+    for name in STUDY_NAMES:
+        p = plan(name, max_runs=1000)
+        assert {e.panel for e in p.evaluations} == {"disturbance", "peg_offset", "transfer"}, name
+
+
+def test_overrides_merge_table_by_table_and_null_removes():
+    p = plan("smoke", {"grid": {"seed": [0, 1]}, "run": {"total_timesteps": 120}, "evaluations": {"transfer": None, "peg_offset": {"episodes": 3}}},
+             max_runs=100)
+    assert len(p.runs) == 12 and {r.total_timesteps for r in p.runs} == {120}
+    assert {e.panel for e in p.evaluations} == {"disturbance", "peg_offset"}
+    assert next(e for e in p.evaluations if e.panel == "peg_offset").config["episodes"] == 3
+    assert next(e for e in p.evaluations if e.panel == "peg_offset").config["settings"] == [2.5, 5.0, 10.0]  # kept
+    assert merge({"a": {"b": 1, "c": 2}}, {"a": {"c": None, "d": 3}}) == {"a": {"b": 1, "d": 3}}
+
+
+@pytest.mark.parametrize(
+    "overrides, loc",
+    [
+        ({"colour": "red"}, ["colour"]),
+        ({"grid": {"sed": [1]}}, ["grid", "sed"]),
+        ({"grid": {"seed": []}}, ["grid", "seed"]),
+        ({"grid": {"seed": list(range(50))}}, ["grid"]),  # 300 runs > max_runs
+        ({"run": {"clearance": 3}}, ["run", "clearance"]),
+        ({"run": {"preset": "fast"}}, ["run", "preset"]),
+        ({"run": {"seed": 4}}, ["grid", "seed"]),  # in both
+        ({"evaluations": {"peg_offset": {"episodes": 0}}}, ["evaluations", "peg_offset", "episodes"]),
+        ({"evaluations": {"peg_offset": {"settings": [60.0]}}}, ["evaluations", "peg_offset"]),
+        ({"evaluations": {"standard": {"episodes": 3}}}, ["evaluations", "standard"]),
+        ({"evaluations": {"transfer": {"only": {"curriculum": ["none"]}}}}, ["evaluations", "transfer", "only", "curriculum"]),
+        ({"evaluations": {"disturbance": {"episodes": 1000, "cycles": 100}}}, ["evaluations"]),
+        ({"report": {"disturbance_bins_mm": [10.0, 5.0]}}, ["report"]),
+        ({"name": "other"}, ["name"]),
+    ],
+)
+def test_bad_overrides_name_the_field(overrides, loc):
+    with pytest.raises(StudyError) as info:
+        plan("smoke", overrides, max_runs=100)
+    assert info.value.errors[0]["loc"][: len(loc)] == loc, info.value.errors
+
+
+def test_unknown_definition():
+    with pytest.raises(StudyError, match="must be one of"):
+        plan("papers", max_runs=100)
+
+
+def test_disturbance_recovery_config():
+    c = EvaluationConfig(run_id=1, kind="disturbance_recovery", settings=[40.0], episodes=60, cycles=3)
+    assert c.episodes_per_setting == 180 and c.total_episodes == 180 and c.ends_at_success
+    assert not EvaluationConfig(run_id=1, kind="disturbance", settings=[40.0]).ends_at_success
+    with pytest.raises(ValueError, match="settings must list the forces"):
+        EvaluationConfig(run_id=1, kind="disturbance_recovery")
+    with pytest.raises(ValueError, match=f"at most {MAX_EPISODES}"):
+        EvaluationConfig(run_id=1, kind="peg_offset", settings=[1.0, 2.0, 3.0], episodes=1000, cycles=10)

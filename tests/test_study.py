@@ -1,0 +1,168 @@
+"""The ``smoke`` study end to end through a live ``dualarm serve`` with two real workers: its runs train, each
+run's evaluations are queued when it succeeds, the report has all five panels from real data, every panel's
+CSV exports, a cancelled study stops, bad requests get a 422 naming the field, and the report view draws in
+headless Chromium without a console error."""
+
+import csv
+import io
+import json
+import os
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+
+import pytest
+
+from tests.app.test_ui import CHROMIUM, DRIVER, browser, chart_data, console_errors, shot, wait_js  # noqa: F401 (fixture)
+from tests.conftest import free_port, wait_healthy
+
+pytestmark = pytest.mark.slow
+PANELS = ["learning", "disturbance", "peg_offset", "q_desired", "transfer"]
+
+
+class Api:
+    def __init__(self, base: str) -> None:
+        self.base = base
+
+    def raw(self, method: str, path: str, body=None) -> tuple[int, bytes]:
+        req = urllib.request.Request(self.base + path, method=method, data=json.dumps(body).encode() if body is not None else None,
+                                     headers={"Content-Type": "application/json"})
+        try:
+            with urllib.request.urlopen(req, timeout=60) as resp:
+                return resp.status, resp.read()
+        except urllib.error.HTTPError as exc:
+            return exc.code, exc.read()
+
+    def call(self, method: str, path: str, body=None, status: int = 200):
+        code, data = self.raw(method, path, body)
+        assert code == status, (code, data[:2000])
+        return json.loads(data)
+
+
+@pytest.fixture(scope="module")
+def api(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("study")
+    port = free_port()
+    env = {**os.environ, "DUALARM_DATA_DIR": str(tmp / "data"), "DUALARM_PORT": str(port), "DUALARM_WORKERS": "2",
+           "DUALARM_VISER_PORT": "0", "DUALARM_HEARTBEAT_S": "0.5", "DUALARM_POLL_S": "0.2", "DUALARM_MAX_SWEEP_RUNS": "50"}
+    log = open(tmp / "server.log", "w")
+    proc = subprocess.Popen([sys.executable, "-m", "dualarm.cli", "serve"], env=env, stdout=log, stderr=subprocess.STDOUT)
+    wait_healthy(port)
+    yield Api(f"http://127.0.0.1:{port}")
+    proc.send_signal(2)
+    proc.wait(timeout=60)
+    log.close()
+
+
+def _wait(api, study_id, timeout=420):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        study = api.call("GET", f"/api/studies/{study_id}")
+        if study["status"] in ("finished", "cancelled") and study["jobs_finished"] == len(study["run_ids"]) + len(study["evaluation_ids"]):
+            return study
+        time.sleep(1)
+    raise AssertionError(f"study {study_id} did not finish in {timeout} s: {study}")
+
+
+@pytest.mark.parametrize("body, loc", [
+    ({"study": "papers"}, ["body", "study"]),
+    ({"study": "smoke", "colour": 1}, ["body", "colour"]),
+    ({"study": "smoke", "overrides": {"grid": {"sed": [0]}}}, ["body", "overrides", "grid", "sed"]),
+    ({"study": "smoke", "overrides": {"evaluations": {"transfer": {"episodes": -1}}}}, ["body", "overrides", "evaluations", "transfer", "episodes"]),
+    ({"study": "smoke", "overrides": {"grid": {"seed": list(range(20))}}}, ["body", "overrides", "grid"]),  # 120 runs > 50
+    ({"study": "smoke", "overrides": {"run": {"total_timesteps": 0}}}, ["body", "overrides", "run", "total_timesteps"]),
+])
+def test_bad_studies_get_a_422_naming_the_field(api, body, loc):
+    code, data = api.raw("POST", "/api/studies", body)
+    assert code == 422, data
+    detail = json.loads(data)["detail"]
+    assert detail[0]["loc"][: len(loc)] == loc, detail
+    assert api.call("GET", "/api/studies") == []  # nothing was created
+    assert api.raw("GET", "/api/studies/99")[0] == 404
+
+
+def test_a_cancelled_study_stops_and_queues_nothing_more(api):
+    study = api.call("POST", "/api/studies", {"study": "smoke", "name": "to cancel", "overrides": {"grid": {"seed": [5]}}}, status=201)
+    cancelled = api.call("POST", f"/api/studies/{study['id']}/cancel", status=202)
+    assert cancelled["status"] == "cancelled" and cancelled["cancelled_at"]
+    study = _wait(api, study["id"], timeout=120)
+    runs = [api.call("GET", f"/api/runs/{i}") for i in study["run_ids"]]
+    assert all(r["status"] in ("cancelled", "succeeded") for r in runs), [r["status"] for r in runs]
+    assert sum(r["status"] == "cancelled" for r in runs) >= 4  # at most the two that were already running finish
+    before = study["evaluation_ids"]
+    time.sleep(2)
+    assert api.call("GET", f"/api/studies/{study['id']}")["evaluation_ids"] == before  # nothing queued after the cancel
+    report = api.call("GET", f"/api/studies/{study['id']}/report")
+    assert report["panels"]["learning"]["verdict"] == "pending" and "cancelled" in " ".join(report["panels"]["learning"]["missing"])
+
+
+@pytest.fixture(scope="module")
+def smoke_study(api):
+    study = api.call("POST", "/api/studies", {"study": "smoke", "name": "smoke end to end"}, status=201)
+    assert len(study["run_ids"]) == 6 and study["evaluations_planned"] == 15 and study["evaluation_ids"] == []
+    return _wait(api, study["id"])
+
+
+def test_smoke_study_runs_its_evaluations_on_success_and_fills_every_panel(api, smoke_study):
+    s = smoke_study
+    assert s["status"] == "finished" and s["runs"] == {"succeeded": 6} and s["evaluations"] == {"succeeded": 15}
+    assert s["progress"] == 1.0
+    evals = [api.call("GET", f"/api/evaluations/{i}") for i in s["evaluation_ids"]]
+    kinds = sorted((e["run_id"], e["config"]["kind"]) for e in evals)
+    runs = {i: api.call("GET", f"/api/runs/{i}") for i in s["run_ids"]}
+    expected = sorted((i, k) for i, r in runs.items() for k in ("disturbance_recovery", "peg_offset")
+                      + (("transfer",) if r["clearance_mm"] == 2.0 else ()))
+    assert kinds == expected  # queued by the study, one per run and evaluation that applies
+    report = api.call("GET", f"/api/studies/{s['id']}/report")
+    panels = report["panels"]
+    assert list(panels) == PANELS
+    for name, p in panels.items():
+        assert p["verdict"] in ("reproduced", "refuted", "shown") and p["missing"] == [], (name, p["verdict"], p["missing"])
+        assert p["claim"] and all(c["why"] for c in p["claims"])
+    learning = panels["learning"]["data"]["groups"]
+    assert len(learning) == 6 and all(len(g["env_steps"]["x"]) and g["final"]["mean"] is not None for g in learning)
+    dist = panels["disturbance"]["data"]["groups"]
+    assert len(dist) == 6 and all(g["episodes"] == 2 for g in dist) and panels["disturbance"]["data"]["caps"] == [30]
+    assert all(g["mean_duration"] <= 30 for g in dist)
+    assert len(panels["peg_offset"]["data"]["points"]) == 18
+    q = panels["q_desired"]["data"]
+    assert len(q["arms"]) == 2 and len(q["arms"][0]["joints"]) == 7 and q["window"][0] == 10 and len(q["steps"]) == 30
+    assert runs[q["run_id"]]["action_space"] == "joint_position"
+    assert [b["action_space"] for b in panels["transfer"]["data"]["bars"]] == ["joint_position", "cartesian_impedance", "variable_impedance"]
+    assert "real Franka" in panels["transfer"]["note"]
+    assert list(report["provenance"]["code"].values()) == [21] and report["provenance"]["torch"]
+    # every panel exports as CSV, with the code version behind each row
+    for name, n_rows in (("learning", None), ("disturbance", 6 * 5), ("peg_offset", 18), ("q_desired", 2 * 7 * 30), ("transfer", 3)):
+        code, data = api.raw("GET", f"/api/studies/{s['id']}/report/{name}.csv")
+        assert code == 200
+        rows = list(csv.reader(io.StringIO(data.decode())))
+        assert rows[0][-1] == "code" and all(r[-1].startswith(("git:", "dualarm")) for r in rows[1:]), rows[:2]
+        if n_rows is not None:
+            assert len(rows) - 1 == n_rows, name
+    assert api.raw("GET", f"/api/studies/{s['id']}/report/nonsense.csv")[0] == 422
+
+
+@pytest.mark.skipif(not (CHROMIUM and DRIVER), reason="needs Debian's chromium and chromium-driver (make test installs them where apt works)")
+def test_report_view_draws_every_panel(api, smoke_study, browser, tmp_path):  # noqa: F811 (the browser fixture)
+    browser.get(api.base + f"/#/studies/{smoke_study['id']}")
+    wait_js(browser, "return document.querySelector('[data-panel=transfer] .verdict.refuted, [data-panel=transfer] .verdict.reproduced') !== null",
+            what="the report")
+    charts = wait_js(browser, "const k = Object.keys(window.dualarmCharts || {}); return k.length >= 9 && k;", what="the charts")
+    assert {"study-learning-2", "study-learning-0.5", "study-disturbance-2", "study-peg_offset-0.5", "study-q_desired-0", "study-transfer"} <= set(charts)
+    assert len(chart_data(browser, "study-q_desired-0")) == 1 + 7  # steps and 7 joints
+    assert chart_data(browser, "study-transfer")[0] == ["JP", "CI", "VCI"]
+    text = browser.execute_script("return document.querySelector('[data-panel=transfer]').innerText")
+    assert "real Franka" in text  # the paper's real-robot results are the paper's
+    png = browser.execute_script("const m = await import('/js/charts.js'); return m.chartsPng(document.querySelector('[data-panel=learning] .panel-charts'), 'x');")
+    assert png.startswith("data:image/png;base64,") and len(png) > 5000
+    links = browser.execute_script("return [...document.querySelectorAll('[data-panel=peg_offset] a[href^=\"#/runs/\"]')].map(a => a.textContent)")
+    assert set(map(int, links)) == set(smoke_study["run_ids"])
+    browser.execute_script("window.scrollTo(0, 0)")
+    shot(browser, tmp_path, "study")
+    assert console_errors(browser) == []
+    browser.get(api.base + "/#/studies")
+    row = wait_js(browser, f"const a = document.querySelector('#studies a[href=\"#/studies/{smoke_study['id']}\"]'); return a && a.closest('tr').innerText;")
+    assert "smoke" in row and "finished" in row
+    assert console_errors(browser) == []
