@@ -19,12 +19,12 @@ import time
 import gymnasium as gym
 import numpy as np
 import pybullet
-from pybullet_utils.bullet_client import BulletClient
 
 import envs
 from envs import controllers as ctl
 from envs.assets import ARM_JOINTS, EE_LINK, PegHoleGeometry, hole_urdf, peg_urdf
 from envs.dual_arm_env import BASE_SEPARATION_M, BASE_YAW, PROFILES, Q_HOME
+from envs.sim import CachedBulletClient
 from envs.rotations import orientation_error, quat_to_matrix, rotvec_to_matrix
 
 
@@ -55,7 +55,7 @@ def env_loop(action_space: str, actions: np.ndarray) -> float:
 def bare_loop(action_space: str, actions: np.ndarray) -> float:
     """The same arms, physics settings and control laws, written straight against pybullet."""
     profile = PROFILES["sim"]
-    c = BulletClient(connection_mode=pybullet.DIRECT)
+    c = CachedBulletClient(connection_mode=pybullet.DIRECT)
     c.setGravity(0, 0, -9.81)
     c.setPhysicsEngineParameter(fixedTimeStep=profile.dt, numSubSteps=profile.solver_substeps)
     import pybullet_data
@@ -107,21 +107,26 @@ def bare_loop(action_space: str, actions: np.ndarray) -> float:
             else:
                 kp = kp_c if action_space == "cartesian_impedance" else scale(a[6:], low, high)
                 targets.append((pos + ci.dp_max * a[:3], rotvec_to_matrix(ci.drot_max * a[3:6]) @ rot, kp))
-        for _ in range(4):
+        for k in range(4):
             for i, b in enumerate(bodies):
-                q, qd, pos, rot, vel = read(b)
+                if action_space == "joint_position" and k > 0:  # joint control reads the joints only, as the env does
+                    js = c.getJointStates(b, ARM_JOINTS)
+                    q, qd = np.array([s[0] for s in js]), np.array([s[1] for s in js])
+                else:
+                    q, qd, pos, rot, vel = read(b)
                 qs = q.tolist()
                 g = np.array(c.calculateInverseDynamics(b, qs, zeros, zeros))
                 m = np.array(c.calculateMassMatrix(b, qs))
                 if action_space == "joint_position":
-                    tau = ctl.joint_pd_torque(q, qd, targets[i], kp_j * m, kv_j * m, g)
+                    tau = ctl.mass_weighted_pd_torque(m, q, qd, targets[i], kp_j, kv_j, g)
                 else:
                     jl, ja = c.calculateJacobian(b, EE_LINK, [0, 0, 0], qs, zeros, zeros)
                     jac = np.vstack([base_rots[i] @ np.array(jl), base_rots[i] @ np.array(ja)])
                     p_des, r_des, kp = targets[i]
                     dx = np.concatenate([p_des - pos, orientation_error(r_des, rot)])
-                    lam = ctl.operational_space_inertia(jac, m)
-                    ns = ctl.nullspace_torque(jac, m, lam, q, qd, Q_HOME[i], ci.kp_null, ci.kv_null)
+                    minv_jt = np.linalg.solve(m, jac.T)
+                    lam = ctl.operational_space_inertia(jac, m, minv_jt=minv_jt)
+                    ns = ctl.nullspace_torque(jac, m, lam, q, qd, Q_HOME[i], ci.kp_null, ci.kv_null, minv_jt=minv_jt)
                     tau = ctl.cartesian_impedance_torque(jac, lam, dx, vel, kp, ctl.critical_damping(kp), g, ns)
                 c.setJointMotorControlArray(b, ARM_JOINTS, c.TORQUE_CONTROL, forces=np.clip(tau, -tau_max, tau_max).tolist())
             c.stepSimulation()

@@ -15,12 +15,24 @@ import dataclasses
 import numpy as np
 
 from envs.config import JOINT_TARGETS
-from envs.robot import PANDA_TORQUE_LIMITS, PANDA_VELOCITY_LIMITS, ArmDynamics, ArmState
+from envs.robot import PANDA_TORQUE_LIMITS, PANDA_VELOCITY_LIMITS, ArmDynamics, ArmState, JointState
 from envs.rotations import orientation_error, rotvec_to_matrix
 
 # ---------------------------------------------------------------------------------------------------
 # Control laws (pure; arrays in, torques out)
 # ---------------------------------------------------------------------------------------------------
+
+
+_EYES = {n: np.eye(n) for n in (6, 7)}
+
+
+def _eye(n: int) -> np.ndarray:
+    """The identity (n, n), made once (read only)."""
+    return _EYES[n] if n in _EYES else np.eye(n)
+
+
+for _identity in _EYES.values():
+    _identity.flags.writeable = False
 
 
 def _gain(k: np.ndarray | float, v: np.ndarray) -> np.ndarray:
@@ -44,22 +56,33 @@ def joint_pd_torque(q, qd, q_des, kp, kv, tau_gravity) -> np.ndarray:
     return _gain(kp, q_des - q) - _gain(kv, qd) + tau_gravity
 
 
-def operational_space_inertia(jacobian: np.ndarray, mass: np.ndarray, damping: float = 1e-3) -> np.ndarray:
+def mass_weighted_pd_torque(mass, q, qd, q_des, kp: float, kv: float, tau_gravity) -> np.ndarray:
+    """``joint_pd_torque`` with the gains ``kp M(q)`` and ``kv M(q)`` (7,) N m, as one matrix product:
+    ``tau = M (kp (q_des - q) - kv q_dot) + tau_g`` (joint position control's law)."""
+    return mass @ (kp * (q_des - q) - kv * qd) + tau_gravity
+
+
+def operational_space_inertia(jacobian: np.ndarray, mass: np.ndarray, damping: float = 1e-3,
+                              minv_jt: np.ndarray | None = None) -> np.ndarray:
     """Task-space inertia ``Lambda = (J M^-1 J^T + damping I)^-1`` (6, 6); the damping keeps it finite
-    near singularities."""
-    a = jacobian @ np.linalg.solve(mass, jacobian.T)
-    return np.linalg.inv(a + damping * np.eye(a.shape[0]))
+    near singularities. ``minv_jt``: ``M^-1 J^T`` where the caller has it (one solve per physics step)."""
+    if minv_jt is None:
+        minv_jt = np.linalg.solve(mass, jacobian.T)
+    a = jacobian @ minv_jt
+    return np.linalg.inv(a + damping * _eye(a.shape[0]))
 
 
-def nullspace_torque(jacobian, mass, lam, q, qd, q_null, kp_null, kv_null) -> np.ndarray:
+def nullspace_torque(jacobian, mass, lam, q, qd, q_null, kp_null, kv_null, minv_jt: np.ndarray | None = None) -> np.ndarray:
     """Posture torque projected into the task null space (7,) N m.
 
     ``tau_ns = (I - J^T Jbar^T) M (kp_null (q_null - q) - kv_null q_dot)`` with the dynamically consistent
     inverse ``Jbar = M^-1 J^T Lambda``: it pulls the elbow toward ``q_null`` without disturbing the
     end-effector.
     """
-    jbar = np.linalg.solve(mass, jacobian.T) @ lam
-    projector = np.eye(mass.shape[0]) - jacobian.T @ jbar.T
+    if minv_jt is None:
+        minv_jt = np.linalg.solve(mass, jacobian.T)
+    jbar = minv_jt @ lam
+    projector = _eye(mass.shape[0]) - jacobian.T @ jbar.T
     return projector @ (mass @ (_gain(kp_null, q_null - q) - _gain(kv_null, qd)))
 
 
@@ -134,6 +157,7 @@ class JointPositionController:
     action_dim = 7
     needs_mass = True
     needs_jacobian = False
+    needs_ee_state = False  # torque() reads q and q_dot only: the physics loop reads no link state for it
     dq_max = 0.05  # rad per policy step: the delta form's scale and both forms' set-point rate limit
     # Half-width of the absolute targets' interval around q_home (rad), clipped to the joint limits. It holds
     # the +-10% start spread (at most 0.31 rad, joint 6) and the inserted configurations the oracle reaches
@@ -178,10 +202,8 @@ class JointPositionController:
         self.q_des = state.q + np.clip(self.q_target - state.q, -self.dq_max, self.dq_max)
         return {"q_des": self.q_des, "q_target": self.q_target}
 
-    def torque(self, state: ArmState, dyn: ArmDynamics) -> np.ndarray:
-        kp = self.kp * dyn.mass
-        kv = self.kv * dyn.mass
-        tau = joint_pd_torque(state.q, state.qd, self.q_des, kp, kv, dyn.gravity)
+    def torque(self, state: ArmState | JointState, dyn: ArmDynamics) -> np.ndarray:
+        tau = mass_weighted_pd_torque(dyn.mass, state.q, state.qd, self.q_des, self.kp, self.kv, dyn.gravity)
         return np.clip(tau, -self.limits.torque_limits, self.limits.torque_limits)
 
 
@@ -197,6 +219,7 @@ class CartesianImpedanceController:
     action_dim = 6
     needs_mass = True
     needs_jacobian = True
+    needs_ee_state = True
     dp_max = 0.01  # m per policy step (lead); larger leads push the peg into the walls at 0.5 mm
     drot_max = 0.05  # rad per policy step
     kp_pos = 600.0  # 1/s^2 (a unit-mass spring; Lambda turns it into N/m)
@@ -226,9 +249,10 @@ class CartesianImpedanceController:
 
     def torque(self, state: ArmState, dyn: ArmDynamics) -> np.ndarray:
         dx = np.concatenate([self.p_des - state.ee_pos, orientation_error(self.rot_des, state.ee_rot)])
-        lam = operational_space_inertia(dyn.jacobian, dyn.mass)
+        minv_jt = np.linalg.solve(dyn.mass, dyn.jacobian.T)  # M^-1 J^T, shared by Lambda and the null-space projector
+        lam = operational_space_inertia(dyn.jacobian, dyn.mass, minv_jt=minv_jt)
         tau_ns = nullspace_torque(
-            dyn.jacobian, dyn.mass, lam, state.q, state.qd, self.q_null, self.kp_null, self.kv_null
+            dyn.jacobian, dyn.mass, lam, state.q, state.qd, self.q_null, self.kp_null, self.kv_null, minv_jt=minv_jt
         )
         tau = cartesian_impedance_torque(dyn.jacobian, lam, dx, state.ee_vel, self.kp, self.kv, dyn.gravity, tau_ns)
         return np.clip(tau, -self.limits.torque_limits, self.limits.torque_limits)

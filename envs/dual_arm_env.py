@@ -213,8 +213,9 @@ class DualArmPegInHoleEnv(gym.Env):
         client = self.sim.client
         for k in range(n_physics_steps):
             for i, (arm, ctrl) in enumerate(zip(self.arms, self.controllers)):
-                # The first physics step uses the state read at the end of the last policy step.
-                state = self._states[i] if k == 0 else arm.read_state()
+                # The first physics step uses the state read at the end of the last policy step; joint
+                # position control needs no link state in between.
+                state = self._states[i] if k == 0 else arm.read_state() if ctrl.needs_ee_state else arm.read_joint_state()
                 dyn = arm.dynamics(state.q, mass=ctrl.needs_mass, jacobian=ctrl.needs_jacobian)
                 arm.apply_torque(ctrl.torque(state, dyn))
             if disturbed:

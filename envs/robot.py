@@ -38,6 +38,14 @@ class ArmState:
 
 
 @dataclasses.dataclass
+class JointState:
+    """The joints only: q, qd (7,) rad, rad/s (what joint position control reads at the physics rate)."""
+
+    q: np.ndarray
+    qd: np.ndarray
+
+
+@dataclasses.dataclass
 class ArmDynamics:
     """Model quantities at the current state. mass (7, 7); jacobian (6, 7) world frame, rows
     [linear; angular]; gravity (7,) N m: the torque that holds the arm still against gravity."""
@@ -96,6 +104,10 @@ class PandaArm:
             ee_rot=quat_to_matrix(ee_quat),
             ee_vel=np.concatenate([ls[6], ls[7]]),
         )
+
+    def read_joint_state(self) -> JointState:
+        js = self.client.getJointStates(self.body, self.joints)
+        return JointState(q=np.array([s[0] for s in js]), qd=np.array([s[1] for s in js]))
 
     def dynamics(self, q: np.ndarray, mass: bool = True, jacobian: bool = True) -> ArmDynamics:
         """Gravity torques always; the mass matrix and the Jacobian when asked (each costs a call)."""

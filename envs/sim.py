@@ -12,6 +12,19 @@ from pybullet_utils.bullet_client import BulletClient
 POLICY_HZ = 60.0
 
 
+class CachedBulletClient(BulletClient):
+    """A ``BulletClient`` that keeps each bound function after its first use. ``BulletClient`` binds the
+    client id into a new ``functools.partial`` on every attribute access, about a tenth of the env's Python
+    time at ~100 pybullet calls per policy step; the bound functions never change (``disconnect``, which
+    resets the id, is not kept)."""
+
+    def __getattr__(self, name):
+        attribute = super().__getattr__(name)
+        if name != "disconnect":
+            self.__dict__[name] = attribute
+        return attribute
+
+
 @dataclasses.dataclass(frozen=True)
 class PhysicsProfile:
     """Physics timing of a controller profile.
@@ -43,7 +56,7 @@ class Simulation:
     """A PyBullet world in DIRECT mode with gravity, a table plane at z = 0 and deterministic pairs."""
 
     def __init__(self, profile: PhysicsProfile) -> None:
-        self.client = BulletClient(connection_mode=pybullet.DIRECT)
+        self.client = CachedBulletClient(connection_mode=pybullet.DIRECT)
         self.client.setAdditionalSearchPath(pybullet_data.getDataPath())
         self.client.setGravity(0.0, 0.0, -9.81)
         self.table = self.client.loadURDF("plane.urdf", [0.0, 0.0, 0.0], useFixedBase=True)

@@ -170,6 +170,7 @@ def run_evaluation(db: Database, store: LocalArtifactStore, args: ChildArgs, sto
 
     from jobs.enqueue import validate_evaluation_config, validate_train_config
     from worker.training.evaluation import EpisodeResult, evaluate, make_eval_env, summarize
+    from worker.training.policy import FastPolicy
     from worker.training.train import resolve_device
 
     if args.torch_threads is not None:
@@ -205,7 +206,7 @@ def run_evaluation(db: Database, store: LocalArtifactStore, args: ChildArgs, sto
                 results.record_episode(s, args.job_id, config.run_id, dataclasses.asdict(result),
                                        episodes_done=len(results_so_far), recording=stored)
 
-        finished = evaluate(model, env, config, done=[(r.setting, r.episode) for r in done],
+        finished = evaluate(FastPolicy(model), env, config, done=[(r.setting, r.episode) for r in done],
                             on_episode=on_episode, stop_requested=stop_requested)
     finally:
         env.close()

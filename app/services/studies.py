@@ -11,7 +11,10 @@ from typing import Any, Iterator
 import numpy as np
 from sqlalchemy import select, update
 
-from app.services import study_report as report
+from app.services.study_report import (
+    EvalInfo, RunInfo, disturbance_panel, learning_panel, missing_evaluations, panel_rows, peg_offset_panel, q_desired_panel,
+    transfer_panel,
+)
 from app.services.curves import csv_chunks
 from app.services.errors import BadRequest, NotFound
 from app.services.metrics import MetricService
@@ -122,10 +125,10 @@ class StudyService:
         study = self.row(study_id)
         jobs = self._jobs(study_id)
         runs_jobs = [j for j in jobs if j.kind == "train"]
-        runs = [report.RunInfo(id=j.id, action_space=j.action_space, clearance_mm=float(j.clearance_mm), seed=int(j.seed),
+        runs = [RunInfo(id=j.id, action_space=j.action_space, clearance_mm=float(j.clearance_mm), seed=int(j.seed),
                                status=j.status, max_episode_steps=_max_steps(j), code=(j.provenance or {}).get("code"))
                 for j in runs_jobs]
-        evals = [report.EvalInfo(id=j.id, run_id=j.run_id, panel=PANEL_OF_KIND.get(j.config.get("kind"), "other"), status=j.status)
+        evals = [EvalInfo(id=j.id, run_id=j.run_id, panel=PANEL_OF_KIND.get(j.config.get("kind"), "other"), status=j.status)
                  for j in jobs if j.kind == "evaluate"]
         episodes = self._episodes([e.id for e in evals])
         only = {e["panel"]: e["only"] for e in study.evaluations}
@@ -136,16 +139,16 @@ class StudyService:
 
         settings = study.spec.get("report", {})
         series = {j.id: {x: self._series(j, x) for x in ("env_steps", "epoch")} for j in runs_jobs}
-        disturbance = report.disturbance_panel(runs, evals, episodes, edges=settings.get("disturbance_bins_mm", [0.0, 10.0, 20.0, 40.0, 80.0, 160.0]),
+        disturbance = disturbance_panel(runs, evals, episodes, edges=settings.get("disturbance_bins_mm", [0.0, 10.0, 20.0, 40.0, 80.0, 160.0]),
                                                recovered=settings.get("recovered", 0.5), applies=applies_to("disturbance"))
-        jp_missing, _ = report._missing_evaluations([r for r in runs if r.action_space == "joint_position"], evals, "disturbance",
+        jp_missing, _ = missing_evaluations([r for r in runs if r.action_space == "joint_position"], evals, "disturbance",
                                                     applies_to("disturbance"))
         panels = {
-            "learning": report.learning_panel(runs, series, converged=settings.get("converged", 0.9)),
+            "learning": learning_panel(runs, series, converged=settings.get("converged", 0.9)),
             "disturbance": disturbance,
-            "peg_offset": report.peg_offset_panel(runs, evals, episodes, applies=applies_to("peg_offset")),
-            "q_desired": report.q_desired_panel(runs, self._q_desired(runs, evals, episodes), jp_missing),
-            "transfer": report.transfer_panel(runs, evals, episodes, applies=applies_to("transfer")),
+            "peg_offset": peg_offset_panel(runs, evals, episodes, applies=applies_to("peg_offset")),
+            "q_desired": q_desired_panel(runs, self._q_desired(runs, evals, episodes), jp_missing),
+            "transfer": transfer_panel(runs, evals, episodes, applies=applies_to("transfer")),
         }
         for name, panel in panels.items():
             panel["csv_url"] = f"/api/studies/{study_id}/report/{name}.csv"
@@ -166,7 +169,7 @@ class StudyService:
         data = self.report(study_id)
         jobs = {j.id: j for j in self._jobs(study_id)}
         code_of = {i: (j.provenance or {}).get("code") for i, j in jobs.items()}
-        header, rows = report.panel_rows(data["panels"][panel], code_of)
+        header, rows = panel_rows(data["panels"][panel], code_of)
         return csv_chunks(header, rows)
 
     def _series(self, run: Job, x: str) -> tuple[np.ndarray, np.ndarray]:
@@ -189,7 +192,7 @@ class StudyService:
                                   "ee_offset_mm": r.ee_offset_mm, "disturbance_n": r.disturbance_n})
         return out
 
-    def _q_desired(self, runs: list[report.RunInfo], evals: list[report.EvalInfo], episodes: dict[int, list[dict]]) -> dict | None:
+    def _q_desired(self, runs: list[RunInfo], evals: list[EvalInfo], episodes: dict[int, list[dict]]) -> dict | None:
         """The first recorded disturbance episode of a joint-position run (lowest run id, then episode)."""
         jp = {r.id for r in runs if r.action_space == "joint_position"}
         ids = [e.id for e in evals if e.panel == "disturbance" and e.run_id in jp]

@@ -166,7 +166,7 @@ def _learning_claim(text: str, finals: dict, clearance: float, should: set[str],
 # --- evaluations: what is still missing ---------------------------------------------------------------
 
 
-def _missing_evaluations(runs: list[RunInfo], evals: list[EvalInfo], panel: str, applies) -> tuple[list[str], list[RunInfo]]:
+def missing_evaluations(runs: list[RunInfo], evals: list[EvalInfo], panel: str, applies) -> tuple[list[str], list[RunInfo]]:
     """What a panel still waits for, and the runs it applies to."""
     by_run = {e.run_id: e for e in evals if e.panel == panel}
     missing, members = [], []
@@ -214,7 +214,7 @@ def bin_index(value: float, edges: Sequence[float]) -> int:
 
 def disturbance_panel(runs: list[RunInfo], evals: list[EvalInfo], episodes: dict[int, list[dict]], *, edges: Sequence[float],
                       recovered: float, applies=lambda r: True) -> dict:
-    missing, members = _missing_evaluations(runs, evals, "disturbance", applies)
+    missing, members = missing_evaluations(runs, evals, "disturbance", applies)
     run_of = {r.id: r for r in members}
     rows = []  # one per episode: group, offset, duration, inserted
     for e in evals:
@@ -283,7 +283,7 @@ def _rate(rows: list[dict]) -> float:
 
 
 def peg_offset_panel(runs: list[RunInfo], evals: list[EvalInfo], episodes: dict[int, list[dict]], applies=lambda r: True) -> dict:
-    missing, members = _missing_evaluations(runs, evals, "peg_offset", applies)
+    missing, members = missing_evaluations(runs, evals, "peg_offset", applies)
     run_of = {r.id: r for r in members}
     per: dict[tuple[str, float, float], dict[int, float]] = {}  # (space, clearance, offset) -> run -> rate
     for e in evals:
@@ -369,7 +369,7 @@ def q_desired_panel(runs: list[RunInfo], recording: dict | None, missing: list[s
 
 
 def transfer_panel(runs: list[RunInfo], evals: list[EvalInfo], episodes: dict[int, list[dict]], applies=lambda r: True) -> dict:
-    missing, members = _missing_evaluations(runs, evals, "transfer", applies)
+    missing, members = missing_evaluations(runs, evals, "transfer", applies)
     run_of = {r.id: r for r in members}
     per: dict[str, dict[int, float]] = {}
     for e in evals:

@@ -34,7 +34,7 @@ def lifespan():
 # an evaluation's settings per kind; the JSON series needs a name where the CSV does not): JSON Schema cannot
 # say so, so a schema-valid request may be refused with a 422 naming the rule. docs/API.md lists them.
 CROSS_FIELD_RULES = {("POST", "/api/runs"), ("POST", "/api/sweeps"), ("POST", "/api/runs/{run_id}/evaluations"),
-                     ("GET", "/api/runs/{run_id}/metrics")}
+                     ("GET", "/api/runs/{run_id}/metrics"), ("POST", "/api/studies")}
 
 
 @schema.parametrize()

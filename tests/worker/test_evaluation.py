@@ -114,3 +114,21 @@ def test_disturbance_recovery_draws_forces_ends_at_success_and_measures_the_push
     assert recordings[0] is not None and recordings[0].disturbance_active.any() and all(rec is None for rec in recordings[1:])
     rows = summarize(results, "disturbance_recovery")
     assert rows[0]["episodes"] == 4 and rows[0]["success_rate"] == 1.0
+
+
+def test_fast_policy_gives_sb3s_deterministic_actions(model_and_env):
+    from worker.training.policy import FastPolicy
+
+    model, env = model_and_env
+    fast = FastPolicy(model)
+    assert fast.fast
+    obs, _ = env.reset(seed=3)
+    rng = np.random.default_rng(0)
+    for i in range(50):
+        expected, _ = model.predict(obs, deterministic=True)
+        got, _ = fast.predict(obs, deterministic=True)
+        np.testing.assert_allclose(got, expected, atol=1e-6)
+        obs, *_ = env.step(rng.uniform(-1, 1, env.action_space.shape).astype(np.float32))
+    # stochastic actions are SB3's own
+    a, _ = fast.predict(obs, deterministic=False)
+    assert a.shape == env.action_space.shape
