@@ -140,6 +140,7 @@ class EvaluationEpisodeOut(_Out):
         None, description="inserted at the last step with no contact deeper than half the clearance while inserted")
     max_penetration_mm: float | None = Field(None, description="the episode's deepest contact penetration")
     max_penetration_inserted_mm: float | None = Field(None, description="the deepest while the peg was inserted")
+    disturbance_n: float | None = Field(None, description="the push's force, N (disturbance kinds; disturbance_recovery draws it per episode)")
     recorded_episode_id: int | None
 
 
@@ -196,7 +197,7 @@ class StudyOut(BaseModel):
     status: str = Field(description="queued, running, finished (every job finished) or cancelled")
     runs: dict[str, int] = Field(description="training runs per status")
     evaluations: dict[str, int] = Field(description="evaluations queued so far, per status")
-    evaluations_planned: int = Field(description="evaluations the study queues in all (one per run and evaluation it applies to)")
+    evaluations_planned: int = Field(description="evaluations the study queues in all: one per run and evaluation that applies to it, none for a run that failed or was cancelled")
     run_ids: list[int]
     evaluation_ids: list[int]
     jobs_total: int

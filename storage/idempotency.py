@@ -33,7 +33,7 @@ KEY_MAX_LENGTH = 255
 class KeyClaim:
     """What a create records in its own transaction: ``record(session, claim, resource_id)``."""
 
-    scope: str  # which create: "runs", "evaluations", "sweeps"
+    scope: str  # which create: "runs", "evaluations", "sweeps", "studies"
     key: str
     request_hash: str
 

@@ -134,7 +134,7 @@ class IdempotencyKey(Base):
 
     __tablename__ = "idempotency_keys"
 
-    scope: Mapped[str] = mapped_column(String(32), primary_key=True)  # runs | evaluations | sweeps
+    scope: Mapped[str] = mapped_column(String(32), primary_key=True)  # runs | evaluations | sweeps | studies
     key: Mapped[str] = mapped_column(String(255), primary_key=True)
     request_hash: Mapped[str] = mapped_column(String(64))
     resource_id: Mapped[int] = mapped_column(Integer)  # the run, evaluation or sweep it created

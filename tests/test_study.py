@@ -98,6 +98,22 @@ def test_a_cancelled_study_stops_and_queues_nothing_more(api):
     assert report["panels"]["learning"]["verdict"] == "pending" and "cancelled" in " ".join(report["panels"]["learning"]["missing"])
 
 
+def test_a_study_created_twice_with_one_key_is_created_once(api):
+    body = json.dumps({"study": "smoke", "name": "keyed", "overrides": {
+        "grid": {"action_space": ["joint_position"], "clearance_mm": [2.0]}, "evaluations": {"disturbance": None, "peg_offset": None, "transfer": None}}})
+    ids = []
+    for _ in range(2):
+        req = urllib.request.Request(api.base + "/api/studies", method="POST", data=body.encode(),
+                                     headers={"Content-Type": "application/json", "Idempotency-Key": "study-key-1"})
+        with urllib.request.urlopen(req, timeout=30) as resp:
+            assert resp.status == 201
+            ids.append(json.loads(resp.read())["id"])
+    assert ids[0] == ids[1]
+    assert sum(1 for s in api.call("GET", "/api/studies") if s["name"] == "keyed") == 1
+    assert len(api.call("GET", f"/api/studies/{ids[0]}")["run_ids"]) == 1
+    api.call("POST", f"/api/studies/{ids[0]}/cancel", status=202)
+
+
 @pytest.fixture(scope="module")
 def smoke_study(api):
     study = api.call("POST", "/api/studies", {"study": "smoke", "name": "smoke end to end"}, status=201)

@@ -117,9 +117,11 @@ class MetricService:
         return raw.column(x)[order].astype(float), raw.values[order]
 
     def csv(self, run_id: int, name: str | None) -> Iterator[str]:
-        """The full series (all of a run's series without ``name``) as CSV chunks. Checks and the query run
-        now, before the response starts: an error must still become its status code."""
-        self.runs.get(run_id)
+        """The full series (all of a run's series without ``name``) as CSV chunks, each row with the code
+        version that produced the run (its provenance; ``unknown`` before it was recorded). Checks and the
+        query run now, before the response starts: an error must still become its status code."""
+        run = self.runs.get(run_id)
+        code = (run.provenance or {}).get("code") or "unknown"
         where = [MetricPoint.job_id == run_id]
         if name:
             where.append(MetricPoint.name == self.resolve(run_id, name))
@@ -128,7 +130,7 @@ class MetricService:
                 select(MetricPoint.name, MetricPoint.env_steps, MetricPoint.epoch, MetricPoint.wall_time_s, MetricPoint.value)
                 .where(*where).order_by(MetricPoint.name, MetricPoint.env_steps)
             ).all()
-        return csv_chunks(["name", "env_steps", "epoch", "wall_time_s", "value"], rows)
+        return csv_chunks(["name", "env_steps", "epoch", "wall_time_s", "value", "code"], [(*row, code) for row in rows])
 
 
 class RawSeries:

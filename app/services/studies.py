@@ -80,9 +80,13 @@ class StudyService:
     def _out(self, study: Study, jobs: list[Job]) -> dict:
         runs = [j for j in jobs if j.kind == "train"]
         evals = [j for j in jobs if j.kind == "evaluate"]
-        planned = sum(1 for r in runs for e in study.evaluations if applies(e["only"], r.config))
-        # Progress: every job planned counts one, a job part-done its fraction (evaluations not queued yet: 0).
-        done = sum(j.progress for j in jobs)
+        # A run that failed or was cancelled gets no evaluations: they are not planned any more.
+        planned = sum(1 for r in runs if r.status not in ("failed", "cancelled")
+                      for e in study.evaluations if applies(e["only"], r.config))
+        planned = max(planned, len(evals))
+        # Progress: every job planned counts one, a finished job 1, a job part-done its fraction (evaluations
+        # not queued yet: 0).
+        done = sum(1.0 if j.status in FINISHED else j.progress for j in jobs)
         total = len(runs) + planned
         finished = all(j.status in FINISHED for j in jobs) and len(evals) >= planned
         if study.cancelled_at is not None:

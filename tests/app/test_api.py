@@ -119,7 +119,9 @@ def test_a_finished_run_its_model_curves_and_csv(client, finished):
     by_epoch = client.get(f"/api/runs/{run_id}/metrics", params={"name": "success_rate", "x": "epoch"}).json()
     assert [p["x"] for p in by_epoch["points"]] == [2, 4, 6, 8, 10]
     csv = client.get(f"/api/runs/{run_id}/metrics", params={"format": "csv"}).text.splitlines()
-    assert csv[0] == "name,env_steps,epoch,wall_time_s,value" and len(csv) == 1 + sum(names.values())
+    assert csv[0] == "name,env_steps,epoch,wall_time_s,value,code" and len(csv) == 1 + sum(names.values())
+    code = client.get(f"/api/runs/{run_id}").json()["provenance"]["code"]
+    assert code.startswith(("git:", "dualarm")) and all(line.endswith("," + code) for line in csv[1:])  # provenance kept
     r = client.get(f"/api/runs/{run_id}/metrics", params={"name": "no_such"})
     assert r.status_code == 422 and "eval/success_rate" in r.json()["detail"][0]["msg"]
     assert client.get(f"/api/runs/{run_id}/metrics").status_code == 422  # JSON needs a name

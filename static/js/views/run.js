@@ -125,14 +125,14 @@ export async function render(root, { id }) {
         if (!d.open || d.dataset.loaded) return;
         const full = await api.get(`/api/evaluations/${d.dataset.evaluationId}`);
         d.dataset.loaded = "1";
-        d.querySelector(".episode-rows").innerHTML = html`<table><thead><tr><th>setting</th><th>episode</th><th>seed</th><th>steps</th><th>inserted</th><th>physical</th><th>first success</th><th>final distance (mm)</th><th>max penetration (mm)</th><th>while inserted (mm)</th></tr></thead><tbody>
-          ${full.episodes.map((x) => html`<tr class="evaluation-episode"><td>${x.setting}</td><td>${x.episode}</td><td>${x.seed}</td><td>${x.episode_length}</td><td>${x.success ? "yes" : "no"}</td><td>${x.physical_success === null ? "-" : x.physical_success ? "yes" : "no"}</td><td>${x.first_success_step ?? "-"}</td><td>${fmt(x.final_goal_distance_mm, 1)}</td><td>${fmt(x.max_penetration_mm, 3)}</td><td>${fmt(x.max_penetration_inserted_mm, 3)}</td></tr>`)}</tbody></table>`;
+        d.querySelector(".episode-rows").innerHTML = html`<table><thead><tr><th>setting</th><th>episode</th><th>seed</th><th>steps</th><th>inserted</th><th>physical</th><th>first success</th><th>final distance (mm)</th><th>max penetration (mm)</th><th>while inserted (mm)</th><th>push (N)</th><th>EE offset (mm)</th></tr></thead><tbody>
+          ${full.episodes.map((x) => html`<tr class="evaluation-episode"><td>${x.setting}</td><td>${x.episode}</td><td>${x.seed}</td><td>${x.episode_length}</td><td>${x.success ? "yes" : "no"}</td><td>${x.physical_success === null ? "-" : x.physical_success ? "yes" : "no"}</td><td>${x.first_success_step ?? "-"}</td><td>${fmt(x.final_goal_distance_mm, 1)}</td><td>${fmt(x.max_penetration_mm, 3)}</td><td>${fmt(x.max_penetration_inserted_mm, 3)}</td><td>${fmt(x.disturbance_n, 1)}</td><td>${fmt(x.ee_offset_mm, 1)}</td></tr>`)}</tbody></table>`;
       });
       if (openEpisodeLists.has(d.dataset.evaluationId)) d.open = true;
     }
     for (const e of evals) {
       if (!e.summary || e.summary.length < 2) continue; // one setting is its numbers, not a chart
-      const unit = e.config.kind === "disturbance" ? "force (N)" : e.config.kind === "peg_offset" ? "peg offset (mm)" : "setting";
+      const unit = e.config.kind === "disturbance" ? "force (N)" : e.config.kind === "disturbance_recovery" ? "largest force (N)" : e.config.kind === "peg_offset" ? "peg offset (mm)" : "setting";
       lineChart(root.querySelector(`#eval-${e.id}-success`), `eval-${e.id}-success`, { xLabel: unit, yLabel: "success rate", yRange: [0, 1], height: 180,
         series: [{ label: "success rate", points: e.summary.map((s) => [s.setting, s.success_rate]) }] });
       lineChart(root.querySelector(`#eval-${e.id}-length`), `eval-${e.id}-length`, { xLabel: unit, yLabel: "steps", height: 180,
