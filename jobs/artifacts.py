@@ -41,6 +41,12 @@ def recording_key(evaluation_id: int, setting: float, episode: int) -> str:
     return f"{evaluation_prefix(evaluation_id)}/episodes/setting{setting:g}_episode{episode}.npz"
 
 
+def viser_key(recording: str) -> str:
+    """The `.viser` export of a recorded episode: beside its recording, so it is deleted with it (SQLite may
+    reuse a deleted episode's id: a key by id could serve another episode's replay)."""
+    return f"{recording}.viser"
+
+
 def model_candidates(choice: ModelChoice | None) -> tuple[Checkpoint, ...]:
     """The checkpoints to try, in order, for a model choice: ``auto`` (or none given) is the final model, else
     the latest checkpoint (a run still training, or stopped)."""

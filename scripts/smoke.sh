@@ -86,6 +86,19 @@ FIRST=$(KEYED); SECOND=$(KEYED)
 call POST "/api/runs/$FIRST/cancel" > /dev/null
 echo "smoke: a create retried with its Idempotency-Key returned run $FIRST twice"
 
+STUDY=$(call POST /api/studies '{"study": "smoke", "overrides": {"grid": {"action_space": ["joint_position"], "clearance_mm": [2.0]}}}' | json 'd["id"]')
+for _ in $(seq 1 300); do
+  STATUS=$(call GET "/api/studies/$STUDY" | json 'd["status"]')
+  [ "$STATUS" = finished ] && break
+  [ "$STATUS" = cancelled ] && fail "study $STUDY was cancelled"
+  sleep 1
+done
+[ "$STATUS" = finished ] || fail "study $STUDY still $STATUS after 300 s"
+PANELS=$(call GET "/api/studies/$STUDY/report" | json '",".join(k + "=" + p["verdict"] for k, p in d["panels"].items())')
+echo "$PANELS" | grep -q '^learning=.*,disturbance=.*,peg_offset=.*,q_desired=shown,transfer=' || fail "study report panels: $PANELS"
+call GET "/api/studies/$STUDY/report/peg_offset.csv" | head -1 | grep -q '^action_space,clearance_mm,offset_mm' || fail "study CSV header"
+echo "smoke: study $STUDY (1 run, its 3 evaluations queued on success): $PANELS"
+
 DETAIL=$(EXPECT=422 call POST /api/runs '{"action_space": "cartesian_impedance", "clearance_mm": 20, "seed": 0}' | json 'd["detail"][0]["loc"][-1]')
 [ "$DETAIL" = clearance_mm ] || fail "the 422 does not name clearance_mm (named $DETAIL)"
 EXPECT=404 call GET /api/runs/999999 > /dev/null

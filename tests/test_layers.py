@@ -16,7 +16,7 @@ ALLOWED = {
     "jobs": {"envs", "storage"},  # storage: jobs.enqueue queues through it
     "storage": {"jobs"},  # only jobs.vocabulary, jobs.artifacts and jobs.outcomes: checked below
     "replay": {"envs"},
-    "worker": {"envs", "jobs", "storage"},
+    "worker": {"envs", "jobs", "storage", "replay"},  # replay: the worker makes a recorded episode's `.viser`
     "app": {"envs", "jobs", "storage", "replay"},
     "migrations": {"storage", "jobs"},
     "dualarm": {"app", "envs", "jobs", "storage", "replay", "worker"},

@@ -18,7 +18,7 @@ from typing import Any, Callable
 
 from sqlalchemy import select
 
-from jobs.artifacts import RUN_FILES, model_candidates, recording_key, run_artifact_key, run_prefix
+from jobs.artifacts import RUN_FILES, model_candidates, recording_key, run_artifact_key, run_prefix, viser_key
 from jobs.outcomes import Failed, Stopped, Succeeded
 from jobs.vocabulary import ModelChoice
 from storage import results
@@ -199,6 +199,7 @@ def run_evaluation(db: Database, store: LocalArtifactStore, args: ChildArgs, sto
             if recording is not None:
                 key = recording_key(args.job_id, result.setting, result.episode)
                 size = store.put_bytes(key, recording.to_bytes())
+                export_replay(store, key, recording)
                 meta = {**recording.meta, "evaluation_kind": config.kind, "setting": result.setting,
                         "physical_success": result.physical_success, "max_penetration_mm": result.max_penetration_mm}
                 stored = (key, size, recording.n_steps, meta)
@@ -213,6 +214,18 @@ def run_evaluation(db: Database, store: LocalArtifactStore, args: ChildArgs, sto
     summary = {"kind": config.kind, "model_key": key, "max_episode_steps": preset.env.max_episode_steps,
                "settings": summarize(results_so_far, config.kind)}
     return Succeeded(summary) if finished else Stopped(summary)
+
+
+def export_replay(store: LocalArtifactStore, key: str, recording) -> None:
+    """The episode's `.viser` replay, made now (seconds for a 400-step episode) so that its link opens at once
+    (``app.services.episodes`` serves it from the store). A cache: if it cannot be made, the API makes it on
+    the first request instead, and the evaluation goes on."""
+    from replay.scene import export_viser
+
+    try:
+        store.put_bytes(viser_key(key), export_viser(recording))
+    except Exception as exc:  # noqa: BLE001 - e.g. viser missing or a full disk: the recording itself is stored
+        print(f"could not make the replay of {key} ({type(exc).__name__}: {exc}); the API will make it when asked", file=sys.stderr)
 
 
 def _row_result(row: EvaluationEpisode):

@@ -10,6 +10,7 @@ from app.schemas import EpisodeOut
 from app.services.errors import NotFound
 from app.services.runs import Jobs
 from envs.recording import EpisodeRecording
+from jobs.artifacts import viser_key
 from storage.artifacts import LocalArtifactStore
 from storage.db import Database
 from storage.models import RecordedEpisode
@@ -56,7 +57,7 @@ class EpisodeService:
     def viser(self, episode_id: int) -> bytes:
         """The episode's `.viser` recording: made on the first request, then kept in the artifact store."""
         ep = self.row(episode_id)
-        key = f"{ep.artifact_key}.viser"  # beside the recording: deleted with it (SQLite may reuse a deleted id)
+        key = viser_key(ep.artifact_key)  # the worker makes it when it records the episode; older ones are made here
         if self.store.exists(key):
             return self.store.get_bytes(key)
         with self._viser_lock:

@@ -252,3 +252,24 @@ def test_replay_page_renders_a_webgl_scene_in_chromium(stored, tmp_path):
             driver.quit()
         server.terminate()
         server.wait()
+
+
+def test_the_worker_makes_the_replay_when_it_records_the_episode(trained_run):
+    """The replay link of a freshly recorded episode answers from the store: the worker made its `.viser`."""
+    from sqlalchemy import select
+
+    from jobs.artifacts import viser_key
+    from storage.models import RecordedEpisode
+
+    settings, _, ev_id = trained_run
+    db = Database(settings.resolved_database_url)
+    store = LocalArtifactStore(settings.resolved_artifacts_dir)
+    with db.read() as s:
+        eps = list(s.scalars(select(RecordedEpisode).where(RecordedEpisode.job_id == ev_id)))
+    db.dispose()
+    assert len(eps) == 2
+    for ep in eps:
+        assert store.exists(viser_key(ep.artifact_key)), ep.artifact_key
+        payload = decode_viser(store.get_bytes(viser_key(ep.artifact_key)))
+        assert sum(m["type"] == "GlbMessage" for _, m in payload["messages"]) == 82
+        assert payload["durationSeconds"] == pytest.approx((ep.n_steps + 1) / 60.0, rel=0.02)
