@@ -77,6 +77,8 @@ export function lineChart(el, id, opts) {
   if (old) old.destroy();
   el.innerHTML = "";
   const chart = new uPlot(options, data, el);
+  // the band edges draw, but the legend lists each band once (its mean)
+  chart.root.querySelectorAll(".u-legend .u-series").forEach((row, i) => { if (/[+-]std$/.test(series[i]?.label || "")) row.style.display = "none"; });
   chart.dualarm = { id, bands: opts.bands ? opts.bands.length : 0, nSeries: opts.series ? opts.series.length : 0 };
   window.dualarmCharts[id] = chart;
   return chart;

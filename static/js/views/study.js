@@ -31,7 +31,7 @@ function drawLearning(el, panel, xAxis) {
     const box = el.querySelector(`[id="study-learning-${c}"]`);
     if (!mine.length) { box.innerHTML = html`<p class="muted">no evaluations yet</p>`; continue; }
     const grid = mine.reduce((a, b) => (b[xAxis].x[b[xAxis].x.length - 1] > a[xAxis].x[a[xAxis].x.length - 1] ? b : a))[xAxis].x;
-    const bands = mine.map((g) => ({ label: `${SHORT[g.action_space] ?? g.action_space} (${g.run_ids.length} seeds)`, x: grid, ...resample(g[xAxis], grid) }));
+    const bands = mine.map((g) => ({ label: `${SHORT[g.action_space] ?? g.action_space} (${g.run_ids.length} seed${g.run_ids.length === 1 ? "" : "s"})`, x: grid, ...resample(g[xAxis], grid) }));
     lineChart(box, `study-learning-${c}`, { xLabel: xAxis === "epoch" ? "epochs" : "env steps", yLabel: "physical success", yRange: [0, 1], bands });
   }
   el.querySelector(".panel-table").innerHTML = html`<table><thead><tr><th>action space</th><th>clearance</th><th>last evaluation, mean ± std</th><th>converged runs</th><th>runs</th></tr></thead><tbody>
