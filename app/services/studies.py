@@ -197,22 +197,27 @@ class StudyService:
         return out
 
     def _q_desired(self, runs: list[RunInfo], evals: list[EvalInfo], episodes: dict[int, list[dict]]) -> dict | None:
-        """The first recorded disturbance episode of a joint-position run (lowest run id, then episode)."""
+        """The recorded disturbance episode of a joint-position run with the largest push (then the lowest run
+        id and episode): the paper's figure shows a policy reacting to a push, and a push of a few newtons
+        shows nothing."""
         jp = {r.id for r in runs if r.action_space == "joint_position"}
         ids = [e.id for e in evals if e.panel == "disturbance" and e.run_id in jp]
         if not ids:
             return None
         with self.db.read() as s:
-            ep = s.scalars(select(RecordedEpisode).where(RecordedEpisode.job_id.in_(ids))
-                           .order_by(RecordedEpisode.run_id, RecordedEpisode.episode)).first()
-        if ep is None or not self.store.exists(ep.artifact_key):
-            return None
-        rec = EpisodeRecording.from_bytes(self.store.get_bytes(ep.artifact_key))
-        if np.isnan(rec.q_target).all():  # a recording from before q_desired was kept
-            return None
-        force = next((row["disturbance_n"] for row in episodes.get(ep.job_id, []) if row["episode"] == ep.episode), None)
-        return {"run_id": ep.run_id, "evaluation_id": ep.job_id, "episode_id": ep.id, "disturbance_n": force,
-                "q_desired": rec.q_target, "disturbance_active": rec.disturbance_active}
+            recorded = list(s.scalars(select(RecordedEpisode).where(RecordedEpisode.job_id.in_(ids))
+                                      .order_by(RecordedEpisode.run_id, RecordedEpisode.episode)))
+        force = {(e_id, row["episode"]): row["disturbance_n"] or 0.0 for e_id, rows in episodes.items() for row in rows}
+        for ep in sorted(recorded, key=lambda r: -force.get((r.job_id, r.episode), 0.0)):  # stable: run id, episode
+            if not self.store.exists(ep.artifact_key):
+                continue
+            rec = EpisodeRecording.from_bytes(self.store.get_bytes(ep.artifact_key))
+            if np.isnan(rec.q_target).all():  # a recording from before q_desired was kept
+                continue
+            return {"run_id": ep.run_id, "evaluation_id": ep.job_id, "episode_id": ep.id,
+                    "disturbance_n": force.get((ep.job_id, ep.episode)), "q_desired": rec.q_target,
+                    "disturbance_active": rec.disturbance_active}
+        return None
 
 
 def _max_steps(job: Job) -> int:

@@ -45,3 +45,32 @@ def test_a_study_with_a_failed_run_finishes(services):
     assert study["status"] == "finished" and study["progress"] == 1.0
     # cancelling a finished study changes no job
     assert services.studies.cancel(study["id"])["runs"] == {"failed": 1, "succeeded": 1}
+
+
+def test_the_q_desired_panel_shows_the_largest_recorded_push(services, make_env):
+    from storage import results
+
+    db, store = services.db, services.store
+    study = services.studies.create("smoke", name="q", priority=0, overrides={
+        "grid": {"action_space": ["joint_position"], "clearance_mm": [2.0]},
+        "evaluations": {"disturbance": {"record": 3, "episodes": 3}, "peg_offset": None, "transfer": None}})
+    run = _claim(db, "train")
+    assert queue.complete(db, run.id, "w")
+    evaluation = _claim(db, "evaluate")
+    env = make_env(action_space="joint_position", clearance_mm=2.0, max_episode_steps=15)
+    for episode, force in enumerate((5.0, 30.0, 12.0)):  # real recordings of a real env, one per push
+        env.reset(seed=episode, options={"disturbance_n": force, "record": True})
+        for _ in range(15):
+            env.step(env.action_space.sample() * 0.0)
+        key = f"evaluations/{evaluation.id}/episodes/setting40_episode{episode}.npz"
+        recording = env.unwrapped.recording()
+        size = store.put_bytes(key, recording.to_bytes())
+        row = {"setting": 40.0, "episode": episode, "seed": episode, "success": False, "episode_length": 15, "first_success_step": None,
+               "final_goal_distance_mm": 100.0, "ee_offset_mm": 1.0, "physical_success": False, "max_penetration_mm": 0.0,
+               "max_penetration_inserted_mm": 0.0, "disturbance_n": force}
+        with db.transaction() as s:
+            results.record_episode(s, evaluation.id, run.id, row, episodes_done=episode + 1, recording=(key, size, 15, {}))
+    assert queue.complete(db, evaluation.id, "w")
+    panel = services.studies.report(study["id"])["panels"]["q_desired"]
+    assert panel["verdict"] == "shown" and panel["data"]["disturbance_n"] == 30.0  # the largest of the three
+    assert len(panel["data"]["steps"]) == 15 and panel["data"]["window"] == [10, 15]

@@ -1,6 +1,7 @@
 """Workers through the real queue: `dualarm worker` processes, spawned job processes, real SB3 training on
 the real env (smoke preset), a real SQLite file. Kills are real signals."""
 
+import json
 import os
 import signal
 import subprocess
@@ -137,7 +138,15 @@ def test_sigkill_of_a_worker_mid_training_resumes_from_the_checkpoint_on_another
     run = enqueue_training(db, {**SMOKE, "total_timesteps": 1500})
     w1 = service.start_worker(name="w1")
     counters = service.store.root / f"runs/{run.id}/checkpoints/latest/counters.json"
-    wait_for(lambda: counters.exists() and job(db, run.id).timesteps_done >= 240, 180, "a checkpoint and 240 env steps")
+    def checkpointed_steps() -> int:
+        try:
+            return json.loads(counters.read_text())["env_steps"]
+        except (OSError, ValueError, KeyError):  # not there yet, or its directory being swapped in
+            return 0
+
+    # The kill comes after a checkpoint at >= 240 env steps (the progress counter alone runs ahead of the
+    # checkpoint being written: a faster env made the test kill it between the two).
+    wait_for(lambda: checkpointed_steps() >= 240, 180, "a checkpoint at 240 env steps or more")
     kids = children_of(w1.pid)
     assert kids, "the job runs in a child process"
     w1.send_signal(signal.SIGKILL)
