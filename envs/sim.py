@@ -14,8 +14,8 @@ POLICY_HZ = 60.0
 
 class CachedBulletClient(BulletClient):
     """A ``BulletClient`` that keeps each bound function after its first use. ``BulletClient`` binds the
-    client id into a new ``functools.partial`` on every attribute access, about a tenth of the env's Python
-    time at ~100 pybullet calls per policy step; the bound functions never change (``disconnect``, which
+    client id into a new ``functools.partial`` on every attribute access (~4% of a profiled Cartesian step's
+    time, ~66 accesses per policy step); the bound functions never change (``disconnect``, which
     resets the id, is not kept)."""
 
     def __getattr__(self, name):

@@ -1,8 +1,9 @@
 """Deterministic actions of a trained SAC policy without SB3's per-call overhead (evaluation only).
 
 ``SAC.predict`` checks and converts the observation, builds a dict of tensors, runs the actor through its
-feature extractor and unscales the action: about 0.7 ms per call here against 0.1 ms for the actor's layers
-themselves, as much as an env step. ``FastPolicy`` does the same arithmetic directly: the observation's
+feature extractor and unscales the action: 1.37 ms per call against 0.18 ms for the actor's layers themselves
+(2 x 256, one thread, measured with training beside); in ``bench/eval_speed.py`` on an idle machine it costs
+about half a joint-position env step. ``FastPolicy`` does the same arithmetic directly: the observation's
 entries flattened in the order of SB3's ``CombinedExtractor`` (the Dict space's keys), the actor's
 ``latent_pi`` and ``mu``, then ``tanh`` (SAC's squashing) and the Box's unscaling. It takes only the policies it
 can reproduce exactly (a ``MultiInputPolicy`` over Box entries with a flatten-only extractor); others get
