@@ -36,6 +36,18 @@ def add_run_config_args(p: argparse.ArgumentParser) -> None:
         "--curriculum", default="none", choices=CURRICULA,
         help="start_spread: train from a narrow start spread widened as training succeeds (evaluation: the full spread)",
     )
+    demo = p.add_argument_group("demonstration recipe (docs/TRAINING.md; each needs --demonstrations)")
+    demo.add_argument("--demo-batch-share", type=float, default=0.0, metavar="F",
+                      help="fraction of every batch from the demonstrations' own buffer, 0 to 0.9 (default 0: they share the policy's)")
+    demo.add_argument("--bc-weight", type=float, default=0.0, metavar="W",
+                      help="Q-filtered behaviour cloning on demonstration samples (default 0: none; needs --demo-batch-share)")
+    demo.add_argument("--bc-pretrain-steps", type=int, default=0, metavar="N",
+                      help="behaviour-cloning gradient steps before the first online step (default 0; needs --demo-batch-share)")
+    demo.add_argument("--demo-starts", type=float, default=0.0, metavar="F",
+                      help="fraction of training episodes started from demonstration states (reverse curriculum; default 0)")
+    demo.add_argument("--critic-layer-norm", action="store_true", help="LayerNorm in the critics")
+    demo.add_argument("--normalize-observations", action="store_true",
+                      help="running standardisation of observations and goals inside the policy")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a preset value, e.g. --set learning_rate=3e-4")
 
 
@@ -66,6 +78,12 @@ def run_config_from_args(args: argparse.Namespace) -> dict:
         "joint_target": args.joint_target,
         "demonstrations": args.demonstrations,
         "curriculum": args.curriculum,
+        "demo_batch_share": args.demo_batch_share,
+        "bc_weight": args.bc_weight,
+        "bc_pretrain_steps": args.bc_pretrain_steps,
+        "demo_starts": args.demo_starts,
+        "critic_layer_norm": args.critic_layer_norm,
+        "normalize_observations": args.normalize_observations,
         "overrides": parse_overrides(args.set or []),
     }
     if args.total_timesteps is not None:

@@ -109,6 +109,8 @@ class DualArmPegInHoleEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
+        options = dict(options or {})
+        start_state = self._check_start_state(options.pop("start_state", None))
         cfg = self.config.with_episode_options(options)
         self.episode_config = cfg
         rng = self.np_random
@@ -125,8 +127,12 @@ class DualArmPegInHoleEnv(gym.Env):
 
         limits = CONTROLLER_LIMITS[cfg.controller_profile]
         controllers = []
-        for arm, fixed_rot in zip(self.arms, self._fixed_rots):
-            arm.reset(self._sample_start(rng, arm, cfg.initial_offset))
+        for i, (arm, fixed_rot) in enumerate(zip(self.arms, self._fixed_rots)):
+            start = self._sample_start(rng, arm, cfg.initial_offset)  # drawn either way: the seed's stream stays the same
+            if start_state is None:
+                arm.reset(start)
+            else:
+                arm.reset(start_state["q"][i], start_state["qd"][i])
             arm.set_velocity_limits(limits.velocity_limits)
             controllers.append(
                 make_controller(
@@ -193,6 +199,11 @@ class DualArmPegInHoleEnv(gym.Env):
 
     def close(self) -> None:
         self.sim.close()
+
+    def joint_state(self) -> dict[str, np.ndarray]:
+        """Both arms' joint positions and velocities now (``{"q": (2, 7), "qd": (2, 7)}``, peg arm first): what
+        ``reset(options={"start_state": ...})`` takes to start an episode here again."""
+        return {"q": np.stack([s.q for s in self._states]), "qd": np.stack([s.qd for s in self._states])}
 
     # --- recordings ------------------------------------------------------------------------------
 
@@ -273,6 +284,30 @@ class DualArmPegInHoleEnv(gym.Env):
         return np.concatenate(
             [q_bound, 1.5 * SOLVER_SPEED_CAP / PANDA_VELOCITY_LIMITS, np.ones(7), np.full(3, 2.0), np.ones(4)]
         ).astype(np.float32)
+
+    def _check_start_state(self, state: Any) -> dict[str, np.ndarray] | None:
+        """``reset(options={"start_state": {"q": (2, 7), "qd": (2, 7)}})``: both arms' joint positions (rad,
+        within the joint limits) and velocities (rad/s, within the solver's cap), peg arm first; the episode
+        starts there instead of at a sampled start (e.g. a demonstration's state). Applied torques start at 0."""
+        if state is None:
+            return None
+        if not isinstance(state, dict) or set(state) != {"q", "qd"}:
+            raise ValueError(f"start_state must be a dict with keys ['q', 'qd'] (got {state!r:.200})")
+        out = {}
+        for key in ("q", "qd"):
+            v = np.asarray(state[key], dtype=np.float64)
+            if v.shape != (2, 7) or not np.all(np.isfinite(v)):
+                raise ValueError(f"start_state.{key} must be 2 x 7 finite numbers (peg arm, hole arm) (got shape {v.shape})")
+            out[key] = v
+        for i, arm in enumerate(self.arms):
+            if np.any(out["q"][i] < arm.q_lower - 1e-9) or np.any(out["q"][i] > arm.q_upper + 1e-9):
+                raise ValueError(f"start_state.q[{i}] must lie within the joint limits "
+                                 f"{np.round(arm.q_lower, 4).tolist()} .. {np.round(arm.q_upper, 4).tolist()} "
+                                 f"(got {np.round(out['q'][i], 4).tolist()})")
+        if np.any(np.abs(out["qd"]) > SOLVER_SPEED_CAP):
+            raise ValueError(f"start_state.qd must be within +-{np.round(SOLVER_SPEED_CAP, 2).tolist()} rad/s per joint "
+                             f"(got {np.round(out['qd'], 3).tolist()})")
+        return out
 
     def _sample_start(self, rng: np.random.Generator, arm: PandaArm, initial_offset: float) -> np.ndarray:
         """``q = q_home * (1 + u)``, ``u ~ U(-initial_offset, initial_offset)`` per joint: a deviation of a

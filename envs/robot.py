@@ -85,9 +85,10 @@ class PandaArm:
             self.body, self.joints, self.client.VELOCITY_CONTROL, forces=[0.0] * 7
         )
 
-    def reset(self, q: np.ndarray) -> None:
-        for j, qj in zip(self.joints, q):
-            self.client.resetJointState(self.body, j, float(qj), 0.0)
+    def reset(self, q: np.ndarray, qd: np.ndarray | None = None) -> None:
+        qd = np.zeros(7) if qd is None else qd
+        for j, qj, vj in zip(self.joints, q, qd):
+            self.client.resetJointState(self.body, j, float(qj), float(vj))
         self.applied_torque = np.zeros(7)
 
     def read_state(self) -> ArmState:

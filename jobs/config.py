@@ -23,6 +23,7 @@ from jobs.vocabulary import PRESET_NAMES, Curriculum, PresetName
 PRESET_DIR = Path(__file__).with_name("presets")
 
 PositiveInt = Annotated[int, Field(ge=1)]
+DEMO_BATCH_SHARE_MAX = 0.9  # at least a tenth of every batch stays the policy's own experience
 
 
 class _Strict(BaseModel):
@@ -152,6 +153,27 @@ class TrainConfig(_Strict):
         default="none",
         description="start_spread: train from a narrow start spread, widened to initial_offset as training succeeds (evaluation: the full spread)",
     )
+    # The demonstration recipe (worker.training.demo_sac; docs/TRAINING.md "Demonstrations"). Each off by default.
+    demo_batch_share: float = Field(
+        default=0.0, ge=0.0, le=DEMO_BATCH_SHARE_MAX,
+        description="fraction of every gradient batch drawn from the demonstrations' own HER buffer (0: they share the policy's buffer)",
+    )
+    bc_weight: float = Field(
+        default=0.0, ge=0.0, le=1000.0,
+        description="weight of the behaviour-cloning term on demonstration samples, Q-filtered (0: none)",
+    )
+    bc_pretrain_steps: int = Field(
+        default=0, ge=0, le=200_000,
+        description="gradient steps of behaviour cloning on the demonstrations before the first online step (0: none)",
+    )
+    demo_starts: float = Field(
+        default=0.0, ge=0.0, le=1.0,
+        description="fraction of training episodes started from a demonstration's state k steps before it inserted (reverse curriculum)",
+    )
+    critic_layer_norm: bool = Field(default=False, description="LayerNorm after every hidden layer of the critics (RLPD)")
+    normalize_observations: bool = Field(
+        default=False, description="running per-feature standardisation of observations and goals, inside the policy",
+    )
     overrides: SacOverrides = SacOverrides()
 
     @model_validator(mode="after")
@@ -168,8 +190,34 @@ class TrainConfig(_Strict):
             cartesian_orientation=self.cartesian_orientation,
             joint_target=self.joint_target,
         )
-        self.resolved_preset()  # the overrides must make a valid preset
+        preset = self.resolved_preset()  # the overrides must make a valid preset
+        self._check_demo_options(preset)
         return self
+
+    def uses_demo_sac(self) -> bool:
+        """Whether the run needs the demonstration-aware SAC (any recipe option on) rather than plain SB3 SAC."""
+        return bool(self.demo_batch_share or self.bc_weight or self.bc_pretrain_steps or self.demo_starts
+                    or self.critic_layer_norm or self.normalize_observations)
+
+    def _check_demo_options(self, preset: Preset) -> None:
+        for name in ("demo_batch_share", "bc_weight", "bc_pretrain_steps", "demo_starts"):
+            value = getattr(self, name)
+            if value and not self.demonstrations:
+                raise ValueError(f"{name}={value} needs demonstrations > 0 (got demonstrations=0)")
+        for name in ("bc_weight", "bc_pretrain_steps"):  # both read the demonstrations' own buffer
+            value = getattr(self, name)
+            if value and not self.demo_batch_share:
+                raise ValueError(f"{name}={value} needs demo_batch_share > 0 (the demonstrations' own buffer; got 0)")
+        if self.demonstrations:
+            # The oracle's episodes must fit the buffer they go into with room to spare.
+            demo_steps = self.demonstrations * preset.env.max_episode_steps
+            capacity = preset.sac.buffer_size
+            if demo_steps > capacity:
+                raise ValueError(
+                    f"demonstrations={self.demonstrations} of up to {preset.env.max_episode_steps} steps "
+                    f"({demo_steps} transitions) do not fit the replay buffer of {capacity}: at most "
+                    f"{capacity // preset.env.max_episode_steps}"
+                )
 
     def resolved_preset(self) -> Preset:
         """The preset with this run's budget and overrides applied, validated as a whole."""
@@ -235,6 +283,12 @@ _NAME_MARKS = {
     "peg_offset_mm": lambda v: f"pegoff{v:g}mm",
     "demonstrations": lambda v: f"demos{v}",
     "curriculum": lambda v: f"curr-{v}",
+    "demo_batch_share": lambda v: f"share{v:g}",
+    "bc_weight": lambda v: f"bc{v:g}",
+    "bc_pretrain_steps": lambda v: f"pre{v}",
+    "demo_starts": lambda v: f"dstarts{v:g}",
+    "critic_layer_norm": lambda v: "ln",
+    "normalize_observations": lambda v: "norm",
 }
 
 

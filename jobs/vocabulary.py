@@ -26,7 +26,7 @@ JobStatusName = Literal[tuple(s.value for s in JobStatus)]  # the same, as a fie
 JobKind = Literal["train", "evaluate"]
 JOB_KINDS = get_args(JobKind)
 
-PresetName = Literal["paper", "fast", "smoke"]
+PresetName = Literal["paper", "fast", "demos", "smoke"]
 PRESET_NAMES = get_args(PresetName)
 
 EvalKind = Literal["standard", "disturbance", "peg_offset", "transfer", "disturbance_recovery"]
@@ -57,7 +57,8 @@ RUN_SORT_COLUMNS = get_args(RunSortColumn)
 RunSort = Literal[tuple(RUN_SORT_COLUMNS) + tuple(f"-{c}" for c in RUN_SORT_COLUMNS)]  # "-": descending
 
 GridKey = Literal["action_space", "clearance_mm", "seed", "preset", "initial_offset", "disturbance_n", "peg_offset_mm",
-                  "cartesian_orientation", "joint_target", "demonstrations", "curriculum"]
+                  "cartesian_orientation", "joint_target", "demonstrations", "curriculum", "demo_batch_share",
+                  "bc_weight", "bc_pretrain_steps", "demo_starts", "critic_layer_norm", "normalize_observations"]
 GRID_KEYS = get_args(GridKey)
 
 ArtifactKind = Literal["model", "checkpoint_model", "replay_buffer", "counters", "best_model", "recording"]

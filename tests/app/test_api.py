@@ -65,7 +65,7 @@ def test_create_get_list_filter_sort_page(fresh):
         ({**SMOKE, "clearance_mm": 0}, "clearance_mm", "greater than 0"),
         ({**SMOKE, "action_space": "torque"}, "action_space", "'joint_position', 'cartesian_impedance' or 'variable_impedance'"),
         ({**SMOKE, "seed": -1}, "seed", "greater than or equal to 0"),
-        ({**SMOKE, "preset": "huge"}, "preset", "'paper', 'fast' or 'smoke'"),
+        ({**SMOKE, "preset": "huge"}, "preset", "'paper', 'fast', 'demos' or 'smoke'"),
         ({**SMOKE, "total_timesteps": 0}, "total_timesteps", "greater than or equal to 1"),
         ({**SMOKE, "epochs": 10**9}, "epochs", "less than or equal to"),
         ({**SMOKE, "colour": "red"}, "colour", "Extra inputs are not permitted"),

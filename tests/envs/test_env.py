@@ -1,4 +1,5 @@
 """The environment through its gymnasium interface, with real PyBullet physics."""
+import re
 
 import gymnasium as gym
 import numpy as np
@@ -283,3 +284,49 @@ def test_info_reports_penetration_and_physical_success(make_env):
         obs, _, _, _, info = env.step(np.zeros(12))
     assert info["max_penetration_mm"] >= info["penetration_mm"] >= 0.0
     assert info["is_physical_success"] == (info["is_success"] and info["max_penetration_inserted_mm"] < 0.25)
+
+
+@pytest.mark.parametrize("action_space", ["joint_position", "cartesian_impedance"])
+def test_a_reset_to_a_recorded_state_reproduces_it_and_what_follows(make_env, action_space):
+    from envs.oracle import InsertionOracle
+
+    env = make_env(action_space=action_space, terminate_on_success=False)
+    env.reset(seed=3)
+    oracle = InsertionOracle(env)
+    oracle.reset()
+    for _ in range(25):  # mid-motion: the arms have velocity
+        env.step(oracle.act())
+    state = env.unwrapped.joint_state()
+    assert np.abs(state["qd"]).max() > 0.01
+    actions = [oracle.act()]
+    observations = [env.step(actions[0])[0]]
+    for _ in range(4):
+        actions.append(oracle.act())
+        observations.append(env.step(actions[-1])[0])
+
+    obs, _ = env.reset(seed=99, options={"start_state": state})  # another seed: the state decides, not the seed
+    again = env.unwrapped.joint_state()
+    np.testing.assert_allclose(again["q"], state["q"], atol=1e-9)
+    np.testing.assert_allclose(again["qd"], state["qd"], atol=1e-9)
+    replayed = [env.step(a)[0] for a in actions]
+    for a, b in zip(observations, replayed):
+        # q, q_dot and the goal follow the same path (the applied torques start at 0 instead of the old step's)
+        for arm in range(2):
+            block = slice(28 * arm, 28 * arm + 14)
+            np.testing.assert_allclose(b["observation"][block], a["observation"][block], atol=2e-3)
+        np.testing.assert_allclose(b["achieved_goal"], a["achieved_goal"], atol=5e-4)
+
+
+@pytest.mark.parametrize(
+    ("start_state", "message"),
+    [
+        ({"q": np.zeros((2, 7))}, "start_state must be a dict with keys ['q', 'qd']"),
+        ({"q": np.zeros((2, 6)), "qd": np.zeros((2, 7))}, "start_state.q must be 2 x 7 finite numbers"),
+        ({"q": np.full((2, 7), 9.0), "qd": np.zeros((2, 7))}, "start_state.q[0] must lie within the joint limits"),
+        ({"q": np.zeros((2, 7)), "qd": np.full((2, 7), np.nan)}, "start_state.qd must be 2 x 7 finite numbers"),
+    ],
+)
+def test_a_bad_start_state_is_an_error_that_names_it(make_env, start_state, message):
+    env = make_env(action_space="joint_position")
+    with pytest.raises(ValueError, match=re.escape(message)):
+        env.reset(seed=0, options={"start_state": start_state})

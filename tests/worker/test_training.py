@@ -112,7 +112,7 @@ def test_epoch_budget_and_a_custom_sink(tmp_path):
         ({"initial_offset": -1}, "initial_offset", "Input should be greater than or equal to 0"),
         ({"total_timesteps": 10**10}, "total_timesteps", "less than or equal to 1000000000"),
         ({"action_space": "torque"}, "action_space", "Input should be 'joint_position', 'cartesian_impedance' or 'variable_impedance'"),
-        ({"preset": "huge"}, "preset", "Input should be 'paper', 'fast' or 'smoke'"),
+        ({"preset": "huge"}, "preset", "Input should be 'paper', 'fast', 'demos' or 'smoke'"),
         ({"seed": -1}, "seed", "greater than or equal to 0"),
         ({"total_timesteps": 10, "epochs": 2}, "", "at most one of total_timesteps or epochs"),
         ({"overrides": {"lr": 0.1}}, "overrides.lr", "Extra inputs are not permitted"),
@@ -131,7 +131,7 @@ def test_invalid_configs_name_the_field_and_what_is_allowed(changes, field, mess
 
 
 def test_presets_load_and_the_paper_preset_is_the_paper():
-    for name in ("paper", "fast", "smoke"):
+    for name in ("paper", "fast", "demos", "smoke"):
         assert load_preset(name).name == name
     p = load_preset("paper")
     s = p.sac

@@ -32,6 +32,7 @@ class Counters:
     last_eval_epoch: int = 0
     last_checkpoint_epoch: int = 0
     curriculum_offset: float | None = None  # the start spread of a curriculum run (worker.training.curriculum)
+    demo_start_k: int | None = None  # steps before insertion of a demo_starts run's starts (worker.training.demo_starts)
 
     def save(self, path: Path) -> None:
         path.write_text(json.dumps(dataclasses.asdict(self), indent=1))
@@ -61,6 +62,7 @@ class TrainingHooks(BaseCallback):
         save_checkpoint: Callable,
         stop_requested: Callable[[], bool],
         on_progress: Callable[[int, int | None, int], None] | None = None,
+        extra_metrics: Callable[[], dict[str, float]] | None = None,
     ) -> None:
         super().__init__(verbose=0)
         self.sink = sink
@@ -73,6 +75,7 @@ class TrainingHooks(BaseCallback):
         self.save_checkpoint = save_checkpoint
         self.stop_requested = stop_requested
         self.on_progress = on_progress
+        self.extra_metrics = extra_metrics
         self._start = time.monotonic()
         self._wall_offset = counters.wall_time_s
         self._episode_length = 0
@@ -105,6 +108,9 @@ class TrainingHooks(BaseCallback):
                 points.append(self._point("train/final_goal_distance_mm", info["goal_distance_mm"]))
             if "curriculum_initial_offset" in info:
                 points.append(self._point("train/curriculum_initial_offset", info["curriculum_initial_offset"]))
+            if "demo_start_k" in info:
+                points.append(self._point("train/demo_start_k", info["demo_start_k"]))
+                points.append(self._point("train/demo_start", float(info["demo_start"])))
             self.sink.write(points)
             self._episode_length = 0
             if self.on_progress is not None:
@@ -138,6 +144,8 @@ class TrainingHooks(BaseCallback):
                 self._point("eval/max_penetration_mm", outcome.max_penetration_mm),
                 self._point("eval/mean_episode_length", outcome.mean_episode_length),
                 self._point("train/gradient_steps", c.gradient_steps),
+                # what the demonstration terms did over the last training phase (DemoSAC.demo_stats)
+                *(self._point(f"train/{k}", v) for k, v in (self.extra_metrics() if self.extra_metrics else {}).items()),
             ]
         )
         # The best checkpoint is the best by the success that counts: inserted, held and physical.

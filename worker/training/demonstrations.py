@@ -3,7 +3,9 @@
 After DDPGfD (Vecerik et al., 2017; cited by the paper for sparse-reward insertion with demonstrations): the
 oracle (``envs.oracle.InsertionOracle``, privileged state) drives the run's own env and action space for a
 number of episodes, and each transition goes into the run's HER replay buffer exactly as a policy step would
-(HER relabels them too). Nothing else changes: no behaviour-cloning loss, no separate buffer, no priorities.
+(HER relabels them too). By default they go into the run's own buffer and nothing else changes; the
+demonstration recipe (``worker.training.demo_sac``) puts them into a buffer of their own instead and keeps
+each successful episode's states for starts (``worker.training.demo_starts``).
 The demonstrations' env steps are simulated but not the run's: they are reported apart
 (``DemonstrationStats``), never counted in ``env_steps``.
 """
@@ -25,33 +27,54 @@ class DemonstrationStats:
     episodes: int
     env_steps: int
     successes: int  # episodes that ended inserted
+    # per episode that ended inserted: its joint states before each step (steps x 2 arms x 7, q and qd) and the
+    # step at which it first inserted
+    trajectories: tuple = ()
+
+
+@dataclasses.dataclass(frozen=True)
+class DemoTrajectory:
+    q: np.ndarray  # (steps, 2, 7) rad: both arms before each step, peg arm first
+    qd: np.ndarray  # (steps, 2, 7) rad/s
+    first_success_step: int  # index of the step after which the peg was first inserted
 
 
 def _batched(obs: dict) -> dict:
     return {k: np.asarray(v)[None] for k, v in obs.items()}
 
 
-def add_oracle_demonstrations(model, env: gym.Env, episodes: int, seed: int) -> DemonstrationStats:
+def add_oracle_demonstrations(model, env: gym.Env, episodes: int, seed: int, buffer=None) -> DemonstrationStats:
     """Run ``episodes`` oracle episodes on ``env`` (the run's env options and episode limit) and add every
-    transition to ``model.replay_buffer``. Seeds ``DEMO_SEED_OFFSET + 1000 * seed + i``."""
+    transition to ``buffer`` (default ``model.replay_buffer``). Seeds ``DEMO_SEED_OFFSET + 1000 * seed + i``:
+    starts never used for training, evaluation or the choice of the best model."""
+    buffer = model.replay_buffer if buffer is None else buffer
     steps = successes = 0
+    trajectories = []
     for episode in range(episodes):
         obs, _ = env.reset(seed=DEMO_SEED_OFFSET + 1000 * seed + episode)
         oracle = InsertionOracle(env)
         oracle.reset()
         done = False
+        qs, qds, first_success = [], [], None
         while not done:
+            state = env.unwrapped.joint_state()
+            qs.append(state["q"])
+            qds.append(state["qd"])
             action = oracle.act()
             next_obs, reward, terminated, truncated, info = env.step(action)
             done = terminated or truncated
             # As SB3 stores a policy step: the action in [-1, 1] (SAC's scaled action is the action itself
             # for this env's [-1, 1] box), a time-limit end marked so that it is not a terminal state.
             infos = [{**info, "TimeLimit.truncated": bool(truncated and not terminated)}]
-            model.replay_buffer.add(
+            buffer.add(
                 _batched(obs), _batched(next_obs), np.asarray(action, dtype=np.float32)[None],
                 np.array([reward], dtype=np.float32), np.array([done]), infos,
             )
             obs = next_obs
+            if first_success is None and info["is_success"]:
+                first_success = len(qs) - 1
             steps += 1
-        successes += bool(info["is_success"])
-    return DemonstrationStats(episodes=episodes, env_steps=steps, successes=successes)
+        if info["is_success"]:
+            successes += 1
+            trajectories.append(DemoTrajectory(np.array(qs), np.array(qds), int(first_success)))
+    return DemonstrationStats(episodes=episodes, env_steps=steps, successes=successes, trajectories=tuple(trajectories))

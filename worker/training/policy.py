@@ -5,7 +5,7 @@ feature extractor and unscales the action: 1.37 ms per call against 0.18 ms for 
 (2 x 256, one thread, measured with training beside); in ``bench/eval_speed.py`` on an idle machine it costs
 about half a joint-position env step. ``FastPolicy`` does the same arithmetic directly: the observation's
 entries flattened in the order of SB3's ``CombinedExtractor`` (the Dict space's keys), the actor's
-``latent_pi`` and ``mu``, then ``tanh`` (SAC's squashing) and the Box's unscaling. It takes only the policies it
+``latent_pi`` and ``mu`` (after the standardisation of a ``NormalizingExtractor``), then ``tanh`` (SAC's squashing) and the Box's unscaling. It takes only the policies it
 can reproduce exactly (a ``MultiInputPolicy`` over Box entries with a flatten-only extractor); others get
 ``SAC.predict`` itself. ``tests/worker/test_evaluation.py`` checks it against ``predict``.
 """
@@ -26,10 +26,12 @@ class FastPolicy:
         self.keys = list(obs_space.spaces) if isinstance(obs_space, spaces.Dict) else None
         extractor = type(actor.features_extractor).__name__
         ok = (self.keys is not None and all(isinstance(s, spaces.Box) for s in obs_space.spaces.values())
-              and extractor == "CombinedExtractor" and not getattr(actor, "use_sde", False)
+              and extractor in ("CombinedExtractor", "NormalizingExtractor") and not getattr(actor, "use_sde", False)
               and all(type(m).__name__ == "Flatten" for m in actor.features_extractor.extractors.values()))
         self.fast = ok
         self.latent_pi, self.mu = actor.latent_pi, actor.mu
+        # NormalizingExtractor (worker.training.demo_sac): the same flattening, then its standardisation
+        self.normalize = actor.features_extractor if extractor == "NormalizingExtractor" else None
         box = policy.action_space
         self.low, self.high = box.low.astype(np.float32), box.high.astype(np.float32)
 
@@ -38,6 +40,9 @@ class FastPolicy:
             return self.model.predict(obs, deterministic=deterministic)
         flat = np.concatenate([np.asarray(obs[k], dtype=np.float32).ravel() for k in self.keys])
         with torch.no_grad():
-            scaled = torch.tanh(self.mu(self.latent_pi(torch.from_numpy(flat)[None]))).numpy()[0]
+            x = torch.from_numpy(flat)[None]
+            if self.normalize is not None:
+                x = self.normalize.standardize(x)
+            scaled = torch.tanh(self.mu(self.latent_pi(x))).numpy()[0]
         action = self.low + 0.5 * (scaled + 1.0) * (self.high - self.low)
         return np.clip(action, self.low, self.high), None

@@ -29,6 +29,8 @@ from worker.training import replay_buffer
 from worker.training.callbacks import Counters, TrainingHooks, evaluate_policy_success
 from jobs.config import Preset, TrainConfig
 from worker.training.curriculum import StartSpreadCurriculum
+from worker.training.demo_sac import DemoPolicy, DemoSAC, NormalizingExtractor
+from worker.training.demo_starts import DemoStarts
 from worker.training.demonstrations import add_oracle_demonstrations
 from worker.training.sinks import JsonlFileSink, MetricPoint, MetricSink
 
@@ -53,10 +55,29 @@ def make_env(config: TrainConfig, preset: Preset) -> gym.Env:
     return gym.make(envs.ENV_ID, max_episode_steps=preset.env.max_episode_steps, **config.env_options())
 
 
+def algorithm_class(config: TrainConfig) -> type[SAC]:
+    """SB3's ``SAC`` for the plain recipe; ``DemoSAC`` (the same update plus the demonstration terms) when any
+    option of the demonstration recipe is on."""
+    return DemoSAC if config.uses_demo_sac() else SAC
+
+
 def build_model(config: TrainConfig, preset: Preset, env: gym.Env, device: str) -> SAC:
     s = preset.sac
-    return SAC(
-        "MultiInputPolicy",
+    policy_kwargs = {"net_arch": {"pi": list(s.net_arch_pi), "qf": list(s.net_arch_qf)}, "activation_fn": torch.nn.ReLU}
+    extra = {}
+    policy = "MultiInputPolicy"
+    if config.uses_demo_sac():
+        # The policy class and extractor are SB3's unless LayerNorm or standardisation need this project's (a
+        # zip that names them loads with plain SAC.load where this package is importable).
+        if config.critic_layer_norm:
+            policy = DemoPolicy
+            policy_kwargs["critic_layer_norm"] = True
+        if config.normalize_observations:
+            policy_kwargs["features_extractor_class"] = NormalizingExtractor
+        extra = {"demo_batch_share": config.demo_batch_share, "bc_weight": config.bc_weight,
+                 "bc_pretrain_steps": config.bc_pretrain_steps}
+    return algorithm_class(config)(
+        policy,
         env,
         learning_rate=s.learning_rate,
         buffer_size=s.buffer_size,
@@ -69,10 +90,29 @@ def build_model(config: TrainConfig, preset: Preset, env: gym.Env, device: str) 
         ent_coef=s.ent_coef,
         replay_buffer_class=HerReplayBuffer,
         replay_buffer_kwargs={"n_sampled_goal": s.n_sampled_goal, "goal_selection_strategy": s.goal_selection_strategy},
-        policy_kwargs={"net_arch": {"pi": list(s.net_arch_pi), "qf": list(s.net_arch_qf)}, "activation_fn": torch.nn.ReLU},
+        policy_kwargs=policy_kwargs,
         seed=config.seed,
         device=device,
         verbose=0,
+        **extra,
+    )
+
+
+def uses_demo_buffer(config: TrainConfig) -> bool:
+    """The demonstrations go into a buffer of their own (sampled at ``demo_batch_share`` of every batch) rather
+    than into the policy's."""
+    return config.demonstrations > 0 and config.demo_batch_share > 0
+
+
+def make_demo_buffer(model: SAC, config: TrainConfig, preset: Preset) -> HerReplayBuffer:
+    """An empty HER buffer like the policy's, sized for the run's demonstrations."""
+    s = preset.sac
+    return HerReplayBuffer(
+        # one row more than the episodes can fill: a HER buffer that wraps exactly at an episode's end computes
+        # that episode's length as 0 and never samples it
+        config.demonstrations * preset.env.max_episode_steps + 1, model.observation_space, model.action_space,
+        env=model.get_env(), device=model.device, n_sampled_goal=s.n_sampled_goal,
+        goal_selection_strategy=s.goal_selection_strategy,
     )
 
 
@@ -115,12 +155,19 @@ def train(
     curriculum = None
     if config.curriculum == "start_spread":
         env = curriculum = StartSpreadCurriculum(env, target=config.initial_offset)
+    demo_starts = None
+    if config.demo_starts > 0:
+        env = demo_starts = DemoStarts(env, share=config.demo_starts, seed=config.seed)
     eval_env = make_env(config, preset)  # evaluation: always the run's own, full start spread
     try:
         if resume and (latest / "model.zip").exists():
-            model, counters = _load_checkpoint(latest, env, device)
+            model, counters = _load_checkpoint(latest, env, device, algorithm_class(config))
             sink.discard_after(counters.env_steps)  # points after the checkpoint come again
             resumed = True
+            if uses_demo_buffer(config) or demo_starts is not None:
+                # The demonstrations' own buffer and states are not checkpointed: the same seeded oracle episodes
+                # make them again (their points at env step 0 were kept).
+                stats = _make_demonstrations(model, config, preset, eval_env, uses_demo_buffer(config), resumed=True)
         else:
             # No checkpoint yet (a first attempt that died before its first one): start from scratch,
             # and drop whatever points that attempt wrote (-1: its demonstration points at env step 0 too).
@@ -130,9 +177,13 @@ def train(
             counters = Counters()
             resumed = False
             if config.demonstrations:
-                stats = add_oracle_demonstrations(model, eval_env, config.demonstrations, config.seed)
+                stats = _make_demonstrations(model, config, preset, eval_env, uses_demo_buffer(config))
                 sink.write([MetricPoint("train/demonstration_env_steps", float(stats.env_steps), 0, 0, 0.0),
                             MetricPoint("train/demonstration_successes", float(stats.successes), 0, 0, 0.0)])
+        if demo_starts is not None:
+            demo_starts.set_trajectories(stats.trajectories)
+            if counters.demo_start_k is not None:
+                demo_starts.k = counters.demo_start_k  # resumed: where the reverse curriculum was
 
         if curriculum is not None and counters.curriculum_offset is not None:
             curriculum.offset = counters.curriculum_offset  # resumed: where the curriculum was
@@ -151,6 +202,8 @@ def train(
         def save_checkpoint(m, c, best):
             if curriculum is not None:
                 c.curriculum_offset = curriculum.offset
+            if demo_starts is not None:
+                c.demo_start_k = demo_starts.k
             _save_checkpoint(run_dir, m, c, best)
 
         hooks = TrainingHooks(
@@ -164,6 +217,7 @@ def train(
             save_checkpoint=save_checkpoint,
             stop_requested=stop_requested,
             on_progress=on_progress,
+            extra_metrics=(lambda: getattr(model, "demo_stats", {})),
         )
         hooks.init_callback(model)  # also when nothing is left to learn (a finished run resumed)
         learn_start = time.perf_counter()
@@ -202,9 +256,28 @@ class CheckpointError(RuntimeError):
     """A checkpoint that exists but cannot be loaded. Retrying cannot help: the run fails with this message."""
 
 
-def _load_checkpoint(latest: Path, env: gym.Env, device: str) -> tuple[SAC, Counters]:
+class _Discard:
+    """A buffer that keeps nothing: a resumed run's policy buffer already holds its demonstrations."""
+
+    def add(self, *args, **kwargs) -> None:
+        pass
+
+
+def _make_demonstrations(model: SAC, config: TrainConfig, preset: Preset, env: gym.Env, own_buffer: bool,
+                         resumed: bool = False):
+    """The run's oracle episodes: into their own buffer (attached to the model), else into the policy's (but not
+    again on a resume: its checkpointed buffer holds them). Returns their stats and states."""
+    if own_buffer:
+        buffer = make_demo_buffer(model, config, preset)
+        model.attach_demonstrations(buffer)
+    else:
+        buffer = _Discard() if resumed else model.replay_buffer
+    return add_oracle_demonstrations(model, env, config.demonstrations, config.seed, buffer=buffer)
+
+
+def _load_checkpoint(latest: Path, env: gym.Env, device: str, algorithm: type[SAC] = SAC) -> tuple[SAC, Counters]:
     try:
-        model = SAC.load(latest / "model.zip", env=env, device=device)
+        model = algorithm.load(latest / "model.zip", env=env, device=device)
         with warnings.catch_warnings():
             # A stop mid-episode leaves a partial episode in the buffer; HER closes it on load, which is
             # right here: the resumed run starts a new episode.

@@ -23,6 +23,12 @@ export async function render(root, { query: p }) {
       <label>joint target (joint position) <select name="joint_target">${options(m.joint_targets, "absolute")}</select></label>
       <label>demonstrations (oracle episodes) <input name="demonstrations" type="number" min="0" value="0"></label>
       <label>curriculum <select name="curriculum">${options(m.curricula, "none")}</select></label>
+      <label>demo batch share (0-0.9) <input name="demo_batch_share" type="number" step="any" min="0" max="0.9" value="0"></label>
+      <label>BC weight (Q-filtered) <input name="bc_weight" type="number" step="any" min="0" value="0"></label>
+      <label>BC pretraining steps <input name="bc_pretrain_steps" type="number" min="0" value="0"></label>
+      <label>demo starts (fraction) <input name="demo_starts" type="number" step="any" min="0" max="1" value="0"></label>
+      <label>critic LayerNorm <input name="critic_layer_norm" type="checkbox"></label>
+      <label>normalize observations <input name="normalize_observations" type="checkbox"></label>
       <label>training disturbance (N) <input name="disturbance_n" type="number" step="any" value="0"></label>
       <label>training peg offset (mm) <input name="peg_offset_mm" type="number" step="any" value="0"></label>
       <label>preset overrides (JSON) <textarea name="overrides" rows="2" placeholder='{"net_arch_pi": [128, 128]}'></textarea></label>
@@ -58,7 +64,10 @@ export async function render(root, { query: p }) {
     try { overrides = f.overrides.trim() ? JSON.parse(f.overrides) : undefined; } catch (err) { showFieldErrors(runForm, `overrides: invalid JSON: ${err.message}`); return; }
     const body = { action_space: f.action_space, clearance_mm: num(f.clearance_mm), seed: num(f.seed), preset: f.preset,
       total_timesteps: num(f.total_timesteps), initial_offset: num(f.initial_offset), cartesian_orientation: f.cartesian_orientation,
-      joint_target: f.joint_target, demonstrations: num(f.demonstrations), curriculum: f.curriculum, disturbance_n: num(f.disturbance_n),
+      joint_target: f.joint_target, demonstrations: num(f.demonstrations), curriculum: f.curriculum,
+      demo_batch_share: num(f.demo_batch_share), bc_weight: num(f.bc_weight), bc_pretrain_steps: num(f.bc_pretrain_steps),
+      demo_starts: num(f.demo_starts), critic_layer_norm: f.critic_layer_norm === "on", normalize_observations: f.normalize_observations === "on",
+      disturbance_n: num(f.disturbance_n),
       peg_offset_mm: num(f.peg_offset_mm), overrides, priority: num(f.priority) };
     try { const r = await api.post("/api/runs", body); location.hash = `#/runs/${r.id}`; } catch (err) { showFieldErrors(runForm, err); }
   };
@@ -88,6 +97,8 @@ async function fillFrom(form, runId) {
     if (el.name === "overrides") {
       const set = Object.fromEntries(Object.entries(config.overrides || {}).filter(([, v]) => v !== null));
       el.value = Object.keys(set).length ? JSON.stringify(set) : "";
+    } else if (el.type === "checkbox") {
+      el.checked = Boolean(config[el.name]);
     } else if (el.name in config) {
       el.value = config[el.name] ?? "";
     }

@@ -1,0 +1,212 @@
+"""The demonstration recipe's options, each against the behaviour it promises (real SB3, real env, smoke sizes)."""
+
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+import torch as th
+from pydantic import ValidationError
+from torch import nn
+
+from jobs.config import TrainConfig
+from worker.training.demo_sac import DemoSAC, NormalizingExtractor
+from worker.training.demonstrations import add_oracle_demonstrations
+from worker.training.policy import FastPolicy
+from worker.training.sinks import read_points
+from worker.training.train import build_model, make_demo_buffer, make_env, train
+
+SMOKE = dict(action_space="cartesian_impedance", clearance_mm=2.0, seed=0, preset="smoke")
+ALL_ON = dict(demonstrations=2, demo_batch_share=0.5, bc_weight=1.0, bc_pretrain_steps=5, demo_starts=0.5,
+              critic_layer_norm=True, normalize_observations=True)
+DEMO_ACTION = 0.777  # marks the demonstration rows of the buffers below
+
+
+def _model_with_buffers(overrides: dict, demo_episodes: int = 1):
+    config = TrainConfig(**SMOKE, **overrides)
+    preset = config.resolved_preset()
+    env = make_env(config, preset)
+    model = build_model(config, preset, env, "cpu")
+    demo = make_demo_buffer(model, config, preset)
+    model.attach_demonstrations(demo)
+    add_oracle_demonstrations(model, env, demo_episodes, seed=0, buffer=demo)
+    demo.actions[: demo.pos] = DEMO_ACTION
+    # the policy's own buffer: one episode of random actions (never DEMO_ACTION)
+    obs, _ = env.reset(seed=1)
+    done = False
+    while not done:
+        action = np.clip(env.action_space.sample(), -0.5, 0.5)
+        next_obs, reward, terminated, truncated, info = env.step(action)
+        done = terminated or truncated
+        model.replay_buffer.add({k: v[None] for k, v in obs.items()}, {k: v[None] for k, v in next_obs.items()},
+                                action[None], np.array([reward]), np.array([done]),
+                                [{**info, "TimeLimit.truncated": bool(truncated)}])
+        obs = next_obs
+    return model, env
+
+
+def test_every_batch_holds_the_demonstrations_share():
+    model, env = _model_with_buffers(dict(demonstrations=1, demo_batch_share=0.25))
+    try:
+        for _ in range(5):
+            batch, n_demo = model.sample_batch(64)
+            from_demo = (batch.actions == DEMO_ACTION).all(dim=1)
+            assert n_demo == 16 and int(from_demo.sum()) == 16 and bool(from_demo[:16].all())
+            assert batch.observations["observation"].shape[0] == 64
+    finally:
+        env.close()
+
+
+class _FixedCritic(nn.Module):
+    """Q(s, a) = sign * |a|^2: with sign -1 the critic prefers actions near 0 (the policy's), with +1 the demos'."""
+
+    def __init__(self, sign: float):
+        super().__init__()
+        self.sign = sign
+
+    def forward(self, obs, actions):
+        q = self.sign * (actions**2).sum(dim=1, keepdim=True)
+        return q, q
+
+
+@pytest.mark.parametrize("sign, accepted", [(-1.0, False), (1.0, True)])
+def test_the_bc_gradient_is_zero_where_the_q_filter_rejects(sign, accepted):
+    model, env = _model_with_buffers(dict(demonstrations=1, demo_batch_share=0.5, bc_weight=1.0))
+    try:
+        batch, n_demo = model.sample_batch(32)
+        model.critic = _FixedCritic(sign)  # a stand-in critic: only the filter's decision is under test
+        logs = {"q_filter_accept": [], "q_demo": [], "q_pi_demo": [], "bc_loss": []}
+        model.actor.optimizer.zero_grad()
+        model._bc_term(batch, n_demo, logs).backward()
+        grad = sum(float(p.grad.abs().sum()) for p in model.actor.parameters() if p.grad is not None)
+        # the untrained actor's deterministic actions are near 0, the marked demo actions 0.777 in every component
+        assert logs["q_filter_accept"] == [1.0 if accepted else 0.0]
+        assert (grad > 0) == accepted
+    finally:
+        env.close()
+
+
+def test_bc_pretraining_moves_the_actor_onto_the_demonstrations():
+    model, env = _model_with_buffers(dict(demonstrations=1, demo_batch_share=0.5, bc_pretrain_steps=1))
+    try:
+        obs = {k: th.as_tensor(v[:30, 0]) for k, v in model.demo_buffer.observations.items()}
+
+        def error():
+            with th.no_grad():
+                return float(((model.actor(obs, deterministic=True) - DEMO_ACTION) ** 2).mean())
+
+        before = error()
+        model.pretrain_bc(200, 32)
+        after = error()
+        assert after < 0.1 * before
+    finally:
+        env.close()
+
+
+def test_the_critics_hold_layer_norm_and_the_plain_recipe_does_not():
+    for layer_norm in (True, False):
+        config = TrainConfig(**SMOKE, critic_layer_norm=layer_norm)
+        env = make_env(config, config.resolved_preset())
+        model = build_model(config, config.resolved_preset(), env, "cpu")
+        for critic in (model.critic, model.critic_target):
+            norms = [m for q in critic.q_networks for m in q if isinstance(m, nn.LayerNorm)]
+            assert len(norms) == (2 * 2 if layer_norm else 0)  # 2 critics x 2 hidden layers (smoke: 16 x 16)
+            # the registered submodules are the ones forward uses
+            assert all(getattr(critic, f"qf{i}") is q for i, q in enumerate(critic.q_networks))
+        env.close()
+
+
+def test_standardisation_statistics_follow_the_batches():
+    space = make_env(TrainConfig(**SMOKE), TrainConfig(**SMOKE).resolved_preset()).observation_space
+    ext = NormalizingExtractor(space)
+    rng = np.random.default_rng(0)
+    batches = [{k: th.as_tensor(rng.normal(3.0, 2.0, size=(100, *s.shape)).astype(np.float32)) for k, s in space.spaces.items()}
+               for _ in range(3)]
+    for b in batches:
+        ext.update(b)
+    flat = th.cat([ext.flatten(b) for b in batches])
+    assert th.allclose(ext.obs_mean, flat.mean(0), atol=1e-4)
+    assert th.allclose(ext.obs_var, flat.var(0, unbiased=False), atol=1e-3)
+    assert float(ext.obs_count) == 300
+
+
+def test_a_run_with_every_option_saves_a_zip_that_alone_predicts_what_the_trained_policy_did(tmp_path):
+    config = TrainConfig(**SMOKE, **ALL_ON, total_timesteps=200)
+    result = train(config, tmp_path / "run")
+    names = {p.name for p in read_points(tmp_path / "run" / "metrics.jsonl")}
+    assert {"train/bc_loss", "train/q_filter_accept", "train/q_demo", "train/q_pi_demo", "train/bc_pretrain_loss",
+            "train/demo_start_k", "train/demonstration_successes"} <= names
+    # the zip, in a fresh interpreter: plain SAC.load, and the actions of fixed observations
+    rng = np.random.default_rng(3)
+    env = make_env(config, config.resolved_preset())
+    observations = [{k: v.astype(np.float32) for k, v in env.observation_space.sample().items()} for _ in range(5)]
+    obs, _ = env.reset(seed=7)
+    observations.append(obs)
+    np.savez(tmp_path / "obs.npz", **{f"{i}.{k}": v for i, o in enumerate(observations) for k, v in o.items()})
+    script = textwrap.dedent(
+        f"""
+        import numpy as np
+        from stable_baselines3 import SAC
+        model = SAC.load({str(result.model_path)!r}, device="cpu")
+        ext = model.policy.actor.features_extractor
+        assert type(ext).__name__ == "NormalizingExtractor" and float(ext.obs_count) > 0
+        data = np.load({str(tmp_path / "obs.npz")!r})
+        out = []
+        for i in range({len(observations)}):
+            obs = {{k: data[f"{{i}}.{{k}}"] for k in ("observation", "achieved_goal", "desired_goal")}}
+            out.append(model.predict(obs, deterministic=True)[0])
+        np.save({str(tmp_path / "actions.npy")!r}, np.array(out))
+        """
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    assert done.returncode == 0, done.stderr
+    loaded_actions = np.load(tmp_path / "actions.npy")
+    # the trained policy in this process: the checkpoint's model (the same weights and statistics as the zip)
+    trained = DemoSAC.load(tmp_path / "run" / "checkpoints" / "latest" / "model.zip", env=env, device="cpu")
+    stats = trained.policy.actor.features_extractor
+    assert float(stats.obs_var.min()) != 1.0 or float(stats.obs_mean.abs().max()) > 0  # trained statistics, not the defaults
+    fast = FastPolicy(trained)
+    assert fast.fast and fast.normalize is not None
+    for i, o in enumerate(observations):
+        expected = trained.predict(o, deterministic=True)[0]
+        np.testing.assert_allclose(loaded_actions[i], expected, atol=1e-6)
+        np.testing.assert_allclose(fast.predict(o)[0], expected, atol=1e-5)
+    env.close()
+    del rng
+
+
+def test_resume_of_a_demonstration_run_remakes_its_demonstrations_and_continues(tmp_path):
+    config = TrainConfig(**SMOKE, **ALL_ON, total_timesteps=200)
+    calls = {"n": 0}
+
+    def stop_after_100():
+        calls["n"] += 1
+        return calls["n"] >= 100
+
+    first = train(config, tmp_path / "run", stop_requested=stop_after_100)
+    assert first.stopped
+    second = train(config, tmp_path / "run", resume=True)
+    assert not second.stopped and second.env_steps == 200
+    steps = [p.env_steps for p in read_points(tmp_path / "run" / "metrics.jsonl") if p.name == "train/episode_length"]
+    assert len(steps) == len(set(steps))  # no episode counted twice
+    demo_points = [p for p in read_points(tmp_path / "run" / "metrics.jsonl") if p.name == "train/demonstration_successes"]
+    assert len(demo_points) == 1  # reported once, at env step 0
+
+
+@pytest.mark.parametrize("overrides, field", [
+    (dict(demonstrations=2, demo_batch_share=0.95), "demo_batch_share"),
+    (dict(demonstrations=2, demo_batch_share=-0.1), "demo_batch_share"),
+    (dict(demo_batch_share=0.5), "demo_batch_share=0.5 needs demonstrations"),
+    (dict(bc_weight=1.0), "bc_weight=1.0 needs demonstrations"),
+    (dict(demo_starts=0.5), "demo_starts=0.5 needs demonstrations"),
+    (dict(demonstrations=2, bc_weight=1.0), "bc_weight=1.0 needs demo_batch_share"),
+    (dict(demonstrations=2, bc_pretrain_steps=10), "bc_pretrain_steps=10 needs demo_batch_share"),
+    (dict(demonstrations=2, demo_starts=1.5), "demo_starts"),
+    (dict(demonstrations=2, bc_weight=-1.0, demo_batch_share=0.5), "bc_weight"),
+    (dict(demonstrations=200), "demonstrations=200 of up to 30 steps (6000 transitions) do not fit the replay buffer of 5000"),
+])
+def test_bad_recipe_options_name_the_field_the_value_and_what_is_allowed(overrides, field):
+    with pytest.raises(ValidationError) as err:
+        TrainConfig(**SMOKE, **overrides)
+    assert field in str(err.value)

@@ -1,0 +1,272 @@
+"""SAC that uses the oracle's demonstrations as demonstrations (the training options of docs/TRAINING.md,
+"Demonstrations"); with every option off it is SB3's SAC step for step.
+
+- **Own buffer, share of every batch** (``demo_batch_share``; RLPD, Ball et al. 2023: symmetric sampling): the
+  demonstrations live in a HER buffer of their own (relabelled like the policy's), and that share of every gradient
+  batch is drawn from it, so their weight does not fade as the policy's buffer fills.
+- **Behaviour cloning with the Q-filter** (``bc_weight``; Nair et al. 2018): on the demonstration rows of a batch
+  the actor's loss gains ``bc_weight * sum_i (pi(s)_i - a_i)^2`` (pi's deterministic action), kept only where the
+  critic prefers the demonstrated action, ``min Q(s, a_demo) > min Q(s, pi(s))``. With BC on, SAC's own actor term
+  is divided by the batch's mean |Q| (detached; TD3+BC, Fujimoto and Gu 2021), so that ``bc_weight`` is a ratio
+  that does not change with the reward scale or gamma.
+- **BC pretraining** (``bc_pretrain_steps``): that many gradient steps of the cloning term alone on demonstration
+  batches before the first online step, so that the first episodes are the cloned policy's.
+- **LayerNorm in the critics** (``critic_layer_norm``; RLPD) and **observation standardisation**
+  (``normalize_observations``): built into the policy class (``DemoPolicy``, ``NormalizingExtractor``), so that a
+  saved zip holds them and ``stable_baselines3.SAC.load`` alone predicts with them.
+
+Only public SB3 interfaces are used: ``SAC.train`` is overridden as a whole (the same update, in the same order).
+What the extra terms did is kept in ``self.demo_stats`` (means over the last ``train`` call) for the metric sink.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import SAC
+from stable_baselines3.common.buffers import DictReplayBufferSamples
+from stable_baselines3.common.policies import ContinuousCritic
+from stable_baselines3.common.torch_layers import CombinedExtractor, create_mlp
+from stable_baselines3.common.utils import polyak_update
+from stable_baselines3.sac.policies import MultiInputPolicy
+from torch import nn
+from torch.nn import functional as F
+
+NORM_CLIP = 5.0  # standardised inputs are clipped to +-5 sigma (as HER's baselines normaliser)
+NORM_EPS = 1e-4  # added to the variance: a feature that never moves (the desired goal) maps to ~0, not to inf
+
+
+class NormalizingExtractor(CombinedExtractor):
+    """SB3's ``CombinedExtractor`` (each Box entry flattened, concatenated in the Dict's key order) with a running
+    per-feature standardisation in front: ``clip((x - mean) / sqrt(var + eps), +-5)``. The statistics are buffers
+    (saved in the zip with the weights) and change only through ``update`` (Welford/Chan merge of a batch)."""
+
+    def __init__(self, observation_space: spaces.Dict) -> None:
+        super().__init__(observation_space)
+        dim = int(sum(int(np.prod(s.shape)) for s in observation_space.spaces.values()))
+        self.register_buffer("obs_mean", th.zeros(dim))
+        self.register_buffer("obs_var", th.ones(dim))
+        self.register_buffer("obs_count", th.zeros(()))
+
+    def flatten(self, observations: dict[str, th.Tensor]) -> th.Tensor:
+        return th.cat([self.extractors[k](observations[k]) for k in self.extractors], dim=1)
+
+    def standardize(self, x: th.Tensor) -> th.Tensor:
+        return th.clamp((x - self.obs_mean) / th.sqrt(self.obs_var + NORM_EPS), -NORM_CLIP, NORM_CLIP)
+
+    def forward(self, observations: dict[str, th.Tensor]) -> th.Tensor:
+        return self.standardize(self.flatten(observations))
+
+    @th.no_grad()
+    def update(self, observations: dict[str, th.Tensor]) -> None:
+        x = self.flatten(observations).to(self.obs_mean.dtype)
+        n = float(x.shape[0])
+        if n == 0:
+            return
+        batch_mean, batch_var = x.mean(0), x.var(0, unbiased=False)
+        total = self.obs_count + n
+        delta = batch_mean - self.obs_mean
+        new_mean = self.obs_mean + delta * n / total
+        m2 = self.obs_var * self.obs_count + batch_var * n + delta**2 * self.obs_count * n / total
+        self.obs_mean.copy_(new_mean)
+        self.obs_var.copy_(m2 / total)
+        self.obs_count.copy_(total)
+
+
+def _layer_norm_q_network(in_dim: int, net_arch: list[int], activation_fn: type[nn.Module]) -> nn.Sequential:
+    return nn.Sequential(*create_mlp(in_dim, 1, net_arch, activation_fn, post_linear_modules=[nn.LayerNorm]))
+
+
+class DemoPolicy(MultiInputPolicy):
+    """``MultiInputPolicy`` whose critics may hold a LayerNorm after each hidden layer (``critic_layer_norm``)."""
+
+    def __init__(self, *args: Any, critic_layer_norm: bool = False, **kwargs: Any) -> None:
+        self.critic_layer_norm = critic_layer_norm  # read by make_critic, which the base __init__ calls
+        super().__init__(*args, **kwargs)
+
+    def make_critic(self, features_extractor=None) -> ContinuousCritic:
+        critic = super().make_critic(features_extractor)
+        if self.critic_layer_norm:
+            in_dim = critic.q_networks[0][0].in_features  # features + action
+            for idx in range(critic.n_critics):
+                q_net = _layer_norm_q_network(in_dim, self.critic_kwargs["net_arch"], self.critic_kwargs["activation_fn"])
+                q_net = q_net.to(self.device)
+                critic.add_module(f"qf{idx}", q_net)  # replaces the plain network of the same name
+                critic.q_networks[idx] = q_net
+        return critic
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data["critic_layer_norm"] = self.critic_layer_norm
+        return data
+
+
+
+def _cat_samples(a: DictReplayBufferSamples, b: DictReplayBufferSamples) -> DictReplayBufferSamples:
+    def cat(x, y):
+        if x is None:
+            return None
+        if isinstance(x, dict):
+            return {k: th.cat([x[k], y[k]]) for k in x}
+        return th.cat([x, y])
+    return DictReplayBufferSamples(*(cat(x, y) for x, y in zip(a, b)))
+
+
+class DemoSAC(SAC):
+    """SB3 ``SAC`` with a demonstration buffer, a batch share, Q-filtered BC and BC pretraining (module docstring).
+
+    ``demo_buffer`` (a ``HerReplayBuffer`` like the policy's) is set after construction (``attach_demonstrations``)
+    and is not saved with the model (the run's checkpoint stores it beside).
+    """
+
+    def __init__(self, *args: Any, demo_batch_share: float = 0.0, bc_weight: float = 0.0,
+                 bc_pretrain_steps: int = 0, **kwargs: Any) -> None:
+        self.demo_batch_share = float(demo_batch_share)
+        self.bc_weight = float(bc_weight)
+        self.bc_pretrain_steps = int(bc_pretrain_steps)
+        self.demo_buffer = None
+        self.demo_stats: dict[str, float] = {}
+        self.bc_pretrained = False
+        super().__init__(*args, **kwargs)
+
+    def _excluded_save_params(self) -> list[str]:
+        return super()._excluded_save_params() + ["demo_buffer", "demo_stats"]
+
+    def attach_demonstrations(self, buffer) -> None:
+        self.demo_buffer = buffer
+
+    # --- batches --------------------------------------------------------------------------------
+
+    def _demo_rows(self, batch_size: int) -> int:
+        if self.demo_buffer is None or self.demo_batch_share <= 0:
+            return 0
+        return min(batch_size - 1, int(round(self.demo_batch_share * batch_size)))
+
+    def sample_batch(self, batch_size: int) -> tuple[DictReplayBufferSamples, int]:
+        """A gradient batch: the first ``n_demo`` rows from the demonstrations, the rest from the policy's buffer.
+        Returns the batch and ``n_demo``."""
+        n_demo = self._demo_rows(batch_size)
+        own = self.replay_buffer.sample(batch_size - n_demo)
+        if n_demo == 0:
+            return own, 0
+        return _cat_samples(self.demo_buffer.sample(n_demo), own), n_demo
+
+    def normalizers(self) -> list[NormalizingExtractor]:
+        """The standardising extractors of the actor, critic and target critic (one each), updated together."""
+        return [m for m in self.policy.modules() if isinstance(m, NormalizingExtractor)]
+
+    def _update_normalizers(self, observations: dict[str, th.Tensor]) -> None:
+        for normalizer in self.normalizers():
+            normalizer.update(observations)
+
+    # --- behaviour cloning ----------------------------------------------------------------------
+
+    def _bc_error(self, observations: dict[str, th.Tensor], actions: th.Tensor) -> th.Tensor:
+        """Per-row squared error (summed over the action's components) of the actor's deterministic action."""
+        return ((self.actor(observations, deterministic=True) - actions) ** 2).sum(dim=1)
+
+    def pretrain_bc(self, steps: int, batch_size: int) -> float:
+        """``steps`` gradient steps of the cloning term alone on demonstration batches; returns the last loss."""
+        self.policy.set_training_mode(True)
+        loss_value = float("nan")
+        for _ in range(steps):
+            data = self.demo_buffer.sample(batch_size)
+            if self.normalizers():
+                self._update_normalizers(data.observations)
+            loss = self._bc_error(data.observations, data.actions).mean()
+            self.actor.optimizer.zero_grad()
+            loss.backward()
+            self.actor.optimizer.step()
+            loss_value = loss.item()
+        self.policy.set_training_mode(False)
+        return loss_value
+
+    # --- the update -----------------------------------------------------------------------------
+
+    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        if self.bc_pretrain_steps and not self.bc_pretrained and self.demo_buffer is not None:
+            self.demo_stats["bc_pretrain_loss"] = self.pretrain_bc(self.bc_pretrain_steps, batch_size)
+            self.bc_pretrained = True
+        self.policy.set_training_mode(True)
+        optimizers = [self.actor.optimizer, self.critic.optimizer]
+        if self.ent_coef_optimizer is not None:
+            optimizers += [self.ent_coef_optimizer]
+        self._update_learning_rate(optimizers)
+
+        normalize = bool(self.normalizers())
+        logs: dict[str, list[float]] = {k: [] for k in ("ent_coef", "actor_loss", "critic_loss", "bc_loss",
+                                                       "q_filter_accept", "q_demo", "q_pi_demo")}
+        for gradient_step in range(gradient_steps):
+            data, n_demo = self.sample_batch(batch_size)
+            if normalize:
+                self._update_normalizers(data.observations)
+            discounts = data.discounts if data.discounts is not None else self.gamma
+            if self.use_sde:
+                self.actor.reset_noise()
+
+            actions_pi, log_prob = self.actor.action_log_prob(data.observations)
+            log_prob = log_prob.reshape(-1, 1)
+            if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
+                ent_coef = th.exp(self.log_ent_coef.detach())
+                ent_coef_loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
+                self.ent_coef_optimizer.zero_grad()
+                ent_coef_loss.backward()
+                self.ent_coef_optimizer.step()
+            else:
+                ent_coef = self.ent_coef_tensor
+            logs["ent_coef"].append(ent_coef.item())
+
+            with th.no_grad():
+                next_actions, next_log_prob = self.actor.action_log_prob(data.next_observations)
+                next_q = th.cat(self.critic_target(data.next_observations, next_actions), dim=1)
+                next_q, _ = th.min(next_q, dim=1, keepdim=True)
+                next_q = next_q - ent_coef * next_log_prob.reshape(-1, 1)
+                target_q = data.rewards + (1 - data.dones) * discounts * next_q
+            current_q = self.critic(data.observations, data.actions)
+            critic_loss = 0.5 * sum(F.mse_loss(q, target_q) for q in current_q)
+            logs["critic_loss"].append(critic_loss.item())
+            self.critic.optimizer.zero_grad()
+            critic_loss.backward()
+            self.critic.optimizer.step()
+
+            q_pi = th.cat(self.critic(data.observations, actions_pi), dim=1)
+            min_q_pi, _ = th.min(q_pi, dim=1, keepdim=True)
+            sac_term = ent_coef * log_prob - min_q_pi
+            if self.bc_weight > 0 and n_demo > 0:
+                sac_term = sac_term / min_q_pi.abs().mean().detach().clamp_min(1e-6)
+                actor_loss = sac_term.mean() + self.bc_weight * self._bc_term(data, n_demo, logs)
+            else:
+                actor_loss = sac_term.mean()
+            logs["actor_loss"].append(actor_loss.item())
+            self.actor.optimizer.zero_grad()
+            actor_loss.backward()
+            self.actor.optimizer.step()
+
+            if gradient_step % self.target_update_interval == 0:
+                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+                polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
+
+        self._n_updates += gradient_steps
+        self.demo_stats.update({k: float(np.mean(v)) for k, v in logs.items() if v})
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        for key in ("ent_coef", "actor_loss", "critic_loss"):
+            self.logger.record(f"train/{key}", self.demo_stats[key])
+
+    def _bc_term(self, data: DictReplayBufferSamples, n_demo: int, logs: dict[str, list[float]]) -> th.Tensor:
+        """The Q-filtered cloning loss on the batch's first ``n_demo`` rows (the demonstrations'), a mean over them."""
+        obs = {k: v[:n_demo] for k, v in data.observations.items()}
+        demo_actions = data.actions[:n_demo]
+        with th.no_grad():
+            pi_actions = self.actor(obs, deterministic=True)
+            q_demo = th.min(th.cat(self.critic(obs, demo_actions), dim=1), dim=1).values
+            q_pi = th.min(th.cat(self.critic(obs, pi_actions), dim=1), dim=1).values
+            accept = (q_demo > q_pi).float()
+        logs["q_filter_accept"].append(accept.mean().item())
+        logs["q_demo"].append(q_demo.mean().item())
+        logs["q_pi_demo"].append(q_pi.mean().item())
+        loss = (accept * self._bc_error(obs, demo_actions)).mean()
+        logs["bc_loss"].append(loss.item())
+        return loss
