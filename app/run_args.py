@@ -41,6 +41,8 @@ def add_run_config_args(p: argparse.ArgumentParser) -> None:
                       help="fraction of every batch from the demonstrations' own buffer, 0 to 0.9 (default 0: they share the policy's)")
     demo.add_argument("--bc-weight", type=float, default=0.0, metavar="W",
                       help="Q-filtered behaviour cloning on demonstration samples (default 0: none; needs --demo-batch-share)")
+    demo.add_argument("--no-q-filter", dest="q_filter", action="store_false",
+                      help="clone every demonstrated action (default: only where the critic prefers it, the Q-filter)")
     demo.add_argument("--bc-pretrain-steps", type=int, default=0, metavar="N",
                       help="behaviour-cloning gradient steps before the first online step (default 0; needs --demo-batch-share)")
     demo.add_argument("--demo-starts", type=float, default=0.0, metavar="F",
@@ -48,6 +50,9 @@ def add_run_config_args(p: argparse.ArgumentParser) -> None:
     demo.add_argument("--critic-layer-norm", action="store_true", help="LayerNorm in the critics")
     demo.add_argument("--normalize-observations", action="store_true",
                       help="running standardisation of observations and goals inside the policy")
+    demo.add_argument("--joint-residual", action="store_true",
+                      help="joint_position, absolute targets: the actor outputs q_desired around the current configuration, "
+                           "its learned part at the delta form's scale (docs/TRAINING.md)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a preset value, e.g. --set learning_rate=3e-4")
 
 
@@ -80,10 +85,12 @@ def run_config_from_args(args: argparse.Namespace) -> dict:
         "curriculum": args.curriculum,
         "demo_batch_share": args.demo_batch_share,
         "bc_weight": args.bc_weight,
+        "q_filter": args.q_filter,
         "bc_pretrain_steps": args.bc_pretrain_steps,
         "demo_starts": args.demo_starts,
         "critic_layer_norm": args.critic_layer_norm,
         "normalize_observations": args.normalize_observations,
+        "joint_residual": args.joint_residual,
         "overrides": parse_overrides(args.set or []),
     }
     if args.total_timesteps is not None:

@@ -162,6 +162,9 @@ class TrainConfig(_Strict):
         default=0.0, ge=0.0, le=1000.0,
         description="weight of the behaviour-cloning term on demonstration samples, Q-filtered (0: none)",
     )
+    q_filter: bool = Field(
+        default=True, description="clone a demonstrated action only where the critic rates it above the policy's (Nair et al. 2018)",
+    )
     bc_pretrain_steps: int = Field(
         default=0, ge=0, le=200_000,
         description="gradient steps of behaviour cloning on the demonstrations before the first online step (0: none)",
@@ -173,6 +176,11 @@ class TrainConfig(_Strict):
     critic_layer_norm: bool = Field(default=False, description="LayerNorm after every hidden layer of the critics (RLPD)")
     normalize_observations: bool = Field(
         default=False, description="running per-feature standardisation of observations and goals, inside the policy",
+    )
+    joint_residual: bool = Field(
+        default=False,
+        description="joint_position with absolute targets: the actor's mean is the target that holds the current "
+                    "configuration plus a learned change at the delta form's scale (0.05 rad per unit); the action stays q_desired",
     )
     overrides: SacOverrides = SacOverrides()
 
@@ -197,9 +205,14 @@ class TrainConfig(_Strict):
     def uses_demo_sac(self) -> bool:
         """Whether the run needs the demonstration-aware SAC (any recipe option on) rather than plain SB3 SAC."""
         return bool(self.demo_batch_share or self.bc_weight or self.bc_pretrain_steps or self.demo_starts
-                    or self.critic_layer_norm or self.normalize_observations)
+                    or self.critic_layer_norm or self.normalize_observations or self.joint_residual)
 
     def _check_demo_options(self, preset: Preset) -> None:
+        if self.joint_residual and (self.action_space, self.joint_target) != ("joint_position", "absolute"):
+            raise ValueError(
+                "joint_residual=True needs action_space 'joint_position' with joint_target 'absolute' "
+                f"(got action_space {self.action_space!r}, joint_target {self.joint_target!r})"
+            )
         for name in ("demo_batch_share", "bc_weight", "bc_pretrain_steps", "demo_starts"):
             value = getattr(self, name)
             if value and not self.demonstrations:
@@ -289,6 +302,8 @@ _NAME_MARKS = {
     "demo_starts": lambda v: f"dstarts{v:g}",
     "critic_layer_norm": lambda v: "ln",
     "normalize_observations": lambda v: "norm",
+    "joint_residual": lambda v: "residual",
+    "q_filter": lambda v: "noqfilter",
 }
 
 

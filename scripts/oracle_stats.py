@@ -1,6 +1,8 @@
 """Insertions of the scripted oracle over seeds, per action space and clearance: success, steps, penetration.
 
-    .venv/bin/python scripts/oracle_stats.py [--seeds 10] [--clearances 2 0.5] [--profile sim]
+    .venv/bin/python scripts/oracle_stats.py [--seeds 10] [--first-seed 0] [--clearances 2 0.5] [--profile sim]
+
+``--first-seed 5000000 --seeds 50``: the 50 fresh episodes the learned policies are evaluated on (docs/TRAINING.md).
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from envs.oracle import InsertionOracle
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument("--first-seed", type=int, default=0, help="episode seeds first-seed .. first-seed + seeds - 1")
     parser.add_argument("--clearances", type=float, nargs="+", default=[2.0, 0.5])
     parser.add_argument("--profile", default="sim", choices=envs.CONTROLLER_PROFILES)
     parser.add_argument("--action-spaces", nargs="+", default=list(envs.ACTION_SPACES), choices=envs.ACTION_SPACES)
@@ -30,7 +33,7 @@ def main() -> None:
             oracle = InsertionOracle(env)
             steps, deepest, inserted = [], 0.0, 0
             start = time.perf_counter()
-            for seed in range(args.seeds):
+            for seed in range(args.first_seed, args.first_seed + args.seeds):
                 env.reset(seed=seed)
                 oracle.reset()
                 terminated = truncated = False

@@ -210,3 +210,26 @@ def test_bad_recipe_options_name_the_field_the_value_and_what_is_allowed(overrid
     with pytest.raises(ValidationError) as err:
         TrainConfig(**SMOKE, **overrides)
     assert field in str(err.value)
+
+
+def test_the_joint_residual_actor_outputs_the_holding_target_plus_a_change_at_the_delta_scale():
+    config = TrainConfig(**{**SMOKE, "action_space": "joint_position"}, joint_residual=True)
+    env = make_env(config, config.resolved_preset())
+    model = build_model(config, config.resolved_preset(), env, "cpu")
+    obs, _ = env.reset(seed=4)
+    u = env.unwrapped
+    q = np.concatenate([s.q for s in u._states])
+    hold = np.concatenate([(s.q - c.q_home) / c.target_band_rad for s, c in zip(u._states, u.controllers)])
+    mu = model.actor.mu
+    with th.no_grad():
+        mu.weight.zero_()
+        mu.bias.zero_()
+    np.testing.assert_allclose(model.predict(obs, deterministic=True)[0], hold, atol=1e-5)
+    with th.no_grad():
+        mu.bias.fill_(1.0)  # one unit of the network's output: +0.05 rad on every joint (tanh's slope near 0 aside)
+    q_target = np.concatenate([c.q_home for c in u.controllers]) + model.predict(obs, deterministic=True)[0]
+    np.testing.assert_allclose(q_target - q, 0.05 * (1 - hold**2), atol=2e-3)
+    assert not FastPolicy(model).fast  # FastPolicy does not reproduce this actor: predict is used
+    env.close()
+    with pytest.raises(ValidationError, match="joint_residual=True needs action_space 'joint_position'"):
+        TrainConfig(**SMOKE, joint_residual=True)

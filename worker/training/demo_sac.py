@@ -31,7 +31,7 @@ from stable_baselines3.common.buffers import DictReplayBufferSamples
 from stable_baselines3.common.policies import ContinuousCritic
 from stable_baselines3.common.torch_layers import CombinedExtractor, create_mlp
 from stable_baselines3.common.utils import polyak_update
-from stable_baselines3.sac.policies import MultiInputPolicy
+from stable_baselines3.sac.policies import Actor, MultiInputPolicy
 from torch import nn
 from torch.nn import functional as F
 
@@ -80,12 +80,51 @@ def _layer_norm_q_network(in_dim: int, net_arch: list[int], activation_fn: type[
     return nn.Sequential(*create_mlp(in_dim, 1, net_arch, activation_fn, post_linear_modules=[nn.LayerNorm]))
 
 
-class DemoPolicy(MultiInputPolicy):
-    """``MultiInputPolicy`` whose critics may hold a LayerNorm after each hidden layer (``critic_layer_norm``)."""
+class ResidualJointActor(Actor):
+    """SAC's actor for absolute joint targets, parametrised around the current configuration (``joint_residual``).
 
-    def __init__(self, *args: Any, critic_layer_norm: bool = False, **kwargs: Any) -> None:
-        self.critic_layer_norm = critic_layer_norm  # read by make_critic, which the base __init__ calls
+    The action is still the absolute target ``a = (q_target - q_home) / band`` (the env's, the paper's q_desired);
+    what changes is the network's form: the Gaussian's mean (before tanh) is ``atanh((q - q_home) / band)`` (the
+    target that holds the arm where it is, from the observation's own q) plus ``scale`` times the network's output,
+    and its standard deviation is ``scale`` times the network's. With ``scale = dq_max / band`` one unit of the
+    network's output is 0.05 rad, as in the delta form, instead of 1 rad: the same relative fitting error moves
+    the end-effector 20 times less. ``spec``: ``index`` (the flattened observation's q entries, actor's order),
+    ``q_scale`` (the observation's q = q_rad / q_scale), ``q_home`` and ``band`` (rad), ``scale``."""
+
+    def __init__(self, *args: Any, residual: dict, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
+        self.residual = dict(residual)
+        self.register_buffer("res_index", th.as_tensor(residual["index"], dtype=th.long), persistent=False)
+        self.register_buffer("res_q_home", th.as_tensor(residual["q_home"], dtype=th.float32), persistent=False)
+
+    def _hold_target(self, obs: dict[str, th.Tensor]) -> th.Tensor:
+        q = obs["observation"].index_select(1, self.res_index) * float(self.residual["q_scale"])
+        a0 = (q - self.res_q_home) / float(self.residual["band"])
+        return th.atanh(th.clamp(a0, -0.999, 0.999))
+
+    def get_action_dist_params(self, obs):
+        mean, log_std, kwargs = super().get_action_dist_params(obs)
+        scale = float(self.residual["scale"])
+        return self._hold_target(obs) + scale * mean, log_std + float(np.log(scale)), kwargs
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        return {**super()._get_constructor_parameters(), "residual": self.residual}
+
+
+class DemoPolicy(MultiInputPolicy):
+    """``MultiInputPolicy`` whose critics may hold a LayerNorm after each hidden layer (``critic_layer_norm``) and
+    whose actor may be the ``ResidualJointActor`` (``joint_residual``: its spec)."""
+
+    def __init__(self, *args: Any, critic_layer_norm: bool = False, joint_residual: dict | None = None, **kwargs: Any) -> None:
+        self.critic_layer_norm = critic_layer_norm  # read by make_critic/make_actor, which the base __init__ calls
+        self.joint_residual = joint_residual
+        super().__init__(*args, **kwargs)
+
+    def make_actor(self, features_extractor=None) -> Actor:
+        if not self.joint_residual:
+            return super().make_actor(features_extractor)
+        actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
+        return ResidualJointActor(**actor_kwargs, residual=self.joint_residual).to(self.device)
 
     def make_critic(self, features_extractor=None) -> ContinuousCritic:
         critic = super().make_critic(features_extractor)
@@ -101,6 +140,7 @@ class DemoPolicy(MultiInputPolicy):
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
         data["critic_layer_norm"] = self.critic_layer_norm
+        data["joint_residual"] = self.joint_residual
         return data
 
 
@@ -122,10 +162,11 @@ class DemoSAC(SAC):
     and is not saved with the model (the run's checkpoint stores it beside).
     """
 
-    def __init__(self, *args: Any, demo_batch_share: float = 0.0, bc_weight: float = 0.0,
+    def __init__(self, *args: Any, demo_batch_share: float = 0.0, bc_weight: float = 0.0, q_filter: bool = True,
                  bc_pretrain_steps: int = 0, **kwargs: Any) -> None:
         self.demo_batch_share = float(demo_batch_share)
         self.bc_weight = float(bc_weight)
+        self.q_filter = bool(q_filter)
         self.bc_pretrain_steps = int(bc_pretrain_steps)
         self.demo_buffer = None
         self.demo_stats: dict[str, float] = {}
@@ -256,17 +297,19 @@ class DemoSAC(SAC):
             self.logger.record(f"train/{key}", self.demo_stats[key])
 
     def _bc_term(self, data: DictReplayBufferSamples, n_demo: int, logs: dict[str, list[float]]) -> th.Tensor:
-        """The Q-filtered cloning loss on the batch's first ``n_demo`` rows (the demonstrations'), a mean over them."""
+        """The cloning loss on the batch's first ``n_demo`` rows (the demonstrations'), a mean over them, Q-filtered
+        unless ``q_filter`` is off (``q_filter_accept`` is then the share the filter would have kept)."""
         obs = {k: v[:n_demo] for k, v in data.observations.items()}
         demo_actions = data.actions[:n_demo]
+        pi_actions = self.actor(obs, deterministic=True)
         with th.no_grad():
-            pi_actions = self.actor(obs, deterministic=True)
             q_demo = th.min(th.cat(self.critic(obs, demo_actions), dim=1), dim=1).values
-            q_pi = th.min(th.cat(self.critic(obs, pi_actions), dim=1), dim=1).values
-            accept = (q_demo > q_pi).float()
-        logs["q_filter_accept"].append(accept.mean().item())
+            q_pi = th.min(th.cat(self.critic(obs, pi_actions.detach()), dim=1), dim=1).values
+            preferred = (q_demo > q_pi).float()
+            accept = preferred if self.q_filter else th.ones_like(q_demo)
+        logs["q_filter_accept"].append(preferred.mean().item())  # what the filter keeps (or would, with it off)
         logs["q_demo"].append(q_demo.mean().item())
         logs["q_pi_demo"].append(q_pi.mean().item())
-        loss = (accept * self._bc_error(obs, demo_actions)).mean()
+        loss = (accept * ((pi_actions - demo_actions) ** 2).sum(dim=1)).mean()
         logs["bc_loss"].append(loss.item())
         return loss

@@ -26,7 +26,7 @@ class FastPolicy:
         self.keys = list(obs_space.spaces) if isinstance(obs_space, spaces.Dict) else None
         extractor = type(actor.features_extractor).__name__
         ok = (self.keys is not None and all(isinstance(s, spaces.Box) for s in obs_space.spaces.values())
-              and extractor in ("CombinedExtractor", "NormalizingExtractor") and not getattr(actor, "use_sde", False)
+              and extractor in ("CombinedExtractor", "NormalizingExtractor") and type(actor).__name__ == "Actor" and not getattr(actor, "use_sde", False)
               and all(type(m).__name__ == "Flatten" for m in actor.features_extractor.extractors.values()))
         self.fast = ok
         self.latent_pi, self.mu = actor.latent_pi, actor.mu

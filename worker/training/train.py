@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Callable
 
 import gymnasium as gym
+import numpy as np
 import torch
 from stable_baselines3 import SAC, HerReplayBuffer
 
@@ -72,9 +73,12 @@ def build_model(config: TrainConfig, preset: Preset, env: gym.Env, device: str) 
         if config.critic_layer_norm:
             policy = DemoPolicy
             policy_kwargs["critic_layer_norm"] = True
+        if config.joint_residual:
+            policy = DemoPolicy
+            policy_kwargs["joint_residual"] = joint_residual_spec()
         if config.normalize_observations:
             policy_kwargs["features_extractor_class"] = NormalizingExtractor
-        extra = {"demo_batch_share": config.demo_batch_share, "bc_weight": config.bc_weight,
+        extra = {"demo_batch_share": config.demo_batch_share, "bc_weight": config.bc_weight, "q_filter": config.q_filter,
                  "bc_pretrain_steps": config.bc_pretrain_steps}
     return algorithm_class(config)(
         policy,
@@ -96,6 +100,22 @@ def build_model(config: TrainConfig, preset: Preset, env: gym.Env, device: str) 
         verbose=0,
         **extra,
     )
+
+
+def joint_residual_spec() -> dict:
+    """Where the actor of ``joint_residual`` finds q in the observation and how an absolute target is scaled
+    (``envs.dual_arm_env``'s observation layout, ``JointPositionController``'s band and rate limit)."""
+    from envs.controllers import JointPositionController
+    from envs.dual_arm_env import ARM_OBS_DIM, Q_HOME, Q_SCALE
+
+    band = JointPositionController.target_band_rad
+    return {
+        "index": list(range(7)) + list(range(ARM_OBS_DIM, ARM_OBS_DIM + 7)),
+        "q_scale": float(Q_SCALE),
+        "q_home": np.concatenate(Q_HOME).tolist(),
+        "band": float(band),
+        "scale": float(JointPositionController.dq_max / band),
+    }
 
 
 def uses_demo_buffer(config: TrainConfig) -> bool:

@@ -25,10 +25,12 @@ export async function render(root, { query: p }) {
       <label>curriculum <select name="curriculum">${options(m.curricula, "none")}</select></label>
       <label>demo batch share (0-0.9) <input name="demo_batch_share" type="number" step="any" min="0" max="0.9" value="0"></label>
       <label>BC weight (Q-filtered) <input name="bc_weight" type="number" step="any" min="0" value="0"></label>
+      <label>Q-filter on BC <input name="q_filter" type="checkbox" checked></label>
       <label>BC pretraining steps <input name="bc_pretrain_steps" type="number" min="0" value="0"></label>
       <label>demo starts (fraction) <input name="demo_starts" type="number" step="any" min="0" max="1" value="0"></label>
       <label>critic LayerNorm <input name="critic_layer_norm" type="checkbox"></label>
       <label>normalize observations <input name="normalize_observations" type="checkbox"></label>
+      <label>joint residual (joint position) <input name="joint_residual" type="checkbox"></label>
       <label>training disturbance (N) <input name="disturbance_n" type="number" step="any" value="0"></label>
       <label>training peg offset (mm) <input name="peg_offset_mm" type="number" step="any" value="0"></label>
       <label>preset overrides (JSON) <textarea name="overrides" rows="2" placeholder='{"net_arch_pi": [128, 128]}'></textarea></label>
@@ -67,6 +69,7 @@ export async function render(root, { query: p }) {
       joint_target: f.joint_target, demonstrations: num(f.demonstrations), curriculum: f.curriculum,
       demo_batch_share: num(f.demo_batch_share), bc_weight: num(f.bc_weight), bc_pretrain_steps: num(f.bc_pretrain_steps),
       demo_starts: num(f.demo_starts), critic_layer_norm: f.critic_layer_norm === "on", normalize_observations: f.normalize_observations === "on",
+      joint_residual: f.joint_residual === "on", q_filter: f.q_filter === "on",
       disturbance_n: num(f.disturbance_n),
       peg_offset_mm: num(f.peg_offset_mm), overrides, priority: num(f.priority) };
     try { const r = await api.post("/api/runs", body); location.hash = `#/runs/${r.id}`; } catch (err) { showFieldErrors(runForm, err); }
