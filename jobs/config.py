@@ -180,7 +180,8 @@ class TrainConfig(_Strict):
     joint_residual: bool = Field(
         default=False,
         description="joint_position with absolute targets: the actor's mean is the target that holds the current "
-                    "configuration plus a learned change at the delta form's scale (0.05 rad per unit); the action stays q_desired",
+                    "configuration plus a learned change at the delta form's scale (0.05 rad per unit); the action stays "
+                    "q_desired. Ignored by the Cartesian spaces (as joint_target is)",
     )
     overrides: SacOverrides = SacOverrides()
 
@@ -202,17 +203,17 @@ class TrainConfig(_Strict):
         self._check_demo_options(preset)
         return self
 
+    def applies_joint_residual(self) -> bool:
+        return self.joint_residual and self.action_space == "joint_position"
+
     def uses_demo_sac(self) -> bool:
         """Whether the run needs the demonstration-aware SAC (any recipe option on) rather than plain SB3 SAC."""
         return bool(self.demo_batch_share or self.bc_weight or self.bc_pretrain_steps or self.demo_starts
-                    or self.critic_layer_norm or self.normalize_observations or self.joint_residual)
+                    or self.critic_layer_norm or self.normalize_observations or self.applies_joint_residual())
 
     def _check_demo_options(self, preset: Preset) -> None:
-        if self.joint_residual and (self.action_space, self.joint_target) != ("joint_position", "absolute"):
-            raise ValueError(
-                "joint_residual=True needs action_space 'joint_position' with joint_target 'absolute' "
-                f"(got action_space {self.action_space!r}, joint_target {self.joint_target!r})"
-            )
+        if self.joint_residual and self.action_space == "joint_position" and self.joint_target != "absolute":
+            raise ValueError(f"joint_residual=True needs joint_target 'absolute' (got {self.joint_target!r})")
         for name in ("demo_batch_share", "bc_weight", "bc_pretrain_steps", "demo_starts"):
             value = getattr(self, name)
             if value and not self.demonstrations:
@@ -311,12 +312,12 @@ def run_name(job) -> str:
     """A run's display name from its config (``job.config``, or the config dict itself), e.g.
     ``cartesian_impedance-2mm-fast-seed0``; each option away from its default adds a mark, so that runs that
     differ only there are told apart: ``joint_position-2mm-fast-seed0-demos10``, ``...-ori-fixed``.
-    ``joint_target`` marks only joint-position runs (the others ignore it); ``overrides`` adds ``-ov``."""
+    ``joint_target`` and ``joint_residual`` mark only joint-position runs (the others ignore it); ``overrides`` adds ``-ov``."""
     c = job if isinstance(job, dict) else job.config
     name = f"{c.get('action_space')}-{c.get('clearance_mm'):g}mm-{c.get('preset')}-seed{c.get('seed')}"
     fields = TrainConfig.model_fields
     for key, mark in _NAME_MARKS.items():
-        if key == "joint_target" and c.get("action_space") != "joint_position":
+        if key in ("joint_target", "joint_residual") and c.get("action_space") != "joint_position":
             continue
         if key in c and c[key] != fields[key].default:
             name += "-" + mark(c[key])

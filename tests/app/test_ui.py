@@ -260,7 +260,8 @@ def test_the_config_in_effect_and_clone_and_edit(server, browser):
     from selenium.webdriver.common.by import By
 
     original = server.call("POST", "/api/runs", {**SMOKE, "action_space": "joint_position", "seed": 11, "demonstrations": 2,
-                                                "curriculum": "start_spread", "overrides": {"net_arch_pi": [8, 8]}, "priority": -5})
+                                                "curriculum": "start_spread", "demo_batch_share": 0.5, "q_filter": False,
+                                                "normalize_observations": True, "overrides": {"net_arch_pi": [8, 8]}, "priority": -5})
     browser.get(server.base + f"/#/runs/{original['id']}")
     rows = wait_js(browser, "const t = document.querySelector('#run-config table'); return t && [...t.querySelectorAll('tr[data-key]')]"
                             ".map((r) => [r.dataset.key, r.classList.contains('changed'), r.cells[1].textContent, r.cells[2].textContent]);",
@@ -275,6 +276,9 @@ def test_the_config_in_effect_and_clone_and_edit(server, browser):
     form = browser.find_element(By.ID, "run-form")
     assert form.find_element(By.NAME, "demonstrations").get_attribute("value") == "2"
     assert form.find_element(By.NAME, "curriculum").get_attribute("value") == "start_spread"
+    assert form.find_element(By.NAME, "demo_batch_share").get_attribute("value") == "0.5"
+    assert form.find_element(By.NAME, "normalize_observations").is_selected()  # checkboxes filled from the run too
+    assert not form.find_element(By.NAME, "q_filter").is_selected() and not form.find_element(By.NAME, "critic_layer_norm").is_selected()
     seed = form.find_element(By.NAME, "seed")
     seed.clear()
     seed.send_keys("12")

@@ -231,5 +231,7 @@ def test_the_joint_residual_actor_outputs_the_holding_target_plus_a_change_at_th
     np.testing.assert_allclose(q_target - q, 0.05 * (1 - hold**2), atol=2e-3)
     assert not FastPolicy(model).fast  # FastPolicy does not reproduce this actor: predict is used
     env.close()
-    with pytest.raises(ValidationError, match="joint_residual=True needs action_space 'joint_position'"):
-        TrainConfig(**SMOKE, joint_residual=True)
+    with pytest.raises(ValidationError, match="joint_residual=True needs joint_target 'absolute' \\(got 'delta'\\)"):
+        TrainConfig(**{**SMOKE, "action_space": "joint_position"}, joint_target="delta", joint_residual=True)
+    cartesian = TrainConfig(**SMOKE, joint_residual=True)  # ignored by the Cartesian spaces, as joint_target is
+    assert not cartesian.uses_demo_sac()

@@ -73,7 +73,7 @@ def build_model(config: TrainConfig, preset: Preset, env: gym.Env, device: str) 
         if config.critic_layer_norm:
             policy = DemoPolicy
             policy_kwargs["critic_layer_norm"] = True
-        if config.joint_residual:
+        if config.applies_joint_residual():
             policy = DemoPolicy
             policy_kwargs["joint_residual"] = joint_residual_spec()
         if config.normalize_observations:
