@@ -9,6 +9,9 @@ For every run of the given sweeps (through the REST API, so it works while they 
   paper's learning-curve figure), to ``--out/learning_curves.png``.
 
     .venv/bin/python scripts/report_sweep.py 1 [2 ...] --url http://127.0.0.1:8765 --out docs/results/session4
+    .venv/bin/python scripts/report_sweep.py --runs 3 4 --url ... --out ...      # runs that are not in a sweep
+
+The 50-episode evaluations are shown as physical successes k/n with their Wilson 95% interval.
 
 Needs matplotlib for the figure (``pip install -e '.[plot]'``); without it the tables and CSVs still come.
 """
@@ -78,6 +81,8 @@ def fresh_evaluations(base: str, run_id: int) -> dict[str, dict]:
         cfg = ev["config"]
         if ev["status"] == "succeeded" and cfg["kind"] == "standard" and ev.get("summary"):
             out[cfg.get("model", "auto")] = {**ev["summary"][0], "evaluation_id": ev["id"]}
+    if "final" not in out and "latest" in out:  # a run stopped before its budget: its last checkpoint is its final model
+        out["final"] = out["latest"]
     return out
 
 
@@ -102,7 +107,38 @@ def recipe(cfg: dict) -> str:
         parts.append(f"{cfg['demonstrations']} demonstrations")
     if cfg.get("curriculum", "none") != "none":
         parts.append(f"{cfg['curriculum']} curriculum")
+    if cfg.get("demo_batch_share"):
+        parts.append(f"own buffer {cfg['demo_batch_share']:g}")
+    if cfg.get("bc_weight"):
+        parts.append(f"BC {cfg['bc_weight']:g}" + ("" if cfg.get("q_filter", True) else " no Q-filter"))
+    if cfg.get("bc_pretrain_steps"):
+        parts.append(f"BC pretraining {cfg['bc_pretrain_steps']}")
+    if cfg.get("demo_starts"):
+        parts.append(f"demo starts {cfg['demo_starts']:g}")
+    for key, label in (("critic_layer_norm", "LayerNorm"), ("normalize_observations", "standardised inputs")):
+        if cfg.get(key):
+            parts.append(label)
+    if cfg.get("joint_residual") and cfg.get("action_space") == "joint_position":
+        parts.append("residual joint actor")
     return " + ".join(parts) or "plain"
+
+
+def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The Wilson score interval of a success rate (95% with z = 1.96)."""
+    if n == 0:
+        return 0.0, 1.0
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * ((p * (1 - p) / n + z * z / (4 * n * n)) ** 0.5) / (1 + z * z / n)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def rate_with_interval(row: dict) -> str:
+    """``physical k/n (lo-hi)`` of a 50-episode evaluation summary row."""
+    n = int(row.get("episodes") or 0)
+    k = int(round(float(row.get("physical_success_rate") or 0.0) * n))
+    lo, hi = wilson(k, n)
+    return f"{k}/{n} ({lo:.2f}-{hi:.2f})"
 
 
 def plot(groups: dict, out: Path, target: float) -> None:
@@ -165,7 +201,8 @@ def print_cells(cells: dict, target: float) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("sweeps", nargs="+", type=int)
+    parser.add_argument("sweeps", nargs="*", type=int)
+    parser.add_argument("--runs", nargs="+", type=int, default=[], help="run ids to report besides the sweeps' runs")
     parser.add_argument("--url", default="http://127.0.0.1:8000")
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--target", type=float, default=0.9)
@@ -173,33 +210,29 @@ def main() -> None:
     groups: dict[tuple[str, float, str], list] = defaultdict(list)
     table: dict[tuple[str, float, str], list] = defaultdict(list)  # per (action space, clearance, recipe): runs
     print("| run | action space | clearance | seed | recipe | env steps | wall min | first >= target (env steps, wall min) | "
-          "best (at) | last | held | best / final, 50 fresh episodes: inserted (physical) | deepest contact in its evaluations, mm (any links) | first training insertion |")
+          "best (at) | last | held | best / final, 50 fresh episodes: physical k/n (Wilson 95%) | deepest contact in its evaluations, mm (any links) | first training insertion |")
     print("|" + "---|" * 14)
-    for sweep_id in args.sweeps:
-        sweep = get(f"{args.url}/api/sweeps/{sweep_id}")
-        for run_id in sweep["run_ids"]:
-            run = get(f"{args.url}/api/runs/{run_id}")
-            cfg = run["config"]
-            series = run_series(args.url, run_id)
-            write_csv(args.out / f"run{run_id}_{run['name']}.csv", series)
-            s = summarize(series, args.target)
-            if not s["evals"]:
-                print(f"| {run_id} | {cfg['action_space']} | {cfg['clearance_mm']:g} | {cfg['seed']} | | {run['status']}, no evaluation yet |")
-                continue
-            how = recipe(cfg)
-            groups[(cfg["action_space"], cfg["clearance_mm"], how)].append(
-                series.get("eval/physical_success_rate") or series["eval/success_rate"])
-            fresh = fresh_evaluations(args.url, run_id)
-            table[(cfg["action_space"], cfg["clearance_mm"], how)].append({**s, "fresh": fresh, "status": run["status"]})
-            cells = " / ".join(
-                f"{fmt(fresh[m].get('success_rate'))} ({fmt(fresh[m].get('physical_success_rate'))})" if m in fresh else "-"
-                for m in ("best", "final")
-            )
-            first = f"{s['first_steps']}, {s['first_wall_min']:.1f}" if s["first_steps"] is not None else "not reached"
-            print(f"| {run_id} | {cfg['action_space']} | {cfg['clearance_mm']:g} | {cfg['seed']} | {how} | {s['env_steps']} "
-                  f"({run['status']}) | {s['wall_min']:.1f} | {first} | {s['best']:.2f} ({s['best_steps']}) | {s['last']:.2f} | "
-                  f"{fmt(s['held'])} | {cells} | {fmt(s['max_penetration_mm'], '.3f')} | {s['first_train_insertion'] or 'none'} "
-                  f"({s['train_insertions']} episodes) |")
+    run_ids = [r for sweep_id in args.sweeps for r in get(f"{args.url}/api/sweeps/{sweep_id}")["run_ids"]] + args.runs
+    for run_id in run_ids:
+        run = get(f"{args.url}/api/runs/{run_id}")
+        cfg = run["config"]
+        series = run_series(args.url, run_id)
+        write_csv(args.out / f"run{run_id}_{run['name']}.csv", series)
+        s = summarize(series, args.target)
+        if not s["evals"]:
+            print(f"| {run_id} | {cfg['action_space']} | {cfg['clearance_mm']:g} | {cfg['seed']} | | {run['status']}, no evaluation yet |")
+            continue
+        how = recipe(cfg)
+        groups[(cfg["action_space"], cfg["clearance_mm"], how)].append(
+            series.get("eval/physical_success_rate") or series["eval/success_rate"])
+        fresh = fresh_evaluations(args.url, run_id)
+        table[(cfg["action_space"], cfg["clearance_mm"], how)].append({**s, "fresh": fresh, "status": run["status"]})
+        cells = " / ".join(rate_with_interval(fresh[m]) if m in fresh else "-" for m in ("best", "final"))
+        first = f"{s['first_steps']}, {s['first_wall_min']:.1f}" if s["first_steps"] is not None else "not reached"
+        print(f"| {run_id} | {cfg['action_space']} | {cfg['clearance_mm']:g} | {cfg['seed']} | {how} | {s['env_steps']} "
+              f"({run['status']}) | {s['wall_min']:.1f} | {first} | {s['best']:.2f} ({s['best_steps']}) | {s['last']:.2f} | "
+              f"{fmt(s['held'])} | {cells} | {fmt(s['max_penetration_mm'], '.3f')} | {s['first_train_insertion'] or 'none'} "
+              f"({s['train_insertions']} episodes) |")
     print_cells(table, args.target)
     print("\nmean +- std over the seeds that reached each point; a band narrows to one seed where only one has")
     plot(groups, args.out / "learning_curves.png", args.target)

@@ -1,0 +1,94 @@
+"""The behaviour-cloning ceiling: an actor fitted to the oracle's demonstrations alone, no RL, on fresh episodes.
+
+The run's own machinery (``worker.training.train.build_model`` with the recipe's options, the demonstrations'
+own HER buffer, ``DemoSAC.pretrain_bc``): N oracle episodes from the demonstration seeds, ``--steps`` cloning steps
+of batch 256, then deterministic episodes from ``--seed`` (default 5000000: the fresh episodes every learned
+number is read against). Two fits from the same demonstrations, side by side: on HER-relabelled samples (what
+``bc_pretrain_steps`` sees in a run, 4 relabelled goals per real one) and on the demonstrations' own goals only.
+
+    .venv/bin/python scripts/bc_ceiling.py --action-space cartesian_impedance [--demonstrations 100] [--steps 10000]
+        [--episodes 50] [--normalize/--no-normalize] [--joint-residual]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from jobs.config import TrainConfig
+from worker.training.demonstrations import add_oracle_demonstrations
+from worker.training.policy import FastPolicy
+from worker.training.train import build_model, make_demo_buffer, make_env
+
+
+class _Tee:
+    def __init__(self, *buffers) -> None:
+        self.buffers = buffers
+
+    def add(self, *args, **kwargs) -> None:
+        for b in self.buffers:
+            b.add(*args, **kwargs)
+
+
+def evaluate(model, env, episodes: int, first_seed: int) -> tuple[int, int, float]:
+    policy = FastPolicy(model)
+    ended, physical, distances = 0, 0, []
+    for i in range(episodes):
+        obs, info = env.reset(seed=first_seed + i)
+        done = False
+        while not done:
+            obs, _, terminated, truncated, info = env.step(policy.predict(obs, deterministic=True)[0])
+            done = terminated or truncated
+        ended += bool(info["is_success"])
+        physical += bool(info["is_physical_success"])
+        distances.append(info["goal_distance_mm"])
+    return ended, physical, float(np.median(distances))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--action-space", required=True)
+    parser.add_argument("--clearance-mm", type=float, default=2.0)
+    parser.add_argument("--demonstrations", type=int, default=100)
+    parser.add_argument("--steps", type=int, default=10_000)
+    parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("--seed", type=int, default=5_000_000)
+    parser.add_argument("--normalize", action=argparse.BooleanOptionalAction, default=True)
+    parser.add_argument("--joint-residual", action="store_true")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    options = dict(action_space=args.action_space, clearance_mm=args.clearance_mm, seed=0, preset="demos",
+                   demonstrations=args.demonstrations, demo_batch_share=0.5, normalize_observations=args.normalize,
+                   joint_residual=args.joint_residual)
+    config = TrainConfig(**options)
+    preset = config.resolved_preset()
+    env = make_env(config, preset)
+    fits = {}
+    for label, n_goals in (("HER-relabelled samples", preset.sac.n_sampled_goal), ("own goals only", 0)):
+        model = build_model(config, preset, env, "cpu")
+        buffer = make_demo_buffer(model, config, preset)
+        buffer.n_sampled_goal, buffer.her_ratio = n_goals, 1 - 1.0 / (n_goals + 1)
+        model.attach_demonstrations(buffer)
+        fits[label] = (model, buffer)
+    start = time.perf_counter()
+    stats = add_oracle_demonstrations(next(iter(fits.values()))[0], env, args.demonstrations, seed=0,
+                                      buffer=_Tee(*(b for _, b in fits.values())))
+    print(f"{args.action_space}, {args.clearance_mm:g} mm: {stats.successes}/{stats.episodes} demonstrations inserted "
+          f"({stats.env_steps} env steps, {time.perf_counter() - start:.0f} s); standardised inputs: {args.normalize}; "
+          f"joint_residual: {args.joint_residual}")
+    for label, (model, _) in fits.items():
+        start = time.perf_counter()
+        loss = model.pretrain_bc(args.steps, preset.sac.batch_size)
+        fit_s = time.perf_counter() - start
+        ended, physical, dist = evaluate(model, env, args.episodes, args.seed)
+        print(f"  {label:<24} loss {loss:.2e} after {args.steps} steps ({fit_s:.0f} s): inserted at the end "
+              f"{ended}/{args.episodes}, physical {physical}/{args.episodes}, median final goal distance {dist:.1f} mm "
+              f"(seeds {args.seed}..{args.seed + args.episodes - 1})")
+    env.close()
+
+
+if __name__ == "__main__":
+    main()
