@@ -7,8 +7,8 @@
 - **Behaviour cloning with the Q-filter** (``bc_weight``; Nair et al. 2018): on the demonstration rows of a batch
   the actor's loss gains ``bc_weight * sum_i (pi(s)_i - a_i)^2`` (pi's deterministic action), kept only where the
   critic prefers the demonstrated action, ``min Q(s, a_demo) > min Q(s, pi(s))``. With BC on, SAC's own actor term
-  is divided by the batch's mean |Q| (detached; TD3+BC, Fujimoto and Gu 2021), so that ``bc_weight`` is a ratio
-  that does not change with the reward scale or gamma.
+  is divided by the batch's mean |Q| (detached, at least 1; TD3+BC, Fujimoto and Gu 2021), so that ``bc_weight``
+  is a ratio that does not change with the reward scale or gamma.
 - **BC pretraining** (``bc_pretrain_steps``): that many gradient steps of the cloning term alone on demonstration
   batches before the first online step, so that the first episodes are the cloned policy's.
 - **LayerNorm in the critics** (``critic_layer_norm``; RLPD) and **observation standardisation**
@@ -277,7 +277,8 @@ class DemoSAC(SAC):
             min_q_pi, _ = th.min(q_pi, dim=1, keepdim=True)
             sac_term = ent_coef * log_prob - min_q_pi
             if self.bc_weight > 0 and n_demo > 0:
-                sac_term = sac_term / min_q_pi.abs().mean().detach().clamp_min(1e-6)
+                # >= 1: a young critic's Q is ~0, and dividing by it would let its noise swamp the cloning term
+                sac_term = sac_term / min_q_pi.abs().mean().detach().clamp_min(1.0)
                 actor_loss = sac_term.mean() + self.bc_weight * self._bc_term(data, n_demo, logs)
             else:
                 actor_loss = sac_term.mean()
