@@ -138,7 +138,6 @@ def test_a_run_with_every_option_saves_a_zip_that_alone_predicts_what_the_traine
     assert {"train/bc_loss", "train/q_filter_accept", "train/q_demo", "train/q_pi_demo", "train/bc_pretrain_loss",
             "train/demo_start_k", "train/demonstration_successes"} <= names
     # the zip, in a fresh interpreter: plain SAC.load, and the actions of fixed observations
-    rng = np.random.default_rng(3)
     env = make_env(config, config.resolved_preset())
     observations = [{k: v.astype(np.float32) for k, v in env.observation_space.sample().items()} for _ in range(5)]
     obs, _ = env.reset(seed=7)
@@ -173,7 +172,6 @@ def test_a_run_with_every_option_saves_a_zip_that_alone_predicts_what_the_traine
         np.testing.assert_allclose(loaded_actions[i], expected, atol=1e-6)
         np.testing.assert_allclose(fast.predict(o)[0], expected, atol=1e-5)
     env.close()
-    del rng
 
 
 def test_resume_of_a_demonstration_run_remakes_its_demonstrations_and_continues(tmp_path):

@@ -24,12 +24,30 @@ RAISE_ABOVE = 0.5
 LOWER_BELOW = 0.1
 
 
+class SuccessWindow:
+    """Successes counted over windows of ``size`` episodes: ``record`` returns the window's success rate when it
+    fills (and starts the next window), else ``None``. Shared by the start-spread and demonstration-start
+    curricula."""
+
+    def __init__(self, size: int = WINDOW) -> None:
+        self.size = size
+        self._window: list[bool] = []
+
+    def record(self, success: bool) -> float | None:
+        self._window.append(success)
+        if len(self._window) < self.size:
+            return None
+        rate = sum(self._window) / len(self._window)
+        self._window = []
+        return rate
+
+
 class StartSpreadCurriculum(gym.Wrapper):
     def __init__(self, env: gym.Env, target: float, offset: float | None = None) -> None:
         super().__init__(env)
         self.target = float(target)
         self.offset = min(self.target, START if offset is None else float(offset))
-        self._window: list[bool] = []
+        self._window = SuccessWindow()
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         return self.env.reset(seed=seed, options={**(options or {}), "initial_offset": self.offset})
@@ -42,11 +60,9 @@ class StartSpreadCurriculum(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
     def _record(self, success: bool) -> None:
-        self._window.append(success)
-        if len(self._window) < WINDOW:
+        rate = self._window.record(success)
+        if rate is None:
             return
-        rate = sum(self._window) / len(self._window)
-        self._window = []
         if rate >= RAISE_ABOVE:
             self.offset = min(self.target, round(self.offset + STEP, 6))
         elif rate <= LOWER_BELOW:

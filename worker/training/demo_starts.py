@@ -18,9 +18,10 @@ from typing import Any, Sequence
 import gymnasium as gym
 import numpy as np
 
+from worker.training.curriculum import WINDOW, SuccessWindow
+
 K_START = 10
 STEP = 10
-WINDOW = 20
 RAISE_ABOVE = 0.5
 LOWER_BELOW = 0.1
 
@@ -36,7 +37,7 @@ class DemoStarts(gym.Wrapper):
         self.share = float(share)
         self.k = K_START if k is None else int(k)
         self._rng = np.random.default_rng(seed)
-        self._window: list[bool] = []
+        self._window = SuccessWindow(WINDOW)
         self._from_demo = False
 
     def set_trajectories(self, trajectories: Sequence) -> None:
@@ -58,11 +59,9 @@ class DemoStarts(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
     def _record(self, success: bool) -> None:
-        self._window.append(success)
-        if len(self._window) < WINDOW:
+        rate = self._window.record(success)
+        if rate is None:
             return
-        rate = sum(self._window) / len(self._window)
-        self._window = []
         longest = max(t.first_success_step for t in self.trajectories)
         if rate >= RAISE_ABOVE:
             self.k = min(longest, self.k + STEP)
