@@ -82,6 +82,7 @@ class DualArmPegInHoleEnv(gym.Env):
         self._clean_state = self.sim.save_state()
 
         self._fixed_rots = self._fixed_orientations() if self.config.cartesian_orientation == "fixed" else (None, None)
+        self.home_poses = self._home_poses()
         arm_dim = arm_action_dim(self.config.action_space, self.config.cartesian_orientation == "fixed")
         self._arm_action_dim = arm_dim
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2 * arm_dim,), dtype=np.float32)
@@ -325,6 +326,16 @@ class DualArmPegInHoleEnv(gym.Env):
             home = arm.read_state().ee_rot
             rots.append(rotation_aligning(home[:, 2], direction) @ home)
         return tuple(rots)
+
+    def _home_poses(self) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
+        """Each arm's end-effector pose (position, rotation matrix) in its home configuration: the same for
+        every episode and peg offset (the peg sits beyond the end-effector)."""
+        poses = []
+        for arm in self.arms:
+            arm.reset(arm.q_home)
+            state = arm.read_state()
+            poses.append((state.ee_pos.copy(), state.ee_rot.copy()))
+        return tuple(poses)
 
     def _reload_peg_arm(self, offset_m: tuple[float, float]) -> None:
         self.sim.remove_state(self._clean_state)

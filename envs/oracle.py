@@ -19,18 +19,29 @@ from envs.dual_arm_env import HOLE_ARM, PEG_ARM, DualArmPegInHoleEnv
 from envs.rotations import orientation_error, rotation_aligning
 
 
+MEETINGS = ("start", "home")
+JOINT_LEADS = ("rate", "full")
+
+
 class InsertionOracle:
     standoff_m = 0.015
     insert_step_m = 0.01
 
-    def __init__(self, env, insert: bool = True, side_push_steps: int = 0) -> None:
+    def __init__(self, env, insert: bool = True, side_push_steps: int = 0, meeting: str = "start",
+                 joint_lead: str = "rate") -> None:
         """``insert=False`` stops after the approach: the peg is held coaxial in front of the hole.
         ``side_push_steps > 0``: a probe of contact penetration, not an insertion strategy. Once the peg is
         inserted, the peg arm pushes it sideways (horizontally, across the hole axis) as hard as its action
         space allows, for that many steps: the largest lead the controller accepts (Cartesian: ``dp_max``;
         joint position: every joint's set-point ``dq_max`` along the joint direction that moves the tip
         sideways fastest, centimetres at the end-effector), then goes on inserting."""
+        if meeting not in MEETINGS:
+            raise ValueError(f"meeting must be one of {', '.join(MEETINGS)} (got {meeting!r})")
+        if joint_lead not in JOINT_LEADS:
+            raise ValueError(f"joint_lead must be one of {', '.join(JOINT_LEADS)} (got {joint_lead!r})")
         self.env: DualArmPegInHoleEnv = env.unwrapped
+        self.meeting = meeting
+        self.joint_lead = joint_lead
         self.insert = insert
         self.side_push_steps = side_push_steps
         self.pushed_steps = 0
@@ -43,13 +54,19 @@ class InsertionOracle:
         """Call after ``env.reset()``: fixes the meeting pose for this episode."""
         env = self.env
         s_peg, s_hole = env._states
-        hole_pos, hole_rot = env.arms[HOLE_ARM].tool_pose()
+        _, hole_rot = env.arms[HOLE_ARM].tool_pose()
+        peg_ee, hole_ee = s_peg.ee_pos, s_hole.ee_pos
+        if self.meeting == "home":
+            # The same meeting pose in every episode: the home poses', so that the target is a function of
+            # what a policy observes (a start-dependent one is not, once the arms have moved).
+            (peg_ee, _), (hole_ee, hole_ee_rot) = env.home_poses
+            hole_rot = hole_ee_rot @ (s_hole.ee_rot.T @ hole_rot)  # the tool's constant rotation in the end-effector
         # Meet halfway between the end-effectors; the hole axis points from the hole arm to the peg arm.
-        towards_peg = s_peg.ee_pos - s_hole.ee_pos
+        towards_peg = peg_ee - hole_ee
         towards_peg[2] = 0.0
         towards_peg /= np.linalg.norm(towards_peg)
         self._meeting_rot = rotation_aligning(hole_rot[:, 2], towards_peg) @ hole_rot
-        self._meeting_pos = 0.5 * (s_peg.ee_pos + s_hole.ee_pos)
+        self._meeting_pos = 0.5 * (peg_ee + hole_ee)
         self.phase = "approach"
         self.pushed_steps = 0
         self.push_lead_mm = 0.0
@@ -94,7 +111,8 @@ class InsertionOracle:
             ee_rot_target = target[1] @ tool_in_ee_rot.T
             ee_pos_target = target[0] - ee_rot_target @ tool_in_ee_pos
             dx = np.concatenate([ee_pos_target - state.ee_pos, orientation_error(ee_rot_target, ee_rot)])
-            actions.append(self._to_action(ctrl, env.arms[arm_index], state, dx, compliant=self.phase == "insert"))
+            actions.append(self._to_action(ctrl, env.arms[arm_index], state, dx, compliant=self.phase == "insert",
+                                           full_lead=self.joint_lead == "full"))
         if self.pushed_steps < self.side_push_steps and env.task.is_success(env._achieved_goal(), env.task.desired_goal):
             actions[PEG_ARM] = self._side_push(env.controllers[PEG_ARM], env.arms[PEG_ARM], env._states[PEG_ARM], axis, actions[PEG_ARM])
             self.pushed_steps += 1
@@ -116,13 +134,17 @@ class InsertionOracle:
         return push
 
     @staticmethod
-    def _to_action(ctrl, arm, state, dx: np.ndarray, compliant: bool) -> np.ndarray:
+    def _to_action(ctrl, arm, state, dx: np.ndarray, compliant: bool, full_lead: bool = False) -> np.ndarray:
         if isinstance(ctrl, JointPositionController):
             jac = arm.dynamics(state.q).jacobian
             # Damped least squares, dq = J^+ dx with J^+ = J^T (J J^T + lambda^2 I)^-1, plus a pull toward
             # the home posture in the null space, so the redundant elbow does not drift to a joint limit.
             pinv = jac.T @ np.linalg.inv(jac @ jac.T + 1e-4 * np.eye(6))
             dq = pinv @ dx + (np.eye(7) - pinv @ jac) @ (0.1 * (arm.q_home - state.q))
+            if full_lead and ctrl.joint_target == "absolute":
+                # The whole linearised step as the target: near the goal it is the goal configuration itself
+                # (a nearly constant action); the controller's set-point rate limit paces the motion.
+                return ctrl.action_for_target(state.q + dq, state.q)
             return ctrl.action_for_target(state.q + _scale_into_unit(dq / ctrl.dq_max) * ctrl.dq_max, state.q)
         assert isinstance(ctrl, CartesianImpedanceController)
         a = _scale_into_unit(dx[:3] / ctrl.dp_max)

@@ -127,3 +127,43 @@ def test_hardest_cartesian_push_at_half_a_millimetre_stays_physical(make_env):
     assert oracle.pushed_steps == 30 and abs(oracle.push_lead_mm - 10.0) < 1e-9
     assert 0.0 < pushed["max_penetration_inserted_mm"] < 0.25
     assert pushed["is_physical_success"]
+
+
+def test_the_home_meeting_pose_is_the_same_in_every_episode_and_still_inserts(make_env):
+    env = make_env(action_space="joint_position", clearance_mm=2.0)
+    poses = []
+    for seed in (0, 1):
+        env.reset(seed=seed)
+        start, home = InsertionOracle(env), InsertionOracle(env, meeting="home")
+        start.reset()
+        home.reset()
+        poses.append((start._meeting_pos.copy(), home._meeting_pos.copy(), home._meeting_rot.copy()))
+    (s0, h0, r0), (s1, h1, r1) = poses
+    assert np.linalg.norm(s0 - s1) > 1e-3  # halfway between the starts: moves with them
+    np.testing.assert_allclose(h0, h1, atol=1e-9) and np.testing.assert_allclose(r0, r1, atol=1e-9)  # a function of nothing
+    obs, info = env.reset(seed=2)
+    oracle = InsertionOracle(env, meeting="home", joint_lead="full")
+    oracle.reset()
+    for _ in range(400):
+        obs, reward, terminated, truncated, info = env.step(oracle.act())
+        if terminated or truncated:
+            break
+    assert info["is_success"]
+
+
+def test_the_full_joint_lead_asks_for_the_whole_linearised_step(make_env):
+    env = make_env(action_space="joint_position", clearance_mm=2.0)
+    env.reset(seed=0)
+    rate, full = InsertionOracle(env, meeting="home"), InsertionOracle(env, meeting="home", joint_lead="full")
+    rate.reset()
+    full.reset()
+    q = env.unwrapped._states[0].q
+    ctrl = env.unwrapped.controllers[0]
+    lead = lambda a: np.abs(ctrl.target_from_action(a[:7], q) - q).max()  # noqa: E731
+    assert lead(rate.act()) <= ctrl.dq_max + 1e-9 < lead(full.act())  # rate: at most one set-point step ahead
+
+
+@pytest.mark.parametrize("kwargs, field", [({"meeting": "middle"}, "meeting"), ({"joint_lead": "half"}, "joint_lead")])
+def test_bad_oracle_options_name_the_field(make_env, kwargs, field):
+    with pytest.raises(ValueError, match=field):
+        InsertionOracle(make_env(action_space="joint_position"), **kwargs)

@@ -43,16 +43,21 @@ def _batched(obs: dict) -> dict:
     return {k: np.asarray(v)[None] for k, v in obs.items()}
 
 
-def add_oracle_demonstrations(model, env: gym.Env, episodes: int, seed: int, buffer=None) -> DemonstrationStats:
+def add_oracle_demonstrations(model, env: gym.Env, episodes: int, seed: int, buffer=None, meeting: str = "start",
+                              joint_lead: str = "rate", noise: float = 0.0) -> DemonstrationStats:
     """Run ``episodes`` oracle episodes on ``env`` (the run's env options and episode limit) and add every
     transition to ``buffer`` (default ``model.replay_buffer``). Seeds ``DEMO_SEED_OFFSET + 1000 * seed + i``:
-    starts never used for training, evaluation or the choice of the best model."""
+    starts never used for training, evaluation or the choice of the best model. ``noise > 0``: every executed
+    action is the oracle's plus Gaussian noise of that standard deviation (clipped to [-1, 1]; DART, Laskey et
+    al. 2017), so the demonstrations also visit states off the oracle's own path, where its next actions show
+    how it corrects; the transition stores the executed action."""
     buffer = model.replay_buffer if buffer is None else buffer
     steps = successes = 0
     trajectories = []
     for episode in range(episodes):
+        rng = np.random.default_rng([seed, episode, 11])
         obs, _ = env.reset(seed=DEMO_SEED_OFFSET + 1000 * seed + episode)
-        oracle = InsertionOracle(env)
+        oracle = InsertionOracle(env, meeting=meeting, joint_lead=joint_lead)
         oracle.reset()
         done = False
         qs, qds, first_success = [], [], None
@@ -61,6 +66,8 @@ def add_oracle_demonstrations(model, env: gym.Env, episodes: int, seed: int, buf
             qs.append(state["q"])
             qds.append(state["qd"])
             action = oracle.act()
+            if noise > 0.0:
+                action = np.clip(action + rng.normal(0.0, noise, size=action.shape), -1.0, 1.0).astype(np.float32)
             next_obs, reward, terminated, truncated, info = env.step(action)
             done = terminated or truncated
             # As SB3 stores a policy step: the action in [-1, 1] (SAC's scaled action is the action itself
