@@ -141,6 +141,8 @@ class EvaluationEpisodeOut(_Out):
     max_penetration_mm: float | None = Field(None, description="the episode's deepest contact penetration")
     max_penetration_inserted_mm: float | None = Field(None, description="the deepest while the peg was inserted")
     disturbance_n: float | None = Field(None, description="the push's force, N (disturbance kinds; disturbance_recovery draws it per episode)")
+    reference_success: bool | None = Field(
+        None, description="disturbance kinds: the same start without the push ended in a physical insertion")
     recorded_episode_id: int | None
 
 
@@ -208,14 +210,17 @@ class StudyOut(BaseModel):
 class StudyClaim(BaseModel):
     claim: str
     verdict: Verdict
-    why: str
+    why: str = Field(description="the numbers that decided the verdict")
+    status: dict[str, str] | None = Field(None, description="learning: per action space converged / not converged / undecided")
+    probability_of_improvement: dict[str, dict[str, Any]] | None = Field(
+        None, description="pairwise claims: P(a run of the first scores higher than one of the second) over runs, with its interval")
 
 
 class StudyPanelOut(BaseModel):
     panel: StudyPanel
     title: str
     claim: str = Field(description="the paper's claims for the panel, in words")
-    verdict: Verdict = Field(description="pending if any claim is, else refuted if any is, else reproduced (shown: no comparison)")
+    verdict: Verdict = Field(description="pending if any claim is, else refuted if any is, else inconclusive if any is, else reproduced")
     claims: list[StudyClaim]
     missing: list[str] = Field(description="the jobs the panel still waits for")
     data: dict[str, Any]

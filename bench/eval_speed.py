@@ -42,7 +42,7 @@ def measure(policy, env, config) -> tuple[float, float]:
     steps = [0]
     twice = config.kind in ("disturbance", "disturbance_recovery")
     start = time.perf_counter()
-    evaluate(policy, env, config, on_episode=lambda r, rec: steps.__setitem__(0, steps[0] + r.episode_length))
+    evaluate(policy, env, config, on_episode=lambda r, rec, ref: steps.__setitem__(0, steps[0] + r.episode_length))
     elapsed = time.perf_counter() - start
     factor = 2 if twice else 1  # untrained: the reference runs to the cap as the episode does
     return config.episodes * factor / elapsed, steps[0] * factor / elapsed

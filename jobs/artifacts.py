@@ -41,6 +41,11 @@ def recording_key(evaluation_id: int, setting: float, episode: int) -> str:
     return f"{evaluation_prefix(evaluation_id)}/episodes/setting{setting:g}_episode{episode}.npz"
 
 
+def reference_key(recording: str) -> str:
+    """The recording of a disturbance episode's undisturbed reference (same start, no push): beside it."""
+    return f"{recording}.reference.npz"
+
+
 def viser_key(recording: str) -> str:
     """The `.viser` export of a recorded episode: beside its recording, so it is deleted with it (SQLite may
     reuse a deleted episode's id: a key by id could serve another episode's replay)."""

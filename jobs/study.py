@@ -21,6 +21,7 @@ from jobs.config import TrainConfig
 from jobs.enqueue import InvalidJobConfig
 from jobs.evaluation import EvaluationConfig
 from jobs.grid import GridError, expand_grid
+from jobs.oracle_steps import cap_note
 from jobs.vocabulary import STUDY_NAMES, GridKey, ModelChoice, PresetName, StudyEvaluation
 
 STUDY_DIR = Path(__file__).with_name("studies")
@@ -34,6 +35,13 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
 
+# Starts a study must not evaluate on: training-time evaluations (the ones that pick the best model,
+# ``worker.training.train.EVAL_SEED_OFFSET`` + 1000 x seed) and demonstrations (``DEMO_SEED_OFFSET`` + 1000 x seed).
+RESERVED_SEEDS = (1_000_000, 3_000_000)
+CAPPED_STUDIES = ("paper", "paper-reduced")  # definitions whose episode caps must fit the oracle (jobs.oracle_steps)
+STUDY_EVAL_SEED = 3_000_000
+
+
 class StudyEvaluationSpec(_Strict):
     """One evaluation queued on every run it applies to, when the run succeeds (``EvaluationConfig``'s fields,
     the kind given by the panel)."""
@@ -41,20 +49,37 @@ class StudyEvaluationSpec(_Strict):
     settings: list[float] = Field(default_factory=list, max_length=64)
     episodes: int = Field(ge=1, le=1000)
     cycles: int = Field(default=1, ge=1, le=100)
-    seed: int = Field(default=1_000_000, ge=0, le=2**31 - 1, description="episode i starts from seed + i")
+    seed: int = Field(default=STUDY_EVAL_SEED, ge=0, le=2**31 - 1,
+                      description="episode i starts from seed + i; outside the runs' own evaluation and demonstration starts")
     record: int = Field(default=0, ge=0, le=1000)
     model: ModelChoice = "best"
     only: dict[GridKey, list[Any]] = Field(
         default_factory=dict, description="the run options it applies to (e.g. clearance_mm = [2.0]); empty: every run"
     )
 
+    @model_validator(mode="after")
+    def _fresh_starts(self):
+        lo, hi = RESERVED_SEEDS
+        last = self.seed + self.episodes * self.cycles - 1
+        if self.seed < hi and last >= lo:
+            raise ValueError(f"seed: episodes {self.seed}..{last} overlap the starts that training-time evaluations and "
+                             f"demonstrations use ({lo}..{hi - 1}), which chose the best model; use a seed >= {hi} (got {self.seed})")
+        return self
+
 
 class ReportSettings(_Strict):
-    converged: float = Field(default=0.9, gt=0.0, le=1.0, description="a run converged: its last evaluation at least this")
-    recovered: float = Field(default=0.5, gt=0.0, le=1.0, description="an action space recovers: this share of disturbed episodes inserted")
+    converged: float = Field(default=0.9, gt=0.0, le=1.0, description="a run converged: its last converge_k evaluations at least this")
+    converge_k: int = Field(default=3, ge=1, le=100, description="how many of a run's last evaluations must reach converged")
+    budget_env_steps: int = Field(
+        default=4_000_000, ge=1, le=10**10,
+        description="the claims' training budget: a run that neither converged nor trained this long cannot refute a "
+                    "claim (the paper's runs converged between 10000 and 14000 epochs of 400 steps: 4M env steps and more)",
+    )
+    recovered: float = Field(default=0.5, gt=0.0, le=1.0,
+                             description="an action space recovers: this share of the disturbed episodes whose undisturbed start inserted insert too")
     disturbance_bins_mm: list[float] = Field(
         default_factory=lambda: [0.0, 10.0, 20.0, 40.0, 80.0, 160.0], min_length=2, max_length=32,
-        description="edges of the end-effector offset bins, mm, ascending; offsets past the last edge fall in the last bin",
+        description="edges of the end-effector offset bins, mm, ascending; offsets past the last edge fall in an open last bin",
     )
 
     @model_validator(mode="after")
@@ -169,6 +194,8 @@ def plan_from_data(data: dict[str, Any], *, max_runs: int) -> StudyPlan:
         raise _error(["grid", *exc.loc], str(exc), exc.input) from None
     except InvalidJobConfig as exc:
         raise StudyError(f"invalid study: {exc}", [{**e, "loc": ["run", *e["loc"]]} for e in exc.errors]) from None
+    if spec.name in CAPPED_STUDIES:
+        _check_caps(spec, runs)
     evaluations = []
     for panel, ev in spec.evaluations.items():
         for key in ev.only:
@@ -188,6 +215,20 @@ def plan_from_data(data: dict[str, Any], *, max_runs: int) -> StudyPlan:
         raise _error(["evaluations"], f"the study's evaluations make {out.evaluation_episodes} episodes; at most {MAX_STUDY_EPISODES} are allowed",
                      out.evaluation_episodes)
     return out
+
+
+def _check_caps(spec: StudySpec, runs: list[TrainConfig]) -> None:
+    """The paper's studies compare success rates: refuse episodes shorter than the oracle needs to insert there
+    (measured, ``jobs.oracle_steps``), in training and in the transfer evaluation (the real_safe profile)."""
+    transfer = spec.evaluations.get("transfer")
+    for config in runs:
+        cap = config.resolved_preset().env.max_episode_steps
+        profiles = ["sim"] + (["real_safe"] if transfer is not None and applies(transfer.only, config.model_dump(mode="json")) else [])
+        for profile in profiles:
+            note = cap_note(profile, config.action_space, config.clearance_mm, cap)
+            if note is not None:
+                raise _error(["preset"], f"episodes too short for the {spec.name} study: {note}; use a preset with "
+                                         f"longer episodes (e.g. demos or paper: 400 steps)", spec.preset)
 
 
 @lru_cache(maxsize=1)

@@ -38,7 +38,9 @@ StudyPanel = Literal["learning", "disturbance", "peg_offset", "q_desired", "tran
 STUDY_PANELS = get_args(StudyPanel)
 StudyEvaluation = Literal["disturbance", "peg_offset", "transfer"]  # the panels fed by evaluations queued per run
 STUDY_EVALUATIONS = get_args(StudyEvaluation)
-Verdict = Literal["reproduced", "refuted", "pending", "shown"]  # shown: a claim that is not a comparison
+# a claim's verdict (app.services.study_report, docs/STUDIES.md): inconclusive where the data cannot decide it
+Verdict = Literal["reproduced", "refuted", "inconclusive", "pending"]
+VERDICTS: tuple[str, ...] = get_args(Verdict)
 
 Checkpoint = Literal["final", "latest", "best"]  # the models a run stores
 CHECKPOINTS = get_args(Checkpoint)

@@ -44,7 +44,7 @@ def main() -> None:
     for kind, settings in studies:
         cfg = EvaluationConfig(run_id=1, kind=kind, settings=settings, episodes=args.episodes, seed=args.seed)
         results = []
-        evaluate(model, env, cfg, on_episode=lambda r, rec: results.append(r))
+        evaluate(model, env, cfg, on_episode=lambda r, rec, ref: results.append(r))
         for row in summarize(results, kind):
             first = row["mean_first_success_step"]
             off = row["mean_ee_offset_mm"]

@@ -95,7 +95,9 @@ for _ in $(seq 1 300); do
 done
 [ "$STATUS" = finished ] || fail "study $STUDY still $STATUS after 300 s"
 PANELS=$(call GET "/api/studies/$STUDY/report" | json '",".join(k + "=" + p["verdict"] for k, p in d["panels"].items())')
-echo "$PANELS" | grep -q '^learning=.*,disturbance=.*,peg_offset=.*,q_desired=shown,transfer=' || fail "study report panels: $PANELS"
+# smoke runs learn nothing, and one action space compares with nothing: every verdict says so, none is refuted
+[ "$PANELS" = "learning=inconclusive,disturbance=inconclusive,peg_offset=inconclusive,q_desired=inconclusive,transfer=inconclusive" ] \
+  || fail "study report panels: $PANELS (every one should be inconclusive)"
 call GET "/api/studies/$STUDY/report/peg_offset.csv" | head -1 | grep -q '^action_space,clearance_mm,offset_mm' || fail "study CSV header"
 echo "smoke: study $STUDY (1 run, its 3 evaluations queued on success): $PANELS"
 

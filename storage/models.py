@@ -179,6 +179,8 @@ class EvaluationEpisode(Base):
     max_penetration_mm: Mapped[float | None] = mapped_column(Float, default=None)
     max_penetration_inserted_mm: Mapped[float | None] = mapped_column(Float, default=None)
     disturbance_n: Mapped[float | None] = mapped_column(Float, default=None)  # migration 0007: the force drawn
+    # migration 0008: disturbance kinds, whether the same start without the push inserted physically
+    reference_success: Mapped[bool | None] = mapped_column(Boolean, default=None)
     recorded_episode_id: Mapped[int | None] = mapped_column(ForeignKey("recorded_episodes.id", ondelete="SET NULL"), default=None)
 
     __table_args__ = (UniqueConstraint("job_id", "setting", "episode", name="uq_evaluation_episodes_job_setting_episode"),)

@@ -114,6 +114,25 @@ def test_a_study_created_twice_with_one_key_is_created_once(api):
     api.call("POST", f"/api/studies/{ids[0]}/cancel", status=202)
 
 
+RATE_KEYS = ("rate", "last", "last_k", "success", "inserted", "reference_inserted", "recovered", "iqm")
+
+
+def _rates_without_interval(node, path="") -> list[str]:
+    """Every success rate in a report's JSON sits beside its interval: ``ci`` for ``rate``, ``<name>_ci``
+    otherwise. Returns the paths of the rates that do not."""
+    bad = []
+    if isinstance(node, dict):
+        for k, v in node.items():
+            if k in RATE_KEYS and isinstance(v, (int, float)) and not isinstance(v, bool):
+                if ("ci" if k == "rate" else f"{k}_ci") not in node:
+                    bad.append(f"{path}.{k}")
+            bad += _rates_without_interval(v, f"{path}.{k}")
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            bad += _rates_without_interval(v, f"{path}[{i}]")
+    return bad
+
+
 @pytest.fixture(scope="module")
 def smoke_study(api):
     study = api.call("POST", "/api/studies", {"study": "smoke", "name": "smoke end to end"}, status=201)
@@ -135,8 +154,11 @@ def test_smoke_study_runs_its_evaluations_on_success_and_fills_every_panel(api, 
     panels = report["panels"]
     assert list(panels) == PANELS
     for name, p in panels.items():
-        assert p["verdict"] in ("reproduced", "refuted", "shown") and p["missing"] == [], (name, p["verdict"], p["missing"])
-        assert p["claim"] and all(c["why"] for c in p["claims"])
+        # smoke runs learn nothing: every claim is undecided, with its reason in numbers, and none refuted
+        assert p["verdict"] == "inconclusive" and p["missing"] == [], (name, p["verdict"], p["missing"])
+        assert p["claim"] and all(c["verdict"] == "inconclusive" and c["why"] for c in p["claims"]), (name, p["claims"])
+    assert "0 of 1 runs converged" in panels["learning"]["claims"][0]["why"]
+    assert _rates_without_interval(panels) == []
     learning = panels["learning"]["data"]["groups"]
     assert len(learning) == 6 and all(len(g["env_steps"]["x"]) and g["final"]["mean"] is not None for g in learning)
     dist = panels["disturbance"]["data"]["groups"]
@@ -150,7 +172,7 @@ def test_smoke_study_runs_its_evaluations_on_success_and_fills_every_panel(api, 
     assert "real Franka" in panels["transfer"]["note"]
     assert list(report["provenance"]["code"].values()) == [21] and report["provenance"]["torch"]
     # every panel exports as CSV, with the code version behind each row
-    for name, n_rows in (("learning", None), ("disturbance", 6 * 5), ("peg_offset", 18), ("q_desired", 2 * 7 * 30), ("transfer", 3)):
+    for name, n_rows in (("learning", None), ("disturbance", 6 * 6), ("peg_offset", 18), ("q_desired", 2 * 7 * 30), ("transfer", 3)):
         code, data = api.raw("GET", f"/api/studies/{s['id']}/report/{name}.csv")
         assert code == 200
         rows = list(csv.reader(io.StringIO(data.decode())))
@@ -163,14 +185,16 @@ def test_smoke_study_runs_its_evaluations_on_success_and_fills_every_panel(api, 
 @pytest.mark.skipif(not (CHROMIUM and DRIVER), reason="needs Debian's chromium and chromium-driver (make test installs them where apt works)")
 def test_report_view_draws_every_panel(api, smoke_study, browser, tmp_path):  # noqa: F811 (the browser fixture)
     browser.get(api.base + f"/#/studies/{smoke_study['id']}")
-    wait_js(browser, "return document.querySelector('[data-panel=transfer] .verdict.refuted, [data-panel=transfer] .verdict.reproduced') !== null",
-            what="the report")
+    wait_js(browser, "return document.querySelector('[data-panel=transfer] .claims .verdict.inconclusive') !== null", what="the report")
+    # every claim of every panel reads inconclusive, with its reason under it
+    verdicts = browser.execute_script("return [...document.querySelectorAll('.claims li')].map(li => [li.querySelector('.verdict').textContent, li.querySelector('.muted').textContent])")
+    assert len(verdicts) == 9 and all(v == "inconclusive" and why for v, why in verdicts), verdicts
     charts = wait_js(browser, "const k = Object.keys(window.dualarmCharts || {}); return k.length >= 9 && k;", what="the charts")
     assert {"study-learning-2", "study-learning-0.5", "study-disturbance-2", "study-peg_offset-0.5", "study-q_desired-0", "study-transfer"} <= set(charts)
     assert len(chart_data(browser, "study-q_desired-0")) == 1 + 7  # steps and 7 joints
     assert chart_data(browser, "study-transfer")[0] == ["JP", "CI", "VCI"]
     text = browser.execute_script("return document.querySelector('[data-panel=transfer]').innerText")
-    assert "real Franka" in text  # the paper's real-robot results are the paper's
+    assert "real Franka" in text and "simulation proxy" in text  # the paper's real-robot results are the paper's
     png = browser.execute_script("const m = await import('/js/charts.js'); return m.chartsPng(document.querySelector('[data-panel=learning] .panel-charts'), 'x');")
     assert png.startswith("data:image/png;base64,") and len(png) > 5000
     links = browser.execute_script("return [...document.querySelectorAll('[data-panel=peg_offset] a[href^=\"#/runs/\"]')].map(a => a.textContent)")

@@ -9,6 +9,7 @@ signal, and a parent check at every stop check), so a killed worker never leaves
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import signal
 import sys
@@ -18,7 +19,7 @@ from typing import Any, Callable
 
 from sqlalchemy import select
 
-from jobs.artifacts import RUN_FILES, model_candidates, recording_key, run_artifact_key, run_prefix, viser_key
+from jobs.artifacts import RUN_FILES, model_candidates, recording_key, reference_key, run_artifact_key, run_prefix, viser_key
 from jobs.outcomes import Failed, Stopped, Succeeded
 from jobs.vocabulary import ModelChoice
 from storage import results
@@ -153,8 +154,12 @@ def register_run_artifacts(db: Database, store: LocalArtifactStore, job_id: int,
 
 
 def model_key_for(store: LocalArtifactStore, run_id: int, choice: ModelChoice) -> str:
-    """The artifact key of the model an evaluation uses; FileNotFoundError naming what is missing."""
+    """The artifact key of the model an evaluation uses; FileNotFoundError naming what is missing. ``best`` of a
+    finished run that never inserted in an evaluation (so it has no best model) is its final model
+    (``evaluated_model`` says so)."""
     candidates = model_candidates(choice)
+    if choice == "best" and not store.exists(run_artifact_key(run_id, "best")) and store.exists(run_artifact_key(run_id, "final")):
+        return run_artifact_key(run_id, "final")
     keys = [run_artifact_key(run_id, c) for c in candidates]
     for key in keys:
         if store.exists(key):
@@ -182,6 +187,7 @@ def run_evaluation(db: Database, store: LocalArtifactStore, args: ChildArgs, sto
         if run is None:
             raise FileNotFoundError(f"training run {config.run_id} no longer exists")
         train_config = validate_train_config(run.config)
+        run_result = dict(run.result or {})
         done_rows = s.scalars(select(EvaluationEpisode).where(EvaluationEpisode.job_id == args.job_id)).all()
         done = [_row_result(r) for r in done_rows]
     preset = train_config.resolved_preset()
@@ -193,11 +199,13 @@ def run_evaluation(db: Database, store: LocalArtifactStore, args: ChildArgs, sto
             model = SAC.load(f, env=env, device=resolve_device(args.device))
         results_so_far: list[EpisodeResult] = list(done)
 
-        def on_episode(result: EpisodeResult, recording) -> None:
+        def on_episode(result: EpisodeResult, recording, reference) -> None:
             results_so_far.append(result)
             stored = None
             if recording is not None:
                 key = recording_key(args.job_id, result.setting, result.episode)
+                if reference is not None:  # first: the report reads it only once the episode is stored
+                    store.put_bytes(reference_key(key), reference.to_bytes())
                 size = store.put_bytes(key, recording.to_bytes())
                 export_replay(store, key, recording)
                 meta = {**recording.meta, "evaluation_kind": config.kind, "setting": result.setting,
@@ -211,9 +219,26 @@ def run_evaluation(db: Database, store: LocalArtifactStore, args: ChildArgs, sto
                             on_episode=on_episode, stop_requested=stop_requested)
     finally:
         env.close()
-    summary = {"kind": config.kind, "model_key": key, "max_episode_steps": preset.env.max_episode_steps,
-               "settings": summarize(results_so_far, config.kind)}
+    summary = {"kind": config.kind, "model_key": key, "model": evaluated_model(store, config.run_id, config.model, key, run_result),
+               "max_episode_steps": preset.env.max_episode_steps, "settings": summarize(results_so_far, config.kind)}
     return Succeeded(summary) if finished else Stopped(summary)
+
+
+def evaluated_model(store: LocalArtifactStore, run_id: int, choice: ModelChoice, key: str, run_result: dict) -> dict:
+    """Which model an evaluation used: the checkpoint (``final``, ``latest``, ``best``), its epoch and env steps
+    (the final model's from the run's result, the others' from the counters saved with them; None where
+    neither is stored), and ``untrained``: the run had no best model because no evaluation of it ever inserted."""
+    used = next((c for c in ("final", "latest", "best") if run_artifact_key(run_id, c) == key), None)
+    epoch = env_steps = None
+    if used == "final":
+        epoch, env_steps = run_result.get("epochs"), run_result.get("env_steps")
+    else:
+        counters_key = run_artifact_key(run_id, "best").rsplit("/", 1)[0] + "/counters.json" if used == "best" else run_artifact_key(run_id, "counters")
+        if store.exists(counters_key):
+            counters = json.loads(store.get_bytes(counters_key))
+            epoch, env_steps = counters.get("epoch"), counters.get("env_steps")
+    return {"asked": choice, "used": used, "epoch": epoch, "env_steps": env_steps,
+            "untrained": choice == "best" and used != "best"}
 
 
 def export_replay(store: LocalArtifactStore, key: str, recording) -> None:
@@ -236,4 +261,5 @@ def _row_result(row: EvaluationEpisode):
         first_success_step=row.first_success_step, final_goal_distance_mm=row.final_goal_distance_mm,
         ee_offset_mm=row.ee_offset_mm, physical_success=row.physical_success, max_penetration_mm=row.max_penetration_mm,
         max_penetration_inserted_mm=row.max_penetration_inserted_mm, disturbance_n=row.disturbance_n,
+        reference_success=row.reference_success,
     )

@@ -12,8 +12,8 @@ import numpy as np
 from sqlalchemy import select, update
 
 from app.services.study_report import (
-    EvalInfo, RunInfo, disturbance_panel, learning_panel, missing_evaluations, panel_rows, peg_offset_panel, q_desired_panel,
-    transfer_panel,
+    EvalInfo, RunInfo, disturbance_panel, judge_runs, learning_panel, missing_evaluations, panel_rows, peg_offset_panel,
+    q_desired_panel, transfer_panel,
 )
 from app.services.curves import csv_chunks
 from app.services.errors import BadRequest, NotFound
@@ -21,7 +21,8 @@ from app.services.metrics import MetricService
 from app.services.runs import RunService
 from envs.recording import EpisodeRecording
 from jobs.enqueue import InvalidJobConfig, validate_train_config
-from jobs.study import StudyError, applies, plan
+from jobs.artifacts import reference_key
+from jobs.study import ReportSettings, StudyError, applies, plan
 from jobs.vocabulary import FINISHED, STUDY_PANELS
 from storage import queue
 from storage.artifacts import LocalArtifactStore
@@ -129,10 +130,13 @@ class StudyService:
         study = self.row(study_id)
         jobs = self._jobs(study_id)
         runs_jobs = [j for j in jobs if j.kind == "train"]
+        presets = {j.id: validate_train_config(j.config).resolved_preset() for j in runs_jobs}
         runs = [RunInfo(id=j.id, action_space=j.action_space, clearance_mm=float(j.clearance_mm), seed=int(j.seed),
-                               status=j.status, max_episode_steps=_max_steps(j), code=(j.provenance or {}).get("code"))
+                        status=j.status, max_episode_steps=presets[j.id].env.max_episode_steps, code=(j.provenance or {}).get("code"),
+                        eval_episodes=presets[j.id].eval.episodes)
                 for j in runs_jobs]
-        evals = [EvalInfo(id=j.id, run_id=j.run_id, panel=PANEL_OF_KIND.get(j.config.get("kind"), "other"), status=j.status)
+        evals = [EvalInfo(id=j.id, run_id=j.run_id, panel=PANEL_OF_KIND.get(j.config.get("kind"), "other"), status=j.status,
+                          model=(j.result or {}).get("model"))
                  for j in jobs if j.kind == "evaluate"]
         episodes = self._episodes([e.id for e in evals])
         only = {e["panel"]: e["only"] for e in study.evaluations}
@@ -141,18 +145,21 @@ class StudyService:
         def applies_to(panel):
             return lambda r: panel in only and applies(only[panel], config_of[r.id])
 
-        settings = study.spec.get("report", {})
+        settings = ReportSettings.model_validate(study.spec.get("report", {}))
         series = {j.id: {x: self._series(j, x) for x in ("env_steps", "epoch")} for j in runs_jobs}
-        disturbance = disturbance_panel(runs, evals, episodes, edges=settings.get("disturbance_bins_mm", [0.0, 10.0, 20.0, 40.0, 80.0, 160.0]),
-                                               recovered=settings.get("recovered", 0.5), applies=applies_to("disturbance"))
+        judged = judge_runs(runs, series, converged=settings.converged, converge_k=settings.converge_k)
+        common = {"judged": judged, "budget_env_steps": settings.budget_env_steps}
+        disturbance = disturbance_panel(runs, evals, episodes, edges=settings.disturbance_bins_mm, recovered=settings.recovered,
+                                        applies=applies_to("disturbance"), **common)
         jp_missing, _ = missing_evaluations([r for r in runs if r.action_space == "joint_position"], evals, "disturbance",
-                                                    applies_to("disturbance"))
+                                            applies_to("disturbance"))
         panels = {
-            "learning": learning_panel(runs, series, converged=settings.get("converged", 0.9)),
+            "learning": learning_panel(runs, series, converged=settings.converged, converge_k=settings.converge_k,
+                                       budget_env_steps=settings.budget_env_steps),
             "disturbance": disturbance,
-            "peg_offset": peg_offset_panel(runs, evals, episodes, applies=applies_to("peg_offset")),
-            "q_desired": q_desired_panel(runs, self._q_desired(runs, evals, episodes), jp_missing),
-            "transfer": transfer_panel(runs, evals, episodes, applies=applies_to("transfer")),
+            "peg_offset": peg_offset_panel(runs, evals, episodes, applies=applies_to("peg_offset"), **common),
+            "q_desired": q_desired_panel(runs, self._q_desired(runs, evals, episodes), jp_missing, **common),
+            "transfer": transfer_panel(runs, evals, episodes, applies=applies_to("transfer"), **common),
         }
         for name, panel in panels.items():
             panel["csv_url"] = f"/api/studies/{study_id}/report/{name}.csv"
@@ -193,7 +200,8 @@ class StudyService:
         for r in rows:
             out[r.job_id].append({"setting": r.setting, "episode": r.episode, "success": r.success, "physical_success": r.physical_success,
                                   "first_success_step": r.first_success_step, "episode_length": r.episode_length,
-                                  "ee_offset_mm": r.ee_offset_mm, "disturbance_n": r.disturbance_n})
+                                  "ee_offset_mm": r.ee_offset_mm, "disturbance_n": r.disturbance_n,
+                                  "reference_success": r.reference_success})
         return out
 
     def _q_desired(self, runs: list[RunInfo], evals: list[EvalInfo], episodes: dict[int, list[dict]]) -> dict | None:
@@ -214,11 +222,11 @@ class StudyService:
             rec = EpisodeRecording.from_bytes(self.store.get_bytes(ep.artifact_key))
             if np.isnan(rec.q_target).all():  # a recording from before q_desired was kept
                 continue
+            ref_key = reference_key(ep.artifact_key)
+            reference = (EpisodeRecording.from_bytes(self.store.get_bytes(ref_key)).q_target
+                         if self.store.exists(ref_key) else None)
             return {"run_id": ep.run_id, "evaluation_id": ep.job_id, "episode_id": ep.id,
                     "disturbance_n": force.get((ep.job_id, ep.episode)), "q_desired": rec.q_target,
-                    "disturbance_active": rec.disturbance_active}
+                    "disturbance_active": rec.disturbance_active, "reference_q_desired": reference}
         return None
 
-
-def _max_steps(job: Job) -> int:
-    return validate_train_config(job.config).resolved_preset().env.max_episode_steps

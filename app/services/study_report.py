@@ -2,28 +2,44 @@
 episodes, each with the paper's claims for it and a verdict computed from the data (docs/STUDIES.md).
 
 Definitions (the report's, stated once):
-- a run **converged** when its last evaluation's physical success rate is at least ``converged`` (0.9: the
-  paper's "above 90%"); a group (action space x clearance) converged when the mean over its seeds of that last
-  rate is at least ``converged`` (the paper counts Cartesian impedance at 0.5 mm, 1 seed of 4 at 100%, as not
-  converging);
-- an episode's **duration** (disturbance panel) is the step of its first insertion, or the run's step limit
-  where it never inserts (a failure counts as the cap, as in the paper's 400-step episodes);
-- **means** in the disturbance panel pool every episode of the group (disturbances x cycles x seeds, as the
-  paper averages), with the population standard deviation; the peg-offset and transfer panels take each run's
-  success rate and give the mean and population standard deviation over the group's runs (seeds);
-- a verdict is ``pending`` while any of the jobs a claim needs is unfinished, failed or missing (``missing``
-  says which), ``reproduced`` or ``refuted`` once they are all in, and ``shown`` for a claim that is not a
-  comparison.
+- every **success rate** is of physical insertions (inserted at the end, no contact deeper than the task
+  allows) and comes with its Wilson 95% interval (``ci``, or ``<name>_ci`` where one object holds several
+  rates), from the episodes it counts; aggregates over a group's runs (seeds) add the interquartile mean of
+  the runs' rates with a stratified bootstrap interval (rliable);
+- a run **converged** when its last ``converge_k`` training-time evaluations all reach ``converged`` (0.9:
+  the paper's "above 90%"); a group (action space x clearance) converged when at least half its runs did (the
+  paper counts Cartesian impedance at 0.5 mm, 1 seed of 4 at 100%, as not converging);
+- a run is **qualified** to refute a claim when it converged or trained at least ``budget_env_steps`` (the
+  claim's budget): a run cut short is evidence of nothing but its budget;
+- a run is **untrained** when no evaluation of it ever inserted: it has no best model, its robustness
+  evaluations use its final model;
+- **capped**: where a run's episodes are shorter than the scripted oracle needs to insert there (measured,
+  ``jobs.oracle_steps``), its success is capped, and every claim on it says so;
+- an episode's **duration** (disturbance panel) is the step of its first physical insertion, or the run's step
+  limit where it has none (a failure counts as the cap, as in the paper's 400-step episodes);
+- **recovery** (disturbance panel): of the starts whose undisturbed reference episode inserted, the share
+  whose disturbed episode inserted too;
+- two rates **differ** when their Wilson intervals do not overlap; two mean durations when their bootstrap
+  intervals (scipy) do not; anything else is ``inconclusive``, with the intervals in its reason.
+
+Verdicts: ``pending`` while a job a claim needs is unfinished, failed or missing (``missing`` says which);
+``reproduced`` when the data shows the claim; ``refuted`` only when it shows the opposite with qualified runs
+and separated intervals; ``inconclusive`` otherwise, with why in numbers.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import functools
+import warnings
 from typing import Any, Iterable, Sequence
 
 import numpy as np
 
 from app.services.curves import mean_std_on_grid
+from jobs.oracle_steps import cap_note
+from jobs.vocabulary import VERDICTS
 
 SPACES = ("joint_position", "cartesian_impedance", "variable_impedance")
 SHORT = {"joint_position": "JP", "cartesian_impedance": "CI", "variable_impedance": "VCI"}
@@ -49,9 +65,12 @@ CLAIMS = {
         "Joint position control does not keep up under the torque and velocity limits.",
     ],
 }
-TRANSFER_NOTE = ("The paper's transfer results are on two real Franka Panda arms; these are simulation runs with the "
-                 "real_safe controller profile (1 kHz, torque, velocity and stiffness limits) and a 5% start deviation.")
+TRANSFER_NOTE = ("Simulation proxy (real_safe): the paper's transfer results are on two real Franka Panda arms; these are "
+                 "simulation runs with the real_safe controller profile (1 kHz, torque, velocity and stiffness limits) and a "
+                 "5% start deviation.")
 UNFINISHED = ("queued", "running")
+REACTION_STEPS = 5  # q_desired: "within a few steps" of the push's start
+BOOTSTRAP_REPS = 1000  # the report is computed per request: enough for two decimals of an interval
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,6 +82,7 @@ class RunInfo:
     status: str
     max_episode_steps: int
     code: str | None = None  # provenance: the code's version
+    eval_episodes: int = 10  # episodes per training-time evaluation (the run's preset)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,6 +91,128 @@ class EvalInfo:
     run_id: int
     panel: str
     status: str
+    model: dict | None = None  # which model it evaluated (worker.child.evaluated_model), None before it says
+
+
+@dataclasses.dataclass(frozen=True)
+class Judged:
+    """A run as the claims see it."""
+
+    converged: bool
+    trained_env_steps: int
+    untrained: bool  # no evaluation ever inserted
+
+    def qualified(self, budget: int) -> bool:
+        return self.converged or self.trained_env_steps >= budget
+
+
+# --- intervals (libraries) ----------------------------------------------------------------------------
+
+
+def wilson(k: int, n: int) -> list[float] | None:
+    """The Wilson 95% interval of k successes in n episodes (scipy); None for no episode."""
+    if n <= 0:
+        return None
+    from scipy.stats import binomtest
+
+    ci = binomtest(int(k), int(n)).proportion_ci(confidence_level=0.95, method="wilson")
+    return [round(float(ci.low), 4), round(float(ci.high), 4)]
+
+
+def rate(k: int, n: int) -> dict:
+    """``{"rate", "ci", "k", "n"}``: a success rate with its interval and the counts behind it."""
+    return {"rate": (k / n) if n else None, "ci": wilson(k, n), "k": int(k), "n": int(n)}
+
+
+@contextlib.contextmanager
+def _seeded_arch():
+    """rliable hands its ``random_state`` (the report's fixed seed: the same data, the same interval) to arch,
+    which deprecates that keyword with a FutureWarning; the seeding itself still works."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="random_state is deprecated", category=FutureWarning)
+        yield
+
+
+def iqm(run_rates: Sequence[float]) -> dict:
+    """The interquartile mean of the runs' rates with its stratified bootstrap 95% interval (rliable)."""
+    return dict(_iqm(tuple(float(v) for v in run_rates)))
+
+
+def probability_of_improvement(x: Sequence, y: Sequence) -> dict:
+    """P(a run of x scores higher than a run of y), ties half, with its stratified bootstrap interval (rliable).
+    ``x``, ``y``: runs x tasks (here the clearances), or one score per run; averaged over the tasks."""
+    def matrix(a):
+        m = np.asarray(a, dtype=float)
+        return tuple(map(tuple, m.reshape(len(m), -1))) if m.size else ()
+    return dict(_poi(matrix(x), matrix(y)))
+
+
+# The report is recomputed on every request of a live page, and the bootstraps are its slowest part (about
+# 0.2 s and 1 s each): the same rates give the same interval (a fixed seed), so they are computed once.
+@functools.lru_cache(maxsize=4096)
+def _iqm(run_rates: tuple[float, ...]) -> tuple:
+    if not run_rates:
+        return (("iqm", None), ("iqm_ci", None))
+    from rliable import library, metrics
+
+    scores = np.asarray(run_rates).reshape(-1, 1)  # runs x one task
+    with _seeded_arch():
+        point, interval = library.get_interval_estimates(
+            {"x": scores}, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=BOOTSTRAP_REPS,
+            random_state=np.random.RandomState(0))
+    lo, hi = interval["x"][:, 0]
+    return (("iqm", round(float(point["x"][0]), 4)), ("iqm_ci", [round(float(lo), 4), round(float(hi), 4)]))
+
+
+@functools.lru_cache(maxsize=4096)
+def _poi(x: tuple[tuple[float, ...], ...], y: tuple[tuple[float, ...], ...]) -> tuple:
+    if not x or not y:
+        return (("poi", None), ("poi_ci", None))
+    from rliable import library, metrics
+
+    pair = [np.asarray(x), np.asarray(y)]
+    with _seeded_arch():
+        point, interval = library.get_interval_estimates(
+            {"xy": pair}, metrics.probability_of_improvement, reps=BOOTSTRAP_REPS, random_state=np.random.RandomState(0))
+    lo, hi = np.asarray(interval["xy"]).reshape(-1)[:2]
+    return (("poi", round(float(np.asarray(point["xy"]).reshape(-1)[0]), 4)), ("poi_ci", [round(float(lo), 4), round(float(hi), 4)]))
+
+
+def mean_ci(values: Sequence[float]) -> list[float] | None:
+    """The bootstrap 95% interval of a mean (scipy); the value itself where every value is the same."""
+    a = np.asarray(values, dtype=float)
+    if not len(a):
+        return None
+    if np.all(a == a[0]):
+        return [float(a[0]), float(a[0])]
+    from scipy.stats import bootstrap
+
+    res = bootstrap((a,), np.mean, n_resamples=BOOTSTRAP_REPS, confidence_level=0.95, method="percentile", random_state=0)
+    return [round(float(res.confidence_interval.low), 3), round(float(res.confidence_interval.high), 3)]
+
+
+def separated(a: list[float] | None, b: list[float] | None) -> int:
+    """+1 where interval a lies wholly above b, -1 wholly below, 0 where they overlap (or one is missing)."""
+    if a is None or b is None:
+        return 0
+    if a[0] > b[1]:
+        return 1
+    if a[1] < b[0]:
+        return -1
+    return 0
+
+
+def _ci_text(ci: list[float] | None) -> str:
+    return "-" if ci is None else f"{ci[0]:.2f}-{ci[1]:.2f}"
+
+
+def _rate_text(r: dict) -> str:
+    if not r["n"]:
+        return "no episodes"
+    return f"{r['k']}/{r['n']} ({_ci_text(r['ci'])})"
+
+
+# --- shared pieces ------------------------------------------------------------------------------------------
 
 
 def _ms(values: Sequence[float]) -> tuple[float | None, float | None]:
@@ -84,18 +226,17 @@ def _group_key(run: RunInfo) -> tuple[str, float]:
     return run.action_space, float(run.clearance_mm)
 
 
-def _claim(text: str, verdict: str, why: str) -> dict:
-    return {"claim": text, "verdict": verdict, "why": why}
+def _claim(text: str, verdict: str, why: str, **data) -> dict:
+    assert verdict in VERDICTS, verdict
+    return {"claim": text, "verdict": verdict, "why": why, **data}
 
 
 def _panel(panel: str, title: str, claims: list[dict], data: dict, missing: list[str], **extra) -> dict:
     verdicts = [c["verdict"] for c in claims]
-    if "pending" in verdicts:
-        verdict = "pending"
-    elif "refuted" in verdicts:
-        verdict = "refuted"
-    elif verdicts and all(v == "shown" for v in verdicts):
-        verdict = "shown"
+    for v in ("pending", "refuted", "inconclusive"):
+        if v in verdicts:
+            verdict = v
+            break
     else:
         verdict = "reproduced"
     return {"panel": panel, "title": title, "claim": " ".join(c["claim"] for c in claims), "verdict": verdict,
@@ -112,55 +253,155 @@ def _missing_runs(runs: Iterable[RunInfo]) -> list[str]:
     return out
 
 
+def _space_order(space: str) -> int:
+    return SPACES.index(space) if space in SPACES else len(SPACES)
+
+
+def _absent(spaces: set[str]) -> str | None:
+    """The claims compare the three action spaces: what is missing for that, or None."""
+    absent = [SHORT[s] for s in SPACES if s not in spaces]
+    return f"the comparison needs all three action spaces; the study has no {', '.join(absent)} results" if absent else None
+
+
+def _qualification(run_ids: Iterable[int], judged: dict[int, Judged], budget: int) -> str | None:
+    """Why these runs cannot refute a claim, or None when every one is qualified."""
+    ids = sorted(set(run_ids))
+    unq = [i for i in ids if i not in judged or not judged[i].qualified(budget)]
+    if not unq:
+        return None
+    steps = [judged[i].trained_env_steps for i in unq if i in judged]
+    return (f"{len(unq)} of {len(ids)} runs neither converged nor trained the claim's {_steps(budget)} env steps "
+            f"(they got at most {_steps(max(steps, default=0))})")
+
+
+def _steps(n: int) -> str:
+    if n >= 1_000_000:
+        return f"{n / 1e6:g}M"
+    if n >= 1000:
+        return f"{n / 1000:.0f}k"
+    return str(n)
+
+
+def _untrained_note(run_ids: Iterable[int], judged: dict[int, Judged]) -> str:
+    ids = sorted(set(run_ids))
+    un = [i for i in ids if i in judged and judged[i].untrained]
+    return f"; {len(un)} of {len(ids)} runs never inserted in training (untrained: their final model evaluated)" if un else ""
+
+
+def cap_notes(runs: Iterable[RunInfo], profile: str = "sim") -> list[str]:
+    """Where the runs' episodes are shorter than the oracle needs (``jobs.oracle_steps``): success is capped there."""
+    notes = {cap_note(profile, r.action_space, r.clearance_mm, r.max_episode_steps) for r in runs}
+    return sorted(n for n in notes if n)
+
+
+def _of_trained_policies(claims: list[dict], run_ids: Iterable[int], judged: dict[int, Judged]) -> list[dict]:
+    """The robustness claims are the paper's about trained policies: one the data shows on runs that did not all
+    converge is ``inconclusive``, saying so."""
+    ids = sorted(set(run_ids))
+    conv = sum(1 for i in ids if i in judged and judged[i].converged)
+    for c in claims:
+        if c["verdict"] == "reproduced" and conv < len(ids):
+            c["verdict"] = "inconclusive"
+            c["why"] += f"; shown only by runs of which {conv} of {len(ids)} converged: the claim is about trained policies"
+    return claims
+
+
+def judge_runs(runs: list[RunInfo], series: dict[int, dict[str, tuple[np.ndarray, np.ndarray]]], *, converged: float,
+               converge_k: int) -> dict[int, Judged]:
+    out = {}
+    for r in runs:
+        x, y = series.get(r.id, {}).get("env_steps", (np.zeros(0), np.zeros(0)))
+        last = np.asarray(y[-converge_k:], dtype=float)
+        out[r.id] = Judged(converged=len(last) >= converge_k and bool(np.all(last >= converged)),
+                           trained_env_steps=int(x[-1]) if len(x) else 0, untrained=not bool(np.any(np.asarray(y) > 0)))
+    return out
+
+
 # --- learning -----------------------------------------------------------------------------------
 
 
 def learning_panel(runs: list[RunInfo], series: dict[int, dict[str, tuple[np.ndarray, np.ndarray]]], *,
-                   converged: float, points: int = 100) -> dict:
-    """Success vs env steps and vs epochs, mean +- std over seeds per action space and clearance; each run's
-    last evaluation. ``series[run_id][x_axis] = (x, y)`` of the run's evaluation physical success rate."""
+                   converged: float, converge_k: int = 3, budget_env_steps: int = 4_000_000, points: int = 100) -> dict:
+    """Success vs env steps and vs epochs, mean +- std over seeds per action space and clearance; per run its last
+    ``converge_k`` evaluations (rates with intervals) and whether it converged. ``series[run_id][x_axis] = (x, y)``
+    of the run's evaluation physical success rate."""
+    judged = judge_runs(runs, series, converged=converged, converge_k=converge_k)
     groups: dict[tuple[str, float], list[RunInfo]] = {}
     for r in runs:
         groups.setdefault(_group_key(r), []).append(r)
-    out_groups, finals = [], {}
-    for (space, clearance), members in sorted(groups.items(), key=lambda kv: (SPACES.index(kv[0][0]) if kv[0][0] in SPACES else 9, -kv[0][1])):
-        last = {}
+    out_groups, stats = [], {}
+    for (space, clearance), members in sorted(groups.items(), key=lambda kv: (_space_order(kv[0][0]), -kv[0][1])):
+        per_run, last_rates, k_all, n_all = [], [], 0, 0
         for r in members:
-            y = series.get(r.id, {}).get("env_steps", (np.zeros(0), np.zeros(0)))[1]
-            last[r.id] = float(y[-1]) if len(y) else None
-        known = [v for v in last.values() if v is not None]
-        mean, std = _ms(known)
-        finals[(space, clearance)] = (mean, members)
+            x, y = series.get(r.id, {}).get("env_steps", (np.zeros(0), np.zeros(0)))
+            tail = [float(v) for v in np.asarray(y)[-converge_k:]]
+            k = sum(int(round(v * r.eval_episodes)) for v in tail)
+            n = len(tail) * r.eval_episodes
+            k_all, n_all = k_all + k, n_all + n
+            if len(y):
+                last_rates.append(float(y[-1]))
+            j = judged[r.id]
+            per_run.append({"run_id": r.id, "seed": r.seed, "last": float(y[-1]) if len(y) else None,
+                            "last_ci": wilson(int(round(float(y[-1]) * r.eval_episodes)), r.eval_episodes) if len(y) else None,
+                            "last_k": tail, "last_k_rate": rate(k, n), "env_steps": j.trained_env_steps,
+                            "converged": j.converged, "untrained": j.untrained})
+        mean, std = _ms(last_rates)
+        n_conv = sum(1 for r in members if judged[r.id].converged)
+        pooled = rate(k_all, n_all)
+        stats[(space, clearance)] = {"members": members, "converged_runs": n_conv, "pooled": pooled}
         out_groups.append({
             "action_space": space, "clearance_mm": clearance, "run_ids": [r.id for r in members],
             "seeds": [r.seed for r in members],
             "env_steps": mean_std_on_grid([series.get(r.id, {}).get("env_steps", (np.zeros(0), np.zeros(0))) for r in members], points),
             "epoch": mean_std_on_grid([series.get(r.id, {}).get("epoch", (np.zeros(0), np.zeros(0))) for r in members], points),
-            "final": {"per_run": last, "mean": mean, "std": std,
-                      "converged_runs": sum(1 for v in known if v >= converged),
-                      "converged": mean is not None and mean >= converged},
+            "runs": per_run,
+            "final": {"mean": mean, "std": std, **iqm(last_rates), "last_k": pooled["rate"], "last_k_ci": pooled["ci"],
+                      "last_k_episodes": pooled["n"], "converged_runs": n_conv, "n_runs": len(members),
+                      "converged": 2 * n_conv >= len(members) and n_conv > 0},
         })
-    claims = [_learning_claim(CLAIMS["learning"][0], finals, 2.0, set(SPACES), converged),
-              _learning_claim(CLAIMS["learning"][1], finals, 0.5, {"joint_position"}, converged)]
+    claims = [_learning_claim(CLAIMS["learning"][0], stats, judged, 2.0, set(SPACES), converged, converge_k, budget_env_steps),
+              _learning_claim(CLAIMS["learning"][1], stats, judged, 0.5, {"joint_position"}, converged, converge_k, budget_env_steps)]
+    for claim, clearance in zip(claims, (2.0, 0.5)):
+        notes = cap_notes(r for r in runs if float(r.clearance_mm) == clearance)
+        if notes:
+            claim["why"] += "; " + "; ".join(notes)
     return _panel("learning", "Success rate during training (Fig. 5)", claims,
-                  {"metric": "eval/physical_success_rate", "converged_at": converged, "groups": out_groups},
+                  {"metric": "eval/physical_success_rate", "converged_at": converged, "converge_k": converge_k,
+                   "budget_env_steps": budget_env_steps, "groups": out_groups, "capped": cap_notes(runs)},
                   _missing_runs(runs))
 
 
-def _learning_claim(text: str, finals: dict, clearance: float, should: set[str], converged: float) -> dict:
-    needed = {s: finals.get((s, clearance)) for s in SPACES}
-    absent = [SHORT[s] for s, v in needed.items() if v is None]
-    if absent:
-        return _claim(text, "pending", f"the study has no {', '.join(absent)} runs at {clearance:g} mm")
-    waiting = _missing_runs(r for _, members in needed.values() for r in members)
+def _space_status(st: dict, judged: dict[int, Judged], converged: float, budget: int) -> tuple[str, str]:
+    """``converged`` / ``not converged`` (decided) / ``undecided``, and the numbers behind it."""
+    members = st["members"]
+    m, n_conv, pooled = len(members), st["converged_runs"], st["pooled"]
+    text = f"{n_conv} of {m} runs converged, last evaluations {_rate_text(pooled)}"
+    if n_conv > 0 and 2 * n_conv >= m:
+        return "converged", text
+    why_not = _qualification([r.id for r in members if not judged[r.id].converged], judged, budget)
+    if why_not is not None:
+        return "undecided", f"{text}; {why_not}"
+    if pooled["ci"] is None or pooled["ci"][1] >= converged:
+        return "undecided", f"{text}; its interval reaches {converged:g}"
+    return "not converged", text
+
+
+def _learning_claim(text: str, stats: dict, judged: dict[int, Judged], clearance: float, should: set[str], converged: float,
+                    converge_k: int, budget: int) -> dict:
+    needed = {s: stats.get((s, clearance)) for s in SPACES}
+    waiting = _missing_runs(r for st in needed.values() if st is not None for r in st["members"])
     if waiting:
         return _claim(text, "pending", f"{len(waiting)} of the runs at {clearance:g} mm not finished: " + "; ".join(waiting))
-    did = {s for s, (mean, _) in needed.items() if mean is not None and mean >= converged}
-    numbers = ", ".join(f"{SHORT[s]} {needed[s][0]:.2f}" if needed[s][0] is not None else f"{SHORT[s]} no evaluation"
-                        for s in SPACES)
-    verdict = "reproduced" if did == should else "refuted"
-    return _claim(text, verdict, f"last evaluation, mean over seeds at {clearance:g} mm: {numbers} "
-                                 f"(converged: >= {converged:g}; converged: {', '.join(SHORT[s] for s in SPACES if s in did) or 'none'})")
+    absent = [SHORT[s] for s, v in needed.items() if v is None]
+    if absent:
+        return _claim(text, "inconclusive", f"the study has no {', '.join(absent)} runs at {clearance:g} mm")
+    status = {s: _space_status(needed[s], judged, converged, budget) for s in SPACES}
+    numbers = "; ".join(f"{SHORT[s]}: {why}" for s, (_, why) in status.items())
+    rule = f"(converged: the last {converge_k} evaluations >= {converged:g}, in at least half the runs) at {clearance:g} mm: "
+    against = [s for s in SPACES if (s in should and status[s][0] == "not converged") or (s not in should and status[s][0] == "converged")]
+    agrees = all((status[s][0] == "converged") == (s in should) and status[s][0] != "undecided" for s in SPACES)
+    verdict = "refuted" if against else "reproduced" if agrees else "inconclusive"
+    return _claim(text, verdict, rule + numbers, status={SHORT[s]: st for s, (st, _) in status.items()})
 
 
 # --- evaluations: what is still missing ---------------------------------------------------------------
@@ -186,106 +427,161 @@ def missing_evaluations(runs: list[RunInfo], evals: list[EvalInfo], panel: str, 
     return missing, members
 
 
-def _absent(spaces: set[str]) -> str | None:
-    """The claims compare the three action spaces: what is missing for that, or None."""
-    absent = [SHORT[s] for s in SPACES if s not in spaces]
-    return f"the comparison needs all three action spaces; the study has no {', '.join(absent)} results" if absent else None
+def _models(evals: list[EvalInfo], panel: str, run_ids: set[int]) -> list[dict]:
+    """Which model each of the panel's evaluations used (its epoch and env steps), for the report to name."""
+    return [{"evaluation_id": e.id, "run_id": e.run_id, **(e.model or {"used": None, "epoch": None, "env_steps": None})}
+            for e in evals if e.panel == panel and e.run_id in run_ids]
 
 
-def _space_order(space: str) -> int:
-    return SPACES.index(space) if space in SPACES else len(SPACES)
+def _physical(row: dict) -> bool:
+    return bool(row["physical_success"] if row.get("physical_success") is not None else row["success"])
 
 
 # --- disturbance ---------------------------------------------------------------------------------------
 
 
 def duration(row: dict, cap: int) -> int:
-    """The episode's duration: its first insertion's step, or ``cap`` (the step limit) if it never inserted."""
+    """The episode's duration: its first insertion's step where it ended in a physical insertion, or ``cap``
+    (the step limit) where it did not."""
     first = row.get("first_success_step")
-    return int(first) if first is not None else int(cap)
+    return int(first) if first is not None and _physical(row) else int(cap)
 
 
 def bin_index(value: float, edges: Sequence[float]) -> int:
-    """The bin of ``value`` among ``len(edges) - 1`` bins ``[edges[i], edges[i+1])``; past the last edge: the last
-    bin; below the first: the first."""
+    """The bin of ``value`` among ``len(edges)`` bins: ``[edges[i], edges[i+1])`` and an open last one
+    ``[edges[-1], inf)``; below the first edge: the first."""
     i = int(np.searchsorted(np.asarray(edges), value, side="right")) - 1
-    return min(max(i, 0), len(edges) - 2)
+    return min(max(i, 0), len(edges) - 1)
 
 
 def disturbance_panel(runs: list[RunInfo], evals: list[EvalInfo], episodes: dict[int, list[dict]], *, edges: Sequence[float],
-                      recovered: float, applies=lambda r: True) -> dict:
+                      recovered: float, judged: dict[int, Judged] | None = None, budget_env_steps: int = 4_000_000,
+                      applies=lambda r: True) -> dict:
+    judged = judged or {}
     missing, members = missing_evaluations(runs, evals, "disturbance", applies)
     run_of = {r.id: r for r in members}
-    rows = []  # one per episode: group, offset, duration, inserted
+    rows = []  # one per episode
     for e in evals:
         if e.panel != "disturbance" or e.run_id not in run_of:
             continue
         r = run_of[e.run_id]
         for ep in episodes.get(e.id, []):
-            rows.append((_group_key(r), ep.get("ee_offset_mm") or 0.0, duration(ep, r.max_episode_steps), bool(ep["success"]),
-                         r.id))
-    groups = []
-    keys = sorted({k for k, *_ in rows}, key=lambda k: (_space_order(k[0]), -k[1]))
-    stats = {}
+            rows.append({"key": _group_key(r), "offset": ep.get("ee_offset_mm") or 0.0, "duration": duration(ep, r.max_episode_steps),
+                         "inserted": _physical(ep), "reference": ep.get("reference_success"), "run_id": r.id})
+    groups, stats = [], {}
+    keys = sorted({row["key"] for row in rows}, key=lambda k: (_space_order(k[0]), -k[1]))
     for key in keys:
-        mine = [row for row in rows if row[0] == key]
+        mine = [row for row in rows if row["key"] == key]
         bins = []
-        for i in range(len(edges) - 1):
-            ds = [d for _, off, d, _, _ in mine if bin_index(off, edges) == i]
-            offs = [off for _, off, _, _, _ in mine if bin_index(off, edges) == i]
+        for i in range(len(edges)):
+            ds = [row["duration"] for row in mine if bin_index(row["offset"], edges) == i]
+            offs = [row["offset"] for row in mine if bin_index(row["offset"], edges) == i]
             mean, std = _ms(ds)
-            bins.append({"lo_mm": edges[i], "hi_mm": edges[i + 1], "episodes": len(ds), "mean_duration": mean,
-                         "std_duration": std, "mean_offset_mm": _ms(offs)[0]})
-        mean, std = _ms([d for _, _, d, _, _ in mine])
-        inserted = float(np.mean([s for *_, s, _ in mine]))
-        stats[key] = (mean, inserted)
-        groups.append({"action_space": key[0], "clearance_mm": key[1], "run_ids": sorted({rid for *_, rid in mine}),
-                       "episodes": len(mine), "mean_duration": mean, "std_duration": std, "inserted": inserted, "bins": bins})
-    claims = _disturbance_claims(stats, missing, recovered)
+            bins.append({"lo_mm": edges[i], "hi_mm": edges[i + 1] if i + 1 < len(edges) else None, "episodes": len(ds),
+                         "mean_duration": mean, "std_duration": std, "mean_duration_ci": mean_ci(ds), "mean_offset_mm": _ms(offs)[0]})
+        durations = [row["duration"] for row in mine]
+        mean, std = _ms(durations)
+        known = [row for row in mine if row["reference"] is not None]
+        with_ref = [row for row in known if row["reference"]]
+        inserted = rate(sum(row["inserted"] for row in mine), len(mine))
+        reference = rate(len(with_ref), len(known))
+        recovery = rate(sum(row["inserted"] for row in with_ref), len(with_ref))
+        run_ids = sorted({row["run_id"] for row in mine})
+        stats[key] = {"mean": mean, "mean_ci": mean_ci(durations), "inserted": inserted, "reference": reference,
+                      "recovery": recovery, "reference_known": len(known) == len(mine), "run_ids": run_ids}
+        groups.append({"action_space": key[0], "clearance_mm": key[1], "run_ids": run_ids, "episodes": len(mine),
+                       "mean_duration": mean, "std_duration": std, "mean_duration_ci": stats[key]["mean_ci"],
+                       "inserted": inserted["rate"], "inserted_ci": inserted["ci"],
+                       "reference_inserted": reference["rate"], "reference_inserted_ci": reference["ci"],
+                       "recovered": recovery["rate"], "recovered_ci": recovery["ci"], "recovered_of": recovery["n"], "bins": bins})
+    claims = _of_trained_policies(_disturbance_claims(stats, missing, recovered, judged, budget_env_steps),
+                                  [row["run_id"] for row in rows], judged)
+    capped = cap_notes(members)
+    for claim in claims:
+        if capped and claim["verdict"] != "pending":
+            claim["why"] += "; " + "; ".join(capped)
     return _panel("disturbance", "Disturbance recovery: episode duration vs end-effector offset (Fig. 7a)", claims,
-                  {"edges_mm": list(edges), "groups": groups, "caps": sorted({r.max_episode_steps for r in members})}, missing)
+                  {"edges_mm": list(edges), "groups": groups, "caps": sorted({r.max_episode_steps for r in members}),
+                   "capped": capped, "models": _models(evals, "disturbance", set(run_of))}, missing)
 
 
-def _disturbance_claims(stats: dict, missing: list[str], recovered: float) -> list[dict]:
+def _disturbance_claims(stats: dict, missing: list[str], recovered: float, judged: dict[int, Judged], budget: int) -> list[dict]:
     texts = CLAIMS["disturbance"]
     if missing:
         why = f"{len(missing)} missing: " + "; ".join(missing[:5]) + (" ..." if len(missing) > 5 else "")
         return [_claim(t, "pending", why) for t in texts]
     if not stats:
-        return [_claim(t, "pending", "no disturbance episodes") for t in texts]
+        return [_claim(t, "inconclusive", "no disturbance episodes") for t in texts]
     absent = _absent({s for s, _ in stats})
     if absent:
-        return [_claim(t, "pending", absent) for t in texts]
-    clearances = sorted({c for _, c in stats}, reverse=True)
-    fails = [f"{SHORT.get(s, s)} {c:g} mm inserted {v[1]:.0%}" for (s, c), v in stats.items() if v[1] < recovered]
-    rec = _claim(texts[0], "refuted" if fails else "reproduced",
-                 (f"below {recovered:.0%} of disturbed episodes inserted: " + ", ".join(fails)) if fails else
-                 "every action space and clearance inserted in " + ", ".join(f"{SHORT.get(s, s)} {c:g} mm {v[1]:.0%}" for (s, c), v in stats.items()))
-    faster, why = True, []
-    for c in clearances:
+        return [_claim(t, "inconclusive", absent) for t in texts]
+    all_runs = [i for v in stats.values() for i in v["run_ids"]]
+    # 1. recovery, judged against the undisturbed reference of each start
+    parts, failing, undecided = [], [], []
+    for (s, c), v in stats.items():
+        name = f"{SHORT.get(s, s)} {c:g} mm"
+        rec, ref = v["recovery"], v["reference"]
+        if not v["reference_known"]:  # rows stored before the reference was: every episode counts
+            rec = v["inserted"]
+            parts.append(f"{name} inserted {_rate_text(rec)} (no reference stored)")
+        elif not rec["n"]:
+            parts.append(f"{name}: no undisturbed reference inserted ({_rate_text(ref)}): nothing to recover to")
+            undecided.append(name)
+            continue
+        else:
+            parts.append(f"{name} recovered {_rate_text(rec)} of the starts whose reference inserted ({_rate_text(ref)})")
+        if rec["ci"][0] >= recovered:
+            continue
+        if rec["ci"][1] < recovered and _qualification(v["run_ids"], judged, budget) is None:
+            failing.append(name)
+        else:
+            undecided.append(name)
+    why = f"recovered: >= {recovered:.0%}, by the interval; " + "; ".join(parts)
+    if failing:
+        first = _claim(texts[0], "refuted", f"{', '.join(failing)} below; " + why)
+    elif undecided:
+        q = _qualification(all_runs, judged, budget)
+        first = _claim(texts[0], "inconclusive", f"undecided: {', '.join(undecided)}; " + why + (f"; {q}" if q else ""))
+    else:
+        first = _claim(texts[0], "reproduced", why)
+    # 2. joint position faster, per clearance, by the mean durations' intervals
+    verdicts, why2 = [], []
+    for c in sorted({c for _, c in stats}, reverse=True):
         jp = stats.get(("joint_position", c))
         others = [(s, stats[(s, c)]) for s in SPACES[1:] if (s, c) in stats]
         if jp is None or not others:
-            faster = False
-            why.append(f"{c:g} mm: joint position or the others missing")
+            verdicts.append("inconclusive")
+            why2.append(f"{c:g} mm: joint position or the others missing")
             continue
-        why.append(f"{c:g} mm: JP {jp[0]:.1f} steps vs " + ", ".join(f"{SHORT[s]} {v[0]:.1f}" for s, v in others))
-        if not all(jp[0] < v[0] for _, v in others):
-            faster = False
-    return [rec, _claim(texts[1], "reproduced" if faster else "refuted", "mean duration, " + "; ".join(why))]
+        why2.append(f"{c:g} mm: JP {jp['mean']:.1f} ({_ci_text(jp['mean_ci'])}) vs "
+                    + ", ".join(f"{SHORT[s]} {v['mean']:.1f} ({_ci_text(v['mean_ci'])})" for s, v in others))
+        sides = [separated(jp["mean_ci"], v["mean_ci"]) for _, v in others]
+        ids = jp["run_ids"] + [i for _, v in others for i in v["run_ids"]]
+        if not jp["inserted"]["k"] and not any(v["inserted"]["k"] for _, v in others):
+            verdicts.append("inconclusive")
+            why2[-1] += " (every duration is the step cap: no episode inserted)"
+        elif all(side == -1 for side in sides):
+            verdicts.append("reproduced")
+        elif any(side == 1 for side in sides) and _qualification(ids, judged, budget) is None:
+            verdicts.append("refuted")
+        else:
+            verdicts.append("inconclusive")
+    v2 = "refuted" if "refuted" in verdicts else "reproduced" if all(v == "reproduced" for v in verdicts) else "inconclusive"
+    q = _qualification(all_runs, judged, budget) if v2 == "inconclusive" else None
+    second = _claim(texts[1], v2, "mean duration in steps (95% bootstrap interval), " + "; ".join(why2) + (f"; {q}" if q else "")
+                    + _untrained_note(all_runs, judged))
+    return [first, second]
 
 
 # --- peg offset ----------------------------------------------------------------------------------------
 
 
-def _rate(rows: list[dict]) -> float:
-    return float(np.mean([bool(r["physical_success"] if r.get("physical_success") is not None else r["success"]) for r in rows]))
-
-
-def peg_offset_panel(runs: list[RunInfo], evals: list[EvalInfo], episodes: dict[int, list[dict]], applies=lambda r: True) -> dict:
+def peg_offset_panel(runs: list[RunInfo], evals: list[EvalInfo], episodes: dict[int, list[dict]], *,
+                     judged: dict[int, Judged] | None = None, budget_env_steps: int = 4_000_000, applies=lambda r: True) -> dict:
+    judged = judged or {}
     missing, members = missing_evaluations(runs, evals, "peg_offset", applies)
     run_of = {r.id: r for r in members}
-    per: dict[tuple[str, float, float], dict[int, float]] = {}  # (space, clearance, offset) -> run -> rate
+    per: dict[tuple[str, float, float], dict[int, tuple[int, int]]] = {}  # (space, clearance, offset) -> run -> (k, n)
     for e in evals:
         if e.panel != "peg_offset" or e.run_id not in run_of:
             continue
@@ -294,106 +590,204 @@ def peg_offset_panel(runs: list[RunInfo], evals: list[EvalInfo], episodes: dict[
         for ep in episodes.get(e.id, []):
             by_setting.setdefault(float(ep["setting"]), []).append(ep)
         for setting, rows in by_setting.items():
-            per.setdefault((r.action_space, float(r.clearance_mm), setting), {})[r.id] = _rate(rows)
+            per.setdefault((r.action_space, float(r.clearance_mm), setting), {})[r.id] = (sum(map(_physical, rows)), len(rows))
     points = []
-    for (space, clearance, offset), rates in sorted(per.items(), key=lambda kv: (_space_order(kv[0][0]), -kv[0][1], kv[0][2])):
-        mean, std = _ms(list(rates.values()))
-        points.append({"action_space": space, "clearance_mm": clearance, "offset_mm": offset, "runs": len(rates),
-                       "run_ids": sorted(rates), "mean_success": mean, "std_success": std})
-    claims = _peg_claims(points, missing)
-    return _panel("peg_offset", "Success under peg-position uncertainty (Fig. 7b)", claims, {"points": points}, missing)
+    for (space, clearance, offset), kn in sorted(per.items(), key=lambda kv: (_space_order(kv[0][0]), -kv[0][1], kv[0][2])):
+        rates = [k / n for k, n in kn.values()]
+        mean, std = _ms(rates)
+        pooled = rate(sum(k for k, _ in kn.values()), sum(n for _, n in kn.values()))
+        points.append({"action_space": space, "clearance_mm": clearance, "offset_mm": offset, "runs": len(kn),
+                       "run_ids": sorted(kn), "mean_success": mean, "std_success": std, "success": pooled["rate"],
+                       "success_ci": pooled["ci"], "k": pooled["k"], "n": pooled["n"], "run_rates": rates})
+    claims = _of_trained_policies(_peg_claims(points, missing, judged, budget_env_steps),
+                                  [i for p in points for i in p["run_ids"]], judged)
+    return _panel("peg_offset", "Success under peg-position uncertainty (Fig. 7b)", claims,
+                  {"points": points, "models": _models(evals, "peg_offset", set(run_of))}, missing)
 
 
-def _peg_claims(points: list[dict], missing: list[str]) -> list[dict]:
+def _pool(points: list[dict]) -> dict:
+    return rate(sum(p["k"] for p in points), sum(p["n"] for p in points))
+
+
+def _runs_by_clearance(rates: dict[tuple[float, int], float]) -> list[list[float]]:
+    """Runs x clearances (rliable's runs x tasks): each run's mean rate over its settings, a column per
+    clearance, as many rows as the clearance with the fewest runs."""
+    per: dict[float, dict[int, list[float]]] = {}
+    for (c, rid), v in rates.items():
+        per.setdefault(c, {}).setdefault(rid, []).append(v)
+    columns = [[float(np.mean(v)) for _, v in sorted(per[c].items())] for c in sorted(per)]
+    rows = min((len(col) for col in columns), default=0)
+    return [[col[i] for col in columns] for i in range(rows)]
+
+
+def _peg_claims(points: list[dict], missing: list[str], judged: dict[int, Judged], budget: int) -> list[dict]:
     texts = CLAIMS["peg_offset"]
-    if missing or not points:
-        why = (f"{len(missing)} missing: " + "; ".join(missing[:5])) if missing else "no peg-offset episodes"
-        return [_claim(t, "pending", why) for t in texts]
+    if missing:
+        return [_claim(t, "pending", f"{len(missing)} missing: " + "; ".join(missing[:5])) for t in texts]
+    if not points:
+        return [_claim(t, "inconclusive", "no peg-offset episodes") for t in texts]
     absent = _absent({p["action_space"] for p in points})
     if absent:
-        return [_claim(t, "pending", absent) for t in texts]
-    m = {(p["action_space"], p["clearance_mm"], p["offset_mm"]): p["mean_success"] for p in points}
-    offsets = sorted({k[2] for k in m})
-    clearances = sorted({k[1] for k in m})
-    bad = []
-    for s in {k[0] for k in m}:
+        return [_claim(t, "inconclusive", absent) for t in texts]
+    all_runs = [i for p in points for i in p["run_ids"]]
+    q = _qualification(all_runs, judged, budget)
+    offsets = sorted({p["offset_mm"] for p in points})
+    clearances = sorted({p["clearance_mm"] for p in points})
+    # 1. the smallest offset against the largest, per space and clearance; the larger clearance against the smaller
+    sides, parts = [], []
+    for s in [s for s in SPACES if any(p["action_space"] == s for p in points)]:
         for c in clearances:
-            vals = [m[(s, c, o)] for o in offsets if (s, c, o) in m]
-            if any(b > a for a, b in zip(vals, vals[1:])):
-                bad.append(f"{SHORT.get(s, s)} {c:g} mm rises with the offset ({', '.join(f'{v:.2f}' for v in vals)})")
+            at = {p["offset_mm"]: p for p in points if p["action_space"] == s and p["clearance_mm"] == c}
+            if len(at) < 2:
+                continue
+            lo, hi = at[min(at)], at[max(at)]
+            sides.append(separated(lo["success_ci"], hi["success_ci"]))
+            parts.append(f"{SHORT[s]} {c:g} mm: {min(at):g} mm offset {_rate_text(_pool([lo]))} vs {max(at):g} mm {_rate_text(_pool([hi]))}")
         if len(clearances) > 1:
-            lo, hi = clearances[0], clearances[-1]
-            for o in offsets:
-                if (s, lo, o) in m and (s, hi, o) in m and m[(s, lo, o)] > m[(s, hi, o)]:
-                    bad.append(f"{SHORT.get(s, s)} at {o:g} mm offset: {lo:g} mm clearance {m[(s, lo, o)]:.2f} > {hi:g} mm {m[(s, hi, o)]:.2f}")
-    flat = all(v == 0.0 for v in m.values()) or all(v == 1.0 for v in m.values())
-    first = _claim(texts[0], "refuted" if bad or flat else "reproduced",
-                   "; ".join(bad) if bad else ("every rate is the same (" + f"{next(iter(m.values())):.2f}): nothing decreases" if flat
-                                               else "non-increasing in the offset at each clearance, and no higher at the smaller clearance"))
-    overall = {s: float(np.mean([v for k, v in m.items() if k[0] == s])) for s in SPACES if any(k[0] == s for k in m)}
-    order = ", ".join(f"{SHORT[s]} {v:.2f}" for s, v in overall.items())
-    ok = overall["joint_position"] > overall["cartesian_impedance"] > overall["variable_impedance"]
-    second = _claim(texts[1], "reproduced" if ok else "refuted",
-                    f"mean success over offsets and clearances: {order}")
+            wide = _pool([p for p in points if p["action_space"] == s and p["clearance_mm"] == clearances[-1]])
+            narrow = _pool([p for p in points if p["action_space"] == s and p["clearance_mm"] == clearances[0]])
+            sides.append(separated(wide["ci"], narrow["ci"]))
+            parts.append(f"{SHORT[s]}: {clearances[-1]:g} mm clearance {_rate_text(wide)} vs {clearances[0]:g} mm {_rate_text(narrow)}")
+    why1 = "; ".join(parts)
+    if any(side == -1 for side in sides) and q is None:
+        first = _claim(texts[0], "refuted", "a rate rises with the offset or at the smaller clearance beyond its interval: " + why1)
+    elif sides and all(side == 1 for side in sides):
+        first = _claim(texts[0], "reproduced", why1)
+    else:
+        first = _claim(texts[0], "inconclusive", "intervals overlap: " + why1 + (f"; {q}" if q else "") + _untrained_note(all_runs, judged))
+    # 2. the ranking JP > CI > VCI over every offset and clearance
+    overall = {s: _pool([p for p in points if p["action_space"] == s]) for s in SPACES}
+    run_scores = {s: _runs_by_clearance({(p["clearance_mm"], rid): rr for p in points if p["action_space"] == s
+                                         for rid, rr in zip(p["run_ids"], p["run_rates"])}) for s in SPACES}
+    pois = {f"{SHORT[a]}>{SHORT[b]}": probability_of_improvement(run_scores[a], run_scores[b])
+            for a, b in (("joint_position", "cartesian_impedance"), ("cartesian_impedance", "variable_impedance"))}
+    order = ", ".join(f"{SHORT[s]} {_rate_text(v)}" for s, v in overall.items())
+    poi_text = ", ".join(f"P({k}) {v['poi']:.2f} ({_ci_text(v['poi_ci'])})" for k, v in pois.items() if v["poi"] is not None)
+    pairs = [separated(overall["joint_position"]["ci"], overall["cartesian_impedance"]["ci"]),
+             separated(overall["cartesian_impedance"]["ci"], overall["variable_impedance"]["ci"])]
+    why2 = f"success over offsets and clearances: {order}; over runs: {poi_text}"
+    if all(p == 1 for p in pairs):
+        second = _claim(texts[1], "reproduced", why2, probability_of_improvement=pois)
+    elif any(p == -1 for p in pairs) and q is None:
+        second = _claim(texts[1], "refuted", why2, probability_of_improvement=pois)
+    else:
+        second = _claim(texts[1], "inconclusive", "intervals overlap or the order is reversed within them: " + why2
+                        + (f"; {q}" if q else ""), probability_of_improvement=pois)
     return [first, second]
 
 
 # --- q_desired -----------------------------------------------------------------------------------------
 
 
-def q_desired_panel(runs: list[RunInfo], recording: dict | None, missing: list[str]) -> dict:
+def q_desired_panel(runs: list[RunInfo], recording: dict | None, missing: list[str], *, judged: dict[int, Judged] | None = None,
+                    budget_env_steps: int = 4_000_000) -> dict:
     """``recording``: one recorded disturbance episode of a joint-position run: ``run_id``, ``evaluation_id``,
-    ``episode_id``, ``disturbance_n``, ``q_desired`` (T x 2 x 7) and ``disturbance_active`` (T)."""
+    ``episode_id``, ``disturbance_n``, ``q_desired`` (T x 2 x 7), ``disturbance_active`` (T), and
+    ``reference_q_desired`` (T' x 2 x 7: the same start without the push; None where it was not stored).
+
+    The test: the policy reacts when, within ``REACTION_STEPS`` of the push's start, its q_desired departs from
+    the reference's by more than the reference's own largest step-to-step change over the episode."""
+    judged = judged or {}
     text = CLAIMS["q_desired"][0]
+    title = "Desired joint positions after a disturbance (Fig. 8)"
     if recording is None:
-        why = "no recorded disturbance episode of a joint-position run yet" + (f" ({'; '.join(missing[:3])})" if missing else "")
-        return _panel("q_desired", "Desired joint positions after a disturbance (Fig. 8)", [_claim(text, "pending", why)], {}, missing)
+        if missing:
+            why = f"no recorded disturbance episode of a joint-position run yet ({'; '.join(missing[:3])})"
+            return _panel("q_desired", title, [_claim(text, "pending", why)], {}, missing)
+        return _panel("q_desired", title, [_claim(text, "inconclusive", "the study recorded no disturbance episode of a "
+                                                                          "joint-position run")], {}, missing)
     q = np.asarray(recording["q_desired"], dtype=float)
     active = np.asarray(recording["disturbance_active"], dtype=bool)
     window = [int(np.argmax(active)), int(len(active) - np.argmax(active[::-1]))] if active.any() else None
     steps = np.arange(1, len(q) + 1)
-    # How fast q_desired moves per step, before and during the push (rad per step, the largest joint).
-    speed = np.r_[0.0, np.abs(np.diff(q, axis=0)).max(axis=(1, 2))] if len(q) else np.zeros(0)
-    why = "a claim about how the policy reacts, shown by the trajectory"
-    if window is not None and window[0] > 1:
-        before = float(speed[1:window[0]].mean()) if window[0] > 1 else None
-        during = float(speed[window[0]:window[1]].mean())
-        why += f"; mean largest q_desired change per step: {before:.4f} rad before the push, {during:.4f} rad during it"
+    ref = recording.get("reference_q_desired")
+    ref = None if ref is None else np.asarray(ref, dtype=float)
     data = {"run_id": recording["run_id"], "evaluation_id": recording["evaluation_id"], "episode_id": recording["episode_id"],
             "disturbance_n": recording.get("disturbance_n"), "steps": steps.tolist(), "window": window,
             "arms": [{"arm": arm, "joints": [q[:, arm, j].round(5).tolist() for j in range(q.shape[2])]} for arm in range(q.shape[1])]}
-    return _panel("q_desired", "Desired joint positions after a disturbance (Fig. 8)", [_claim(text, "shown", why)], data, missing)
+    if ref is not None:
+        data["reference"] = [{"arm": arm, "joints": [ref[:, arm, j].round(5).tolist() for j in range(ref.shape[2])]} for arm in range(ref.shape[1])]
+    q_ok = _qualification([recording["run_id"]], judged, budget_env_steps) if judged else None
+    push = f"push of {recording.get('disturbance_n') or 0:.1f} N"
+    if window is None:
+        claim = _claim(text, "inconclusive", f"the recorded episode has no push ({push})")
+    elif ref is None:
+        claim = _claim(text, "inconclusive", "the undisturbed reference of the recorded episode was not stored (recorded before it was)")
+    else:
+        start = window[0]
+        end = min(start + REACTION_STEPS, len(q), len(ref))
+        ref_motion = np.abs(np.diff(ref, axis=0)).max(axis=(1, 2)) if len(ref) > 1 else np.zeros(1)
+        variation = float(ref_motion.max())
+        departure = float(np.abs(q[start:end] - ref[start:end]).max()) if end > start else 0.0
+        numbers = (f"{push}; within {REACTION_STEPS} steps of its start q_desired departs from the undisturbed reference's by "
+                   f"{departure:.4f} rad at most, against the reference's own largest step-to-step change of {variation:.4f} rad")
+        data["reaction"] = {"departure_rad": departure, "reference_variation_rad": variation, "steps": REACTION_STEPS}
+        if departure > variation:
+            claim = _claim(text, "reproduced", numbers)
+        elif q_ok is None and judged:
+            claim = _claim(text, "refuted", numbers)
+        else:
+            claim = _claim(text, "inconclusive", numbers + (f"; {q_ok}" if q_ok else ""))
+    return _panel("q_desired", title, _of_trained_policies([claim], [recording["run_id"]], judged), data, missing)
 
 
 # --- transfer ------------------------------------------------------------------------------------------
 
 
-def transfer_panel(runs: list[RunInfo], evals: list[EvalInfo], episodes: dict[int, list[dict]], applies=lambda r: True) -> dict:
+def transfer_panel(runs: list[RunInfo], evals: list[EvalInfo], episodes: dict[int, list[dict]], *,
+                   judged: dict[int, Judged] | None = None, budget_env_steps: int = 4_000_000, applies=lambda r: True) -> dict:
+    judged = judged or {}
     missing, members = missing_evaluations(runs, evals, "transfer", applies)
     run_of = {r.id: r for r in members}
-    per: dict[str, dict[int, float]] = {}
+    per: dict[str, dict[int, tuple[int, int]]] = {}
     for e in evals:
         if e.panel == "transfer" and e.run_id in run_of and episodes.get(e.id):
-            per.setdefault(run_of[e.run_id].action_space, {})[e.run_id] = _rate(episodes[e.id])
+            rows = episodes[e.id]
+            per.setdefault(run_of[e.run_id].action_space, {})[e.run_id] = (sum(map(_physical, rows)), len(rows))
     bars = []
     for space in sorted(per, key=_space_order):
-        mean, std = _ms(list(per[space].values()))
+        rates = [k / n for k, n in per[space].values()]
+        mean, std = _ms(rates)
+        pooled = rate(sum(k for k, _ in per[space].values()), sum(n for _, n in per[space].values()))
         bars.append({"action_space": space, "runs": len(per[space]), "run_ids": sorted(per[space]),
-                     "clearances_mm": sorted({run_of[i].clearance_mm for i in per[space]}), "mean_success": mean, "std_success": std})
-    texts = CLAIMS["transfer"]
+                     "clearances_mm": sorted({run_of[i].clearance_mm for i in per[space]}), "mean_success": mean, "std_success": std,
+                     "success": pooled["rate"], "success_ci": pooled["ci"], "k": pooled["k"], "n": pooled["n"], "run_rates": rates})
+    texts = [f"{t} (simulation proxy: real_safe)" for t in CLAIMS["transfer"]]
     absent = _absent({b["action_space"] for b in bars})
-    if missing or absent:
-        why = (f"{len(missing)} missing: " + "; ".join(missing[:5])) if missing else absent
-        claims = [_claim(t, "pending", why) for t in texts]
+    if missing:
+        claims = [_claim(t, "pending", f"{len(missing)} missing: " + "; ".join(missing[:5])) for t in texts]
+    elif absent:
+        claims = [_claim(t, "inconclusive", absent) for t in texts]
     else:
-        m = {b["action_space"]: b["mean_success"] for b in bars}
-        numbers = ", ".join(f"{SHORT[s]} {m[s]:.2f}" for s in SPACES)
-        ci_best = m["cartesian_impedance"] > max(m["joint_position"], m["variable_impedance"])
-        jp_last = m["joint_position"] < min(m["cartesian_impedance"], m["variable_impedance"])
-        claims = [_claim(texts[0], "reproduced" if ci_best else "refuted", f"mean success over seeds: {numbers}"),
-                  _claim(texts[1], "reproduced" if jp_last else "refuted", f"mean success over seeds: {numbers}")]
-    return _panel("transfer", "Transfer to safety-limited control (Fig. 9; simulation here)", claims, {"bars": bars}, missing,
-                  note=TRANSFER_NOTE)
+        m = {b["action_space"]: b for b in bars}
+        all_runs = [i for b in bars for i in b["run_ids"]]
+        q = _qualification(all_runs, judged, budget_env_steps)
+        pois = {f"{SHORT[a]}>{SHORT[b]}": probability_of_improvement(m[a]["run_rates"], m[b]["run_rates"])
+                for a, b in (("cartesian_impedance", "joint_position"), ("cartesian_impedance", "variable_impedance"),
+                             ("variable_impedance", "joint_position"))}
+        numbers = (", ".join(f"{SHORT[s]} {_rate_text(_pool([m[s]]))}" for s in SPACES) + "; over runs: "
+                   + ", ".join(f"P({k}) {v['poi']:.2f} ({_ci_text(v['poi_ci'])})" for k, v in pois.items()))
+        jp, ci, vci = (m[s]["success_ci"] for s in SPACES)
+
+        def verdict(sides: list[int]) -> str:
+            if all(s == 1 for s in sides):
+                return "reproduced"
+            if any(s == -1 for s in sides) and q is None:
+                return "refuted"
+            return "inconclusive"
+
+        best = verdict([separated(ci, jp), separated(ci, vci)])
+        last = verdict([separated(ci, jp), separated(vci, jp)])
+        tail = (f"; {q}" if q else "") + _untrained_note(all_runs, judged)
+        claims = [_claim(texts[0], best, numbers + (tail if best == "inconclusive" else ""), probability_of_improvement=pois),
+                  _claim(texts[1], last, numbers + (tail if last == "inconclusive" else ""), probability_of_improvement=pois)]
+    claims = _of_trained_policies(claims, [i for b in bars for i in b["run_ids"]], judged)
+    capped = cap_notes(members, "real_safe")
+    for claim in claims:
+        if capped and claim["verdict"] != "pending":
+            claim["why"] += "; " + "; ".join(capped)
+    return _panel("transfer", "Transfer to safety-limited control (Fig. 9; simulation proxy: real_safe)", claims,
+                  {"bars": bars, "models": _models(evals, "transfer", set(run_of)), "capped": capped}, missing, note=TRANSFER_NOTE)
 
 
 # --- CSV --------------------------------------------------------------------------------------------
@@ -406,6 +800,9 @@ def panel_rows(panel: dict, code_of: dict[int, str | None]) -> tuple[list[str], 
     def code(run_ids):
         return ";".join(sorted({code_of.get(i) or "unknown" for i in run_ids}))
 
+    def lo_hi(ci):
+        return (None, None) if ci is None else (ci[0], ci[1])
+
     d = panel["data"]
     name = panel["panel"]
     if name == "learning":
@@ -415,20 +812,25 @@ def panel_rows(panel: dict, code_of: dict[int, str | None]) -> tuple[list[str], 
                 for x, m, s, n in zip(g[axis]["x"], g[axis]["mean"], g[axis]["std"], g[axis]["n"])]
     elif name == "disturbance":
         header = ["action_space", "clearance_mm", "offset_lo_mm", "offset_hi_mm", "episodes", "mean_duration", "std_duration",
-                  "mean_offset_mm", "run_ids", "code"]
+                  "mean_duration_ci_low", "mean_duration_ci_high", "mean_offset_mm", "run_ids", "code"]
         rows = [[g["action_space"], g["clearance_mm"], b["lo_mm"], b["hi_mm"], b["episodes"], b["mean_duration"], b["std_duration"],
-                 b["mean_offset_mm"], " ".join(map(str, g["run_ids"])), code(g["run_ids"])] for g in d.get("groups", []) for b in g["bins"]]
+                 *lo_hi(b["mean_duration_ci"]), b["mean_offset_mm"], " ".join(map(str, g["run_ids"])), code(g["run_ids"])]
+                for g in d.get("groups", []) for b in g["bins"]]
     elif name == "peg_offset":
-        header = ["action_space", "clearance_mm", "offset_mm", "runs", "mean_success", "std_success", "run_ids", "code"]
-        rows = [[p["action_space"], p["clearance_mm"], p["offset_mm"], p["runs"], p["mean_success"], p["std_success"],
-                 " ".join(map(str, p["run_ids"])), code(p["run_ids"])] for p in d.get("points", [])]
+        header = ["action_space", "clearance_mm", "offset_mm", "runs", "episodes", "success", "success_ci_low", "success_ci_high",
+                  "mean_success", "std_success", "run_ids", "code"]
+        rows = [[p["action_space"], p["clearance_mm"], p["offset_mm"], p["runs"], p["n"], p["success"], *lo_hi(p["success_ci"]),
+                 p["mean_success"], p["std_success"], " ".join(map(str, p["run_ids"])), code(p["run_ids"])] for p in d.get("points", [])]
     elif name == "q_desired":
-        header = ["step", "arm", "joint", "q_desired_rad", "disturbance_active", "run_id", "code"]
+        header = ["step", "arm", "joint", "q_desired_rad", "reference_q_desired_rad", "disturbance_active", "run_id", "code"]
         window = d.get("window") or [0, 0]
-        rows = [[step, a["arm"], j, v, window[0] < step <= window[1], d["run_id"], code([d["run_id"]])]
-                for a in d.get("arms", []) for j, values in enumerate(a["joints"]) for step, v in zip(d["steps"], values)]
+        ref = {(a["arm"], j): values for a in d.get("reference", []) for j, values in enumerate(a["joints"])}
+        rows = [[step, a["arm"], j, v, (ref.get((a["arm"], j)) or [])[k] if k < len(ref.get((a["arm"], j)) or []) else None,
+                 window[0] < step <= window[1], d["run_id"], code([d["run_id"]])]
+                for a in d.get("arms", []) for j, values in enumerate(a["joints"]) for k, (step, v) in enumerate(zip(d["steps"], values))]
     else:
-        header = ["action_space", "runs", "mean_success", "std_success", "run_ids", "code"]
-        rows = [[b["action_space"], b["runs"], b["mean_success"], b["std_success"], " ".join(map(str, b["run_ids"])), code(b["run_ids"])]
-                for b in d.get("bars", [])]
+        header = ["action_space", "runs", "episodes", "success", "success_ci_low", "success_ci_high", "mean_success", "std_success",
+                  "run_ids", "code"]
+        rows = [[b["action_space"], b["runs"], b["n"], b["success"], *lo_hi(b["success_ci"]), b["mean_success"], b["std_success"],
+                 " ".join(map(str, b["run_ids"])), code(b["run_ids"])] for b in d.get("bars", [])]
     return header, rows

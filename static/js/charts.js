@@ -42,7 +42,8 @@ export function joinSeries(series) {
 }
 
 /**
- * lineChart(el, id, {title, xLabel, yLabel, series: [{label, points}], bands: [{label, x, mean, std}], shade, yRange})
+ * lineChart(el, id, {title, xLabel, yLabel, series: [{label, points}], bands: [{label, x, mean, std | lo, hi}], shade, yRange})
+ * A band is mean +- std, or the interval [lo, hi] where the band gives one (e.g. a 95% interval).
  * Replaces the chart registered under id (live updates redraw in place).
  */
 export function lineChart(el, id, opts) {
@@ -53,8 +54,8 @@ export function lineChart(el, id, opts) {
     data = [xs];
     opts.bands.forEach((b, i) => {
       const c = color(i);
-      const lo = b.mean.map((m, k) => (m === null ? null : m - b.std[k]));
-      const hi = b.mean.map((m, k) => (m === null ? null : m + b.std[k]));
+      const lo = b.lo ?? b.mean.map((m, k) => (m === null ? null : m - b.std[k]));
+      const hi = b.hi ?? b.mean.map((m, k) => (m === null ? null : m + b.std[k]));
       const base = data.length;
       data.push(hi, b.mean, lo);
       series.push({ label: `${b.label} +std`, stroke: withAlpha(c, 0.25), width: 1, points: { show: false } });
@@ -142,7 +143,9 @@ export function barChart(el, id, opts) {
   canvas.style.width = `${width}px`; canvas.style.height = `${height}px`;
   const ctx = canvas.getContext("2d");
   ctx.scale(ratio, ratio);
-  const [lo, hi] = opts.yRange || [0, Math.max(1e-9, ...opts.bars.map((b) => (b.mean ?? 0) + (b.std ?? 0)))];
+  // a bar's whisker: [b.lo, b.hi] where given (an interval), else mean +- std
+  const whisker = (b) => (b.lo !== undefined && b.lo !== null ? [b.lo, b.hi] : b.std ? [b.mean - b.std, b.mean + b.std] : null);
+  const [lo, hi] = opts.yRange || [0, Math.max(1e-9, ...opts.bars.map((b) => (whisker(b) ?? [0, b.mean ?? 0])[1]))];
   const left = 56, bottom = 30, top = 10, plotH = height - bottom - top, plotW = width - left - 10;
   const y = (v) => top + plotH * (1 - (v - lo) / (hi - lo));
   ctx.fillStyle = "#fff"; ctx.fillRect(0, 0, width, height);
@@ -158,9 +161,10 @@ export function barChart(el, id, opts) {
     ctx.fillStyle = color(i);
     if (b.mean !== null && b.mean !== undefined) {
       ctx.fillRect(x0, y(b.mean), w, y(lo) - y(b.mean));
-      if (b.std) {
+      const wk = whisker(b);
+      if (wk) {
         ctx.strokeStyle = "#333"; ctx.beginPath();
-        ctx.moveTo(x0 + w / 2, y(Math.max(lo, b.mean - b.std))); ctx.lineTo(x0 + w / 2, y(Math.min(hi, b.mean + b.std))); ctx.stroke();
+        ctx.moveTo(x0 + w / 2, y(Math.max(lo, wk[0]))); ctx.lineTo(x0 + w / 2, y(Math.min(hi, wk[1]))); ctx.stroke();
       }
     }
     ctx.fillStyle = "#333"; ctx.textAlign = "center";

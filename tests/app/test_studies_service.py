@@ -48,6 +48,7 @@ def test_a_study_with_a_failed_run_finishes(services):
 
 
 def test_the_q_desired_panel_shows_the_largest_recorded_push(services, make_env):
+    from jobs.artifacts import reference_key
     from storage import results
 
     db, store = services.db, services.store
@@ -65,6 +66,10 @@ def test_the_q_desired_panel_shows_the_largest_recorded_push(services, make_env)
         key = f"evaluations/{evaluation.id}/episodes/setting40_episode{episode}.npz"
         recording = env.unwrapped.recording()
         size = store.put_bytes(key, recording.to_bytes())
+        env.reset(seed=episode, options={"disturbance_n": 0.0, "record": True})  # its undisturbed reference
+        for _ in range(15):
+            env.step(env.action_space.sample() * 0.0)
+        store.put_bytes(reference_key(key), env.unwrapped.recording().to_bytes())
         row = {"setting": 40.0, "episode": episode, "seed": episode, "success": False, "episode_length": 15, "first_success_step": None,
                "final_goal_distance_mm": 100.0, "ee_offset_mm": 1.0, "physical_success": False, "max_penetration_mm": 0.0,
                "max_penetration_inserted_mm": 0.0, "disturbance_n": force}
@@ -72,5 +77,9 @@ def test_the_q_desired_panel_shows_the_largest_recorded_push(services, make_env)
             results.record_episode(s, evaluation.id, run.id, row, episodes_done=episode + 1, recording=(key, size, 15, {}))
     assert queue.complete(db, evaluation.id, "w")
     panel = services.studies.report(study["id"])["panels"]["q_desired"]
-    assert panel["verdict"] == "shown" and panel["data"]["disturbance_n"] == 30.0  # the largest of the three
+    assert panel["data"]["disturbance_n"] == 30.0  # the largest of the three
     assert len(panel["data"]["steps"]) == 15 and panel["data"]["window"] == [10, 15]
+    # the same (zero) action with and without the push: q_desired never departs from the reference's, and the
+    # run has no evaluation: no reaction, and nothing that could refute one
+    assert panel["data"]["reaction"]["departure_rad"] == 0.0 and len(panel["data"]["reference"]) == 2
+    assert panel["verdict"] == "inconclusive" and "0 of 1 runs converged" in panel["claims"][0]["why"]

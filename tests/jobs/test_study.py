@@ -53,6 +53,9 @@ def test_overrides_merge_table_by_table_and_null_removes():
         ({"evaluations": {"disturbance": {"episodes": 1000, "cycles": 100}}}, ["evaluations"]),
         ({"report": {"disturbance_bins_mm": [10.0, 5.0]}}, ["report"]),
         ({"name": "other"}, ["name"]),
+        # a study's evaluations judge on starts of their own, never on those that picked the best model
+        ({"evaluations": {"peg_offset": {"seed": 1_000_000}}}, ["evaluations", "peg_offset"]),
+        ({"evaluations": {"peg_offset": {"seed": 999_990, "episodes": 20}}}, ["evaluations", "peg_offset"]),
     ],
 )
 def test_bad_overrides_name_the_field(overrides, loc):
@@ -74,3 +77,17 @@ def test_disturbance_recovery_config():
         EvaluationConfig(run_id=1, kind="disturbance_recovery")
     with pytest.raises(ValueError, match=f"at most {MAX_EPISODES}"):
         EvaluationConfig(run_id=1, kind="peg_offset", settings=[1.0, 2.0, 3.0], episodes=1000, cycles=10)
+
+
+def test_the_papers_studies_refuse_episodes_shorter_than_the_oracle_needs():
+    # the fast preset's 200 steps: the joint-position oracle needs up to 233 (2 mm) and 341 (0.5 mm)
+    with pytest.raises(StudyError, match="needs up to 233 steps") as info:
+        plan("paper-reduced", {"preset": "fast"}, max_runs=100)
+    assert info.value.errors[0]["loc"] == ["preset"] and info.value.errors[0]["input"] == "fast"
+    # the Cartesian spaces fit in 200 steps in simulation, but not the transfer's real_safe profile (230-240)
+    with pytest.raises(StudyError, match=r"cartesian_impedance at 2 mm \(real_safe\) needs up to 230"):
+        plan("paper-reduced", {"preset": "fast", "grid": {"action_space": ["cartesian_impedance"]}}, max_runs=100)
+    assert len(plan("paper-reduced", {"preset": "fast", "grid": {"action_space": ["cartesian_impedance"]},
+                                      "evaluations": {"transfer": None}}, max_runs=100).runs) == 4
+    assert len(plan("smoke", max_runs=100).runs) == 6  # the smoke study's 30-step episodes: nothing to compare
+    assert all(e.config["seed"] == 3_000_000 for e in plan("paper", max_runs=100).evaluations)

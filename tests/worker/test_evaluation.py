@@ -26,7 +26,7 @@ def model_and_env(trained_run):
 def _run(model, env, **cfg):
     config = EvaluationConfig(run_id=1, **cfg)
     results, recordings = [], []
-    finished = evaluate(model, env, config, on_episode=lambda r, rec: (results.append(r), recordings.append(rec)))
+    finished = evaluate(model, env, config, on_episode=lambda r, rec, ref: (results.append(r), recordings.append(rec)))
     return finished, results, recordings
 
 
@@ -56,9 +56,9 @@ def test_skips_finished_episodes_and_stops_on_request(model_and_env):
     model, env = model_and_env
     config = EvaluationConfig(run_id=1, kind="standard", episodes=3)
     seen = []
-    assert not evaluate(model, env, config, on_episode=lambda r, rec: seen.append(r.episode), stop_requested=lambda: len(seen) >= 1)
+    assert not evaluate(model, env, config, on_episode=lambda r, rec, ref: seen.append(r.episode), stop_requested=lambda: len(seen) >= 1)
     assert seen == [0]
-    assert evaluate(model, env, config, done=[(0.0, 0)], on_episode=lambda r, rec: seen.append(r.episode))
+    assert evaluate(model, env, config, done=[(0.0, 0)], on_episode=lambda r, rec, ref: seen.append(r.episode))
     assert seen == [0, 1, 2]
 
 
@@ -100,11 +100,16 @@ def test_disturbance_recovery_draws_forces_ends_at_success_and_measures_the_push
     env = make_eval_env(ci.env_options(), ci.resolved_preset().env.max_episode_steps, config)
     try:
         assert env.unwrapped.config.terminate_on_success  # the protocol's episodes end at the first insertion
-        results, recordings = [], []
-        assert evaluate(_OracleModel(env), env, config, on_episode=lambda r, rec: (results.append(r), recordings.append(rec)))
+        results, recordings, references = [], [], []
+        assert evaluate(_OracleModel(env), env, config,
+                        on_episode=lambda r, rec, ref: (results.append(r), recordings.append(rec), references.append(ref)))
     finally:
         env.close()
     assert [r.episode for r in results] == [0, 1, 2, 3] and [r.seed for r in results] == [11, 12, 13, 14]  # episodes x cycles
+    assert all(r.reference_success for r in results)  # the oracle inserts undisturbed from every start
+    # the recorded episode comes with its undisturbed reference: the same start, no push
+    assert references[0] is not None and not references[0].disturbance_active.any() and all(ref is None for ref in references[1:])
+    np.testing.assert_allclose(references[0].ee_pose[0], recordings[0].ee_pose[0])
     forces = [r.disturbance_n for r in results]
     assert all(0.0 <= f <= 30.0 for f in forces) and len(set(forces)) == 4
     assert forces == [disturbance_magnitude(30.0, s) for s in (11, 12, 13, 14)]  # from the seed alone
@@ -132,3 +137,18 @@ def test_fast_policy_gives_sb3s_deterministic_actions(model_and_env):
     # stochastic actions are SB3's own
     a, _ = fast.predict(obs, deterministic=False)
     assert a.shape == env.action_space.shape
+
+
+def test_the_push_offset_counts_the_push_window_and_its_margin_only():
+    from worker.training.evaluation import OFFSET_MARGIN_STEPS, push_offset_mm
+
+    reference = np.zeros((200, 3))
+    path = reference.copy()
+    path[5] = [1.0, 0.0, 0.0]  # before the push (frame 10 is the state after step 10, when it starts)
+    path[40 + OFFSET_MARGIN_STEPS + 1:] = [0.0, 2.0, 0.0]  # long after it: what the policy did since
+    assert push_offset_mm(path, reference) == 0.0
+    path[25] = [0.0, 0.0, 0.012]  # during the push
+    assert push_offset_mm(path, reference) == pytest.approx(12.0)
+    path[40 + OFFSET_MARGIN_STEPS] = [0.0, 0.03, 0.0]  # the margin's last frame
+    assert push_offset_mm(path, reference) == pytest.approx(30.0)
+    assert push_offset_mm(path[:8], reference) == 0.0  # ended (inserted) before the push began

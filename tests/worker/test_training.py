@@ -6,6 +6,7 @@ import sys
 import textwrap
 from pathlib import Path
 
+import numpy as np
 import pytest
 from pydantic import ValidationError
 
@@ -17,6 +18,31 @@ from worker.training.sinks import ListSink, read_points
 from worker.training.train import build_model, make_env, train
 
 SMOKE = dict(action_space="cartesian_impedance", clearance_mm=2.0, seed=0, preset="smoke")
+
+
+def test_the_best_model_is_saved_only_by_an_evaluation_that_inserted_and_beat_the_last_best():
+    from types import SimpleNamespace
+
+    from worker.training.callbacks import EvalOutcome, TrainingHooks
+
+    rates = iter([0.0, 0.0, 0.4, 0.3, 0.4, 0.6])
+    saved = []
+
+    def evaluate(model):
+        r = next(rates)
+        return EvalOutcome(success_rate=r, mean_episode_length=1.0, physical_success_rate=r, max_penetration_mm=0.0)
+
+    hooks = TrainingHooks(
+        sink=ListSink(), counters=Counters(), total_timesteps=None, total_epochs=10, eval_every_epochs=1, checkpoint_every_epochs=100,
+        evaluate=evaluate,
+        save_checkpoint=lambda m, c, best: saved.append((c.epoch, c.best_success_rate, best)), stop_requested=lambda: False,
+    )
+    hooks.model = SimpleNamespace(num_timesteps=0, _n_updates=0)
+    for epoch in range(6):
+        hooks.counters.epoch = epoch
+        hooks.run_evaluation()
+    # epochs 0 and 1 inserted nothing: no best; then 0.4 (epoch 2), not 0.3 or 0.4 again, then 0.6
+    assert saved == [(2, 0.4, True), (5, 0.6, True)]
 
 
 def test_smoke_run_writes_metrics_checkpoints_and_a_plain_loadable_model(tmp_path):
@@ -36,9 +62,10 @@ def test_smoke_run_writes_metrics_checkpoints_and_a_plain_loadable_model(tmp_pat
     from jobs.artifacts import RUN_FILES
 
     # the layout the training function writes is the one the service reads (jobs.artifacts)
-    assert sorted(k for k, rel in RUN_FILES.items() if not (run / rel).is_file()) == []
+    # (a smoke run never inserts: it has no best model, which only an evaluation that inserted makes)
+    assert sorted(k for k, rel in RUN_FILES.items() if not (run / rel).is_file()) == ["best_model"]
     assert Counters.load(run / "checkpoints" / "latest" / "counters.json").env_steps == 300
-    assert (run / "checkpoints" / "best" / "model.zip").exists()
+    assert not (run / "checkpoints" / "best").exists() and result.best_success_rate < 0
     assert json.loads((run / "config.json").read_text())["config"]["action_space"] == "cartesian_impedance"
     # Plain SB3, in a fresh interpreter that never imports this project.
     script = textwrap.dedent(
@@ -262,6 +289,25 @@ def test_oracle_demonstrations_go_into_the_her_buffer_as_whole_episodes():
         assert float(abs(buf.actions[:500]).max()) <= 1.0
         batch = buf.sample(64)  # relabelled by HER without error
         assert batch.rewards.shape == (64, 1)
+    finally:
+        env.close()
+
+
+def test_noisy_demonstrations_store_the_executed_actions():
+    from worker.training.demonstrations import add_oracle_demonstrations
+
+    config = TrainConfig(**SMOKE, overrides={"max_episode_steps": 250, "learning_starts": 251, "buffer_size": 1000})
+    preset = config.resolved_preset()
+    env = make_env(config, preset)
+    try:
+        clean, noisy = build_model(config, preset, env, "cpu"), build_model(config, preset, env, "cpu")
+        add_oracle_demonstrations(clean, env, episodes=1, seed=0)
+        add_oracle_demonstrations(noisy, env, episodes=1, seed=0, noise=0.1)
+        a, b = clean.replay_buffer.actions[:250, 0], noisy.replay_buffer.actions[:250, 0]
+        assert np.abs(a[0] - b[0]).max() > 0.01  # the first action already differs by the noise
+        assert float(np.abs(b).max()) <= 1.0  # clipped into the action box
+        # the states differ from the first step on: the noisy episode left the oracle's path
+        assert np.abs(clean.replay_buffer.observations["observation"][1] - noisy.replay_buffer.observations["observation"][1]).max() > 0
     finally:
         env.close()
 

@@ -99,7 +99,7 @@ def test_training_and_evaluation_jobs_end_to_end(service):
     assert len(metric_steps(db, run.id, "eval/success_rate")) == 5
     with db.read() as s:
         kinds = {a.kind: a for a in s.scalars(select(Artifact).where(Artifact.job_id == run.id))}
-    assert {"model", "checkpoint_model", "replay_buffer", "best_model"} <= set(kinds)
+    assert {"model", "checkpoint_model", "replay_buffer"} <= set(kinds) and "best_model" not in kinds  # it never inserted
     model_path = service.store.root / kinds["model"].key
     assert model_path.stat().st_size == kinds["model"].size_bytes
     # Plain SB3 outside this project loads the model.
@@ -309,3 +309,5 @@ def test_a_smoke_run_with_every_demonstration_option_runs_through_a_worker_and_i
     assert names == {"train/bc_loss", "train/q_filter_accept", "train/demo_start_k", "train/demonstration_successes"}
     e = job(db, evaluation.id)
     assert e.status == "succeeded" and e.result["settings"][0]["episodes"] == 2, e.error
+    # a smoke run never inserts, so it has no best model: the evaluation of its "best" used the final model and says so
+    assert e.result["model"] == {"asked": "best", "used": "final", "epoch": 10, "env_steps": 300, "untrained": True}

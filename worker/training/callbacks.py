@@ -148,8 +148,9 @@ class TrainingHooks(BaseCallback):
                 *(self._point(f"train/{k}", v) for k, v in (self.extra_metrics() if self.extra_metrics else {}).items()),
             ]
         )
-        # The best checkpoint is the best by the success that counts: inserted, held and physical.
-        if outcome.physical_success_rate > c.best_success_rate:
+        # The best checkpoint is the best by the success that counts: inserted, held and physical. A run that
+        # never inserted in an evaluation has none (an evaluation of its "best" uses its final model instead).
+        if outcome.physical_success_rate > max(c.best_success_rate, 0.0):
             c.best_success_rate = outcome.physical_success_rate
             self.save_checkpoint(self.model, c, best=True)
 

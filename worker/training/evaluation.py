@@ -6,7 +6,9 @@ Every episode reports its deepest contact penetration and whether its success wa
 deeper than half the clearance while inserted: ``info["is_physical_success"]``, docs/ENVIRONMENT.md).
 - ``disturbance``: an external force of each magnitude (N) on the peg during steps [10, 40) (the paper's
   Fig. 7/8). Each episode also reports how far the push moved the peg arm's end-effector: the largest
-  distance between its path and the path of the same episode (same seed) without the force.
+  distance between its path and the path of the same episode (same seed) without the force (the reference),
+  over the push and the ``OFFSET_MARGIN_STEPS`` after it (later, the two episodes differ by what the policy
+  did, not by the push); and whether that undisturbed reference itself ended in a physical insertion.
 - ``peg_offset``: the peg displaced sideways on its end-effector by each offset (mm), unknown to the policy.
 - ``disturbance_recovery``: the paper's protocol (``jobs.evaluation``): per episode a force of a magnitude
   drawn uniformly from [0, setting] N (``disturbance_magnitude``) during steps [10, 40), the episode ending at
@@ -27,9 +29,11 @@ import gymnasium as gym
 import numpy as np
 import envs
 from envs.recording import EpisodeRecording
+from envs.task import DISTURBANCE_STEPS
 from jobs.evaluation import EvaluationConfig
 
 TRANSFER_INITIAL_OFFSET = 0.05  # the paper's 5% initial joint deviation for the transfer study
+OFFSET_MARGIN_STEPS = 20  # the end-effector offset is measured over the push and this many steps after it
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,6 +52,9 @@ class EpisodeResult:
     max_penetration_mm: float | None = None  # the deepest contact of the episode
     max_penetration_inserted_mm: float | None = None  # ... while the peg was inserted
     disturbance_n: float | None = None  # the force's magnitude (disturbance kinds)
+    # disturbance kinds: whether the same start without the force ended in a physical insertion (what recovery
+    # is judged against); None on other kinds and on rows stored before it
+    reference_success: bool | None = None
 
 
 def disturbance_magnitude(setting: float, seed: int) -> float:
@@ -88,14 +95,15 @@ def evaluate(
     config: EvaluationConfig,
     *,
     done: Iterable[tuple[float, int]] = (),
-    on_episode: Callable[[EpisodeResult, EpisodeRecording | None], None],
+    on_episode: Callable[[EpisodeResult, EpisodeRecording | None, EpisodeRecording | None], None],
     stop_requested: Callable[[], bool] = lambda: False,
 ) -> bool:
-    """Run every (setting, episode) not in ``done``, handing each result (and its recording, for the first
-    ``config.record`` episodes of a setting) to ``on_episode`` as it finishes. Returns False if a stop request
-    ended it early (resume by passing the finished pairs as ``done``)."""
+    """Run every (setting, episode) not in ``done``, handing each result (and, for the first ``config.record``
+    episodes of a setting, its recording and that of its undisturbed reference, where the kind has one) to
+    ``on_episode`` as it finishes. Returns False if a stop request ended it early (resume by passing the
+    finished pairs as ``done``)."""
     finished = set(done)
-    references: dict[int, np.ndarray] = {}  # seed -> the undisturbed end-effector path (disturbance only)
+    references: dict[int, tuple[EpisodeRecording, bool]] = {}  # seed -> the undisturbed episode (disturbance only)
     need_path = config.kind in ("disturbance", "disturbance_recovery")
     for setting in config.setting_values:
         for episode in range(config.episodes_per_setting):
@@ -107,28 +115,34 @@ def evaluate(
             options = episode_options(config.kind, setting, seed)
             keep = episode < config.record_per_setting
             info, recording, first_success, steps = run_episode(model, env, seed, {**options, "record": keep or need_path})
-            ee_offset = None
+            ee_offset = reference = reference_success = None
             if need_path:
                 if seed not in references:
-                    _, ref, _, _ = run_episode(model, env, seed, {"disturbance_n": 0.0, "record": True})
-                    references[seed] = ref.ee_pose[:, 0, :3]
-                ee_offset = _path_offset_mm(recording.ee_pose[:, 0, :3], references[seed])
+                    ref_info, ref, _, _ = run_episode(model, env, seed, {"disturbance_n": 0.0, "record": True})
+                    references[seed] = (ref, bool(ref_info["is_physical_success"]))
+                reference, reference_success = references[seed]
+                ee_offset = push_offset_mm(recording.ee_pose[:, 0, :3], reference.ee_pose[:, 0, :3])
             result = EpisodeResult(
                 setting=setting, episode=episode, seed=seed, success=bool(info["is_success"]), episode_length=steps,
                 first_success_step=first_success, final_goal_distance_mm=float(info["goal_distance_mm"]),
                 ee_offset_mm=ee_offset, physical_success=bool(info["is_physical_success"]),
                 max_penetration_mm=float(info["max_penetration_mm"]),
                 max_penetration_inserted_mm=float(info["max_penetration_inserted_mm"]),
-                disturbance_n=options.get("disturbance_n"),
+                disturbance_n=options.get("disturbance_n"), reference_success=reference_success,
             )
-            on_episode(result, recording if keep else None)
+            on_episode(result, recording if keep else None, reference if keep else None)
     return True
 
 
-def _path_offset_mm(path: np.ndarray, reference: np.ndarray) -> float:
-    """Largest distance between two end-effector paths over their common frames, mm."""
-    n = min(len(path), len(reference))
-    return float(np.max(np.linalg.norm(path[:n] - reference[:n], axis=1)) * 1000.0)
+def push_offset_mm(path: np.ndarray, reference: np.ndarray) -> float:
+    """Largest distance (mm) between an end-effector path and its reference's over the push window and the
+    ``OFFSET_MARGIN_STEPS`` after it (frame ``t`` is the state after ``t`` steps; frame 0 the reset), within
+    the frames both have (an episode that ended at its insertion is shorter)."""
+    start, end = DISTURBANCE_STEPS
+    n = min(len(path), len(reference), end + OFFSET_MARGIN_STEPS + 1)
+    if n <= start:
+        return 0.0
+    return float(np.max(np.linalg.norm(path[start:n] - reference[start:n], axis=1)) * 1000.0)
 
 
 def summarize(results: list[EpisodeResult], kind: str) -> list[dict]:

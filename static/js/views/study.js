@@ -10,6 +10,8 @@ const SHORT = { joint_position: "JP", cartesian_impedance: "CI", variable_impeda
 const ORDER = ["learning", "disturbance", "peg_offset", "q_desired", "transfer"];
 const runLinks = (ids) => html`${ids.map((id, i) => html`${i ? " " : ""}<a href="#/runs/${id}">${id}</a>`)}`;
 const counts = (c) => Object.entries(c).map(([k, v]) => `${v} ${k}`).join(", ") || "none";
+const ci = (c) => (c ? `(${fmt(c[0])}–${fmt(c[1])})` : "");
+const binLabel = (b) => (b.hi_mm === null ? `≥${b.lo_mm}` : `${b.lo_mm}-${b.hi_mm}`);
 const clearances = (items) => [...new Set(items.map((g) => g.clearance_mm))].sort((a, b) => b - a);
 
 function claimsHtml(panel) {
@@ -34,8 +36,8 @@ function drawLearning(el, panel, xAxis) {
     const bands = mine.map((g) => ({ label: `${SHORT[g.action_space] ?? g.action_space} (${g.run_ids.length} seed${g.run_ids.length === 1 ? "" : "s"})`, x: grid, ...resample(g[xAxis], grid) }));
     lineChart(box, `study-learning-${c}`, { xLabel: xAxis === "epoch" ? "epochs" : "env steps", yLabel: "physical success", yRange: [0, 1], bands });
   }
-  el.querySelector(".panel-table").innerHTML = html`<table><thead><tr><th>action space</th><th>clearance</th><th>last evaluation, mean ± std</th><th>converged runs</th><th>runs</th></tr></thead><tbody>
-    ${groups.map((g) => html`<tr><td>${g.action_space}</td><td>${g.clearance_mm} mm</td><td>${fmt(g.final.mean)} ± ${fmt(g.final.std)}</td><td>${g.final.converged_runs} of ${g.run_ids.length}</td><td>${runLinks(g.run_ids)}</td></tr>`)}</tbody></table>`;
+  el.querySelector(".panel-table").innerHTML = html`<table><thead><tr><th>action space</th><th>clearance</th><th>last evaluation, mean ± std over runs</th><th title="interquartile mean over runs, 95% stratified bootstrap interval (rliable)">IQM (95%)</th><th>last ${panel.data.converge_k} evaluations pooled (95%)</th><th title="a run converged: its last ${panel.data.converge_k} evaluations all >= ${panel.data.converged_at}">converged runs</th><th>env steps trained</th><th>runs</th></tr></thead><tbody>
+    ${groups.map((g) => html`<tr><td>${g.action_space}</td><td>${g.clearance_mm} mm</td><td>${fmt(g.final.mean)} ± ${fmt(g.final.std)}</td><td>${fmt(g.final.iqm)} ${ci(g.final.iqm_ci)}</td><td>${fmt(g.final.last_k)} ${ci(g.final.last_k_ci)} of ${g.final.last_k_episodes}</td><td>${g.final.converged_runs} of ${g.final.n_runs}</td><td>${g.runs.map((r) => r.env_steps).join(", ")}</td><td>${runLinks(g.run_ids)}</td></tr>`)}</tbody></table>`;
 }
 
 function drawDisturbance(el, panel) {
@@ -43,16 +45,17 @@ function drawDisturbance(el, panel) {
   const cls = clearances(groups);
   el.querySelector(".panel-charts").innerHTML = cls.length ? html`${cls.map((c) => chartBox(`study-disturbance-${c}`, `${c} mm clearance`))}` : html`<p class="muted">no disturbance episodes yet</p>`;
   const edges = panel.data.edges_mm;
-  const centers = edges.slice(0, -1).map((e, i) => (e + edges[i + 1]) / 2);
+  // bin centres; the open last bin is drawn one bin width past the last edge
+  const centers = edges.map((e, i) => (i + 1 < edges.length ? (e + edges[i + 1]) / 2 : e + (e - edges[i - 1]) / 2));
   for (const c of cls) {
     const mine = groups.filter((g) => g.clearance_mm === c);
     const bands = mine.map((g) => ({ label: SHORT[g.action_space] ?? g.action_space, x: centers,
-      mean: g.bins.map((b) => b.mean_duration), std: g.bins.map((b) => b.std_duration ?? 0) }));
-    lineChart(el.querySelector(`[id="study-disturbance-${c}"]`), `study-disturbance-${c}`, { xLabel: "end-effector offset, mm (bin centre)", yLabel: "episode duration, steps", bands });
+      mean: g.bins.map((b) => b.mean_duration), lo: g.bins.map((b) => b.mean_duration_ci?.[0] ?? null), hi: g.bins.map((b) => b.mean_duration_ci?.[1] ?? null) }));
+    lineChart(el.querySelector(`[id="study-disturbance-${c}"]`), `study-disturbance-${c}`, { xLabel: "end-effector offset, mm (bin centre; band: 95% interval)", yLabel: "episode duration, steps", bands });
   }
-  el.querySelector(".panel-table").innerHTML = html`<table><thead><tr><th>action space</th><th>clearance</th><th>episodes</th><th>inserted</th><th>duration, mean ± std</th><th>per bin (mm: mean, n)</th><th>runs</th></tr></thead><tbody>
-    ${groups.map((g) => html`<tr><td>${g.action_space}</td><td>${g.clearance_mm} mm</td><td>${g.episodes}</td><td>${fmt(g.inserted)}</td><td>${fmt(g.mean_duration, 1)} ± ${fmt(g.std_duration, 1)}</td>
-      <td>${g.bins.filter((b) => b.episodes).map((b) => `${b.lo_mm}-${b.hi_mm}: ${fmt(b.mean_duration, 0)} (${b.episodes})`).join(", ")}</td><td>${runLinks(g.run_ids)}</td></tr>`)}</tbody></table>`;
+  el.querySelector(".panel-table").innerHTML = html`<table><thead><tr><th>action space</th><th>clearance</th><th>episodes</th><th>inserted (95%)</th><th title="the same starts without the push">reference inserted</th><th title="of the starts whose reference inserted">recovered (95%)</th><th>duration, mean (95%)</th><th>per bin (mm: mean, n)</th><th>runs</th></tr></thead><tbody>
+    ${groups.map((g) => html`<tr><td>${g.action_space}</td><td>${g.clearance_mm} mm</td><td>${g.episodes}</td><td>${fmt(g.inserted)} ${ci(g.inserted_ci)}</td><td>${fmt(g.reference_inserted)}</td><td>${fmt(g.recovered)} ${ci(g.recovered_ci)} of ${g.recovered_of}</td><td>${fmt(g.mean_duration, 1)} ${ci(g.mean_duration_ci)}</td>
+      <td>${g.bins.filter((b) => b.episodes).map((b) => `${binLabel(b)}: ${fmt(b.mean_duration, 0)} (${b.episodes})`).join(", ")}</td><td>${runLinks(g.run_ids)}</td></tr>`)}</tbody></table>`;
 }
 
 function drawPegOffset(el, panel) {
@@ -65,12 +68,13 @@ function drawPegOffset(el, panel) {
     const spaces = [...new Set(mine.map((p) => p.action_space))];
     const bands = spaces.map((s) => {
       const at = (x) => mine.find((p) => p.action_space === s && p.offset_mm === x);
-      return { label: SHORT[s] ?? s, x: xs, mean: xs.map((x) => at(x)?.mean_success ?? null), std: xs.map((x) => at(x)?.std_success ?? 0) };
+      return { label: SHORT[s] ?? s, x: xs, mean: xs.map((x) => at(x)?.success ?? null),
+        lo: xs.map((x) => at(x)?.success_ci?.[0] ?? null), hi: xs.map((x) => at(x)?.success_ci?.[1] ?? null) };
     });
-    lineChart(el.querySelector(`[id="study-peg_offset-${c}"]`), `study-peg_offset-${c}`, { xLabel: "peg offset, mm", yLabel: "physical success", yRange: [0, 1], bands });
+    lineChart(el.querySelector(`[id="study-peg_offset-${c}"]`), `study-peg_offset-${c}`, { xLabel: "peg offset, mm (band: Wilson 95% interval)", yLabel: "physical success", yRange: [0, 1], bands });
   }
-  el.querySelector(".panel-table").innerHTML = html`<table><thead><tr><th>action space</th><th>clearance</th><th>offset</th><th>success, mean ± std over runs</th><th>runs</th></tr></thead><tbody>
-    ${points.map((p) => html`<tr><td>${p.action_space}</td><td>${p.clearance_mm} mm</td><td>${p.offset_mm} mm</td><td>${fmt(p.mean_success)} ± ${fmt(p.std_success)}</td><td>${runLinks(p.run_ids)}</td></tr>`)}</tbody></table>`;
+  el.querySelector(".panel-table").innerHTML = html`<table><thead><tr><th>action space</th><th>clearance</th><th>offset</th><th>success, episodes pooled (95%)</th><th>mean ± std over runs</th><th>runs</th></tr></thead><tbody>
+    ${points.map((p) => html`<tr><td>${p.action_space}</td><td>${p.clearance_mm} mm</td><td>${p.offset_mm} mm</td><td>${p.k}/${p.n} = ${fmt(p.success)} ${ci(p.success_ci)}</td><td>${fmt(p.mean_success)} ± ${fmt(p.std_success)}</td><td>${runLinks(p.run_ids)}</td></tr>`)}</tbody></table>`;
 }
 
 function drawQDesired(el, panel) {
@@ -82,16 +86,16 @@ function drawQDesired(el, panel) {
     lineChart(el.querySelector(`[id="study-q_desired-${a.arm}"]`), `study-q_desired-${a.arm}`, { xLabel: "step", yLabel: "q_desired, rad", series, shade: d.window ? [d.window] : [] });
   }
   el.querySelector(".panel-table").innerHTML = html`<p class="muted">run <a href="#/runs/${d.run_id}">${d.run_id}</a>, evaluation ${d.evaluation_id}, episode <a href="#/episodes/${d.episode_id}">${d.episode_id}</a> (3D replay there);
-    push ${fmt(d.disturbance_n, 1)} N during steps ${d.window ? `${d.window[0] + 1}-${d.window[1]}` : "–"} (shaded)</p>`;
+    push ${fmt(d.disturbance_n, 1)} N during steps ${d.window ? `${d.window[0] + 1}-${d.window[1]}` : "–"} (shaded)${d.reaction ? html`; within ${d.reaction.steps} steps of the push q_desired departs from the undisturbed reference's by ${fmt(d.reaction.departure_rad, 4)} rad, against the reference's own largest step of ${fmt(d.reaction.reference_variation_rad, 4)} rad` : ""}</p>`;
 }
 
 function drawTransfer(el, panel) {
   const bars = panel.data.bars;
   el.querySelector(".panel-charts").innerHTML = html`${chartBox("study-transfer", "simulation, real_safe profile, 5% start deviation")}`;
-  barChart(el.querySelector("#study-transfer"), "study-transfer", { yLabel: "physical success", yRange: [0, 1],
-    bars: bars.map((b) => ({ label: SHORT[b.action_space] ?? b.action_space, mean: b.mean_success, std: b.std_success })) });
-  el.querySelector(".panel-table").innerHTML = html`<table><thead><tr><th>action space</th><th>success, mean ± std over runs</th><th>runs</th></tr></thead><tbody>
-    ${bars.map((b) => html`<tr><td>${b.action_space}</td><td>${fmt(b.mean_success)} ± ${fmt(b.std_success)}</td><td>${runLinks(b.run_ids)}</td></tr>`)}</tbody></table>`;
+  barChart(el.querySelector("#study-transfer"), "study-transfer", { yLabel: "physical success (whisker: Wilson 95%)", yRange: [0, 1],
+    bars: bars.map((b) => ({ label: SHORT[b.action_space] ?? b.action_space, mean: b.success, lo: b.success_ci?.[0], hi: b.success_ci?.[1] })) });
+  el.querySelector(".panel-table").innerHTML = html`<table><thead><tr><th>action space</th><th>success, episodes pooled (95%)</th><th>mean ± std over runs</th><th>runs</th></tr></thead><tbody>
+    ${bars.map((b) => html`<tr><td>${b.action_space}</td><td>${b.k}/${b.n} = ${fmt(b.success)} ${ci(b.success_ci)}</td><td>${fmt(b.mean_success)} ± ${fmt(b.std_success)}</td><td>${runLinks(b.run_ids)}</td></tr>`)}</tbody></table>`;
 }
 
 const DRAW = { learning: drawLearning, disturbance: drawDisturbance, peg_offset: drawPegOffset, q_desired: drawQDesired, transfer: drawTransfer };
