@@ -21,6 +21,7 @@ from envs.rotations import orientation_error, rotation_aligning
 
 MEETINGS = ("start", "home")
 JOINT_LEADS = ("rate", "full")
+INSERTIONS = ("latch", "smooth")
 
 
 class InsertionOracle:
@@ -28,7 +29,7 @@ class InsertionOracle:
     insert_step_m = 0.01
 
     def __init__(self, env, insert: bool = True, side_push_steps: int = 0, meeting: str = "start",
-                 joint_lead: str = "rate") -> None:
+                 joint_lead: str = "rate", insertion: str = "latch") -> None:
         """``insert=False`` stops after the approach: the peg is held coaxial in front of the hole.
         ``side_push_steps > 0``: a probe of contact penetration, not an insertion strategy. Once the peg is
         inserted, the peg arm pushes it sideways (horizontally, across the hole axis) as hard as its action
@@ -37,11 +38,14 @@ class InsertionOracle:
         sideways fastest, centimetres at the end-effector), then goes on inserting."""
         if meeting not in MEETINGS:
             raise ValueError(f"meeting must be one of {', '.join(MEETINGS)} (got {meeting!r})")
+        if insertion not in INSERTIONS:
+            raise ValueError(f"insertion must be one of {', '.join(INSERTIONS)} (got {insertion!r})")
         if joint_lead not in JOINT_LEADS:
             raise ValueError(f"joint_lead must be one of {', '.join(JOINT_LEADS)} (got {joint_lead!r})")
         self.env: DualArmPegInHoleEnv = env.unwrapped
         self.meeting = meeting
         self.joint_lead = joint_lead
+        self.insertion = insertion
         self.insert = insert
         self.side_push_steps = side_push_steps
         self.pushed_steps = 0
@@ -89,13 +93,22 @@ class InsertionOracle:
         tilt = np.arccos(np.clip(-np.dot(peg_rot[:, 2], axis), -1.0, 1.0))
         clearance_m = g.clearance_mm / 1000.0
         mouth = g.hole_depth_m + self.standoff_m
-        if self.insert and self.phase == "approach" and depth_coord > g.hole_depth_m:
-            if np.linalg.norm(lateral) < 0.2 * clearance_m and tilt < 0.2 * clearance_m / g.hole_depth_m:
-                self.phase = "insert"
-        if self.phase == "insert":
-            s_target = max(0.0, depth_coord - self.insert_step_m)
+        if self.insertion == "smooth" and self.insert:
+            # No latch: how far down to go is a continuous function of the pose now (inside the hole: down;
+            # above it: down as far as the peg is coaxial, full at 0.2 x the clearance, none past 0.4 x).
+            if depth_coord <= g.hole_depth_m:
+                align = 1.0
+            else:
+                lat = np.clip((0.4 * clearance_m - np.linalg.norm(lateral)) / (0.2 * clearance_m), 0.0, 1.0)
+                tilt_ok = np.clip((0.4 * clearance_m / g.hole_depth_m - tilt) / (0.2 * clearance_m / g.hole_depth_m), 0.0, 1.0)
+                align = float(lat * tilt_ok)
+            s_target = (1.0 - align) * mouth + align * max(0.0, depth_coord - self.insert_step_m)
+            self.phase = "insert" if align > 0.5 else "approach"
         else:
-            s_target = mouth
+            if self.insert and self.phase == "approach" and depth_coord > g.hole_depth_m:
+                if np.linalg.norm(lateral) < 0.2 * clearance_m and tilt < 0.2 * clearance_m / g.hole_depth_m:
+                    self.phase = "insert"
+            s_target = max(0.0, depth_coord - self.insert_step_m) if self.phase == "insert" else mouth
         peg_rot_target = rotation_aligning(peg_rot[:, 2], -axis) @ peg_rot
         tip_target = bottom + axis * s_target
         peg_origin_target = tip_target - peg_rot_target[:, 2] * g.peg_length_m

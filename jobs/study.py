@@ -22,6 +22,7 @@ from jobs.enqueue import InvalidJobConfig
 from jobs.evaluation import EvaluationConfig
 from jobs.grid import GridError, expand_grid
 from jobs.oracle_steps import cap_note
+from jobs.seeds import reserved
 from jobs.vocabulary import STUDY_NAMES, GridKey, ModelChoice, PresetName, StudyEvaluation
 
 STUDY_DIR = Path(__file__).with_name("studies")
@@ -35,11 +36,8 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
 
-# Starts a study must not evaluate on: training-time evaluations (the ones that pick the best model,
-# ``worker.training.train.EVAL_SEED_OFFSET`` + 1000 x seed) and demonstrations (``DEMO_SEED_OFFSET`` + 1000 x seed).
-RESERVED_SEEDS = (1_000_000, 3_000_000)
+STUDY_EVAL_SEED = 3_000_000  # past every run's own evaluation and demonstration starts for run seeds < 1000 (jobs.seeds)
 CAPPED_STUDIES = ("paper", "paper-reduced")  # definitions whose episode caps must fit the oracle (jobs.oracle_steps)
-STUDY_EVAL_SEED = 3_000_000
 
 
 class StudyEvaluationSpec(_Strict):
@@ -56,15 +54,6 @@ class StudyEvaluationSpec(_Strict):
     only: dict[GridKey, list[Any]] = Field(
         default_factory=dict, description="the run options it applies to (e.g. clearance_mm = [2.0]); empty: every run"
     )
-
-    @model_validator(mode="after")
-    def _fresh_starts(self):
-        lo, hi = RESERVED_SEEDS
-        last = self.seed + self.episodes * self.cycles - 1
-        if self.seed < hi and last >= lo:
-            raise ValueError(f"seed: episodes {self.seed}..{last} overlap the starts that training-time evaluations and "
-                             f"demonstrations use ({lo}..{hi - 1}), which chose the best model; use a seed >= {hi} (got {self.seed})")
-        return self
 
 
 class ReportSettings(_Strict):
@@ -196,6 +185,7 @@ def plan_from_data(data: dict[str, Any], *, max_runs: int) -> StudyPlan:
         raise StudyError(f"invalid study: {exc}", [{**e, "loc": ["run", *e["loc"]]} for e in exc.errors]) from None
     if spec.name in CAPPED_STUDIES:
         _check_caps(spec, runs)
+    _check_fresh_starts(spec, runs)
     evaluations = []
     for panel, ev in spec.evaluations.items():
         for key in ev.only:
@@ -215,6 +205,20 @@ def plan_from_data(data: dict[str, Any], *, max_runs: int) -> StudyPlan:
         raise _error(["evaluations"], f"the study's evaluations make {out.evaluation_episodes} episodes; at most {MAX_STUDY_EPISODES} are allowed",
                      out.evaluation_episodes)
     return out
+
+
+def _check_fresh_starts(spec: StudySpec, runs: list[TrainConfig]) -> None:
+    """A study's evaluations judge on starts of their own: none of a run's training-time evaluation starts (which
+    chose its best model) or demonstration starts (``jobs.seeds``)."""
+    for panel, ev in spec.evaluations.items():
+        first, last = ev.seed, ev.seed + ev.episodes * ev.cycles - 1
+        for config in runs:
+            for lo, hi in reserved(config.seed):
+                if first < hi and last >= lo:
+                    raise _error(["evaluations", panel, "seed"],
+                                 f"episodes {first}..{last} overlap starts {lo}..{hi - 1} that run seed {config.seed} uses for its "
+                                 f"training-time evaluations or demonstrations (the ones that chose its best model); pick a seed "
+                                 f"outside them (default {STUDY_EVAL_SEED})", ev.seed)
 
 
 def _check_caps(spec: StudySpec, runs: list[TrainConfig]) -> None:

@@ -18,7 +18,7 @@ import time
 import numpy as np
 import torch
 
-from envs.oracle import JOINT_LEADS, MEETINGS
+from envs.oracle import INSERTIONS, JOINT_LEADS, MEETINGS
 from jobs.config import TrainConfig
 from worker.training.demonstrations import add_oracle_demonstrations
 from worker.training.policy import FastPolicy
@@ -62,6 +62,7 @@ def main() -> None:
     parser.add_argument("--meeting", default="start", choices=MEETINGS, help="the oracle's meeting pose (envs.oracle)")
     parser.add_argument("--joint-lead", default="rate", choices=JOINT_LEADS, help="the oracle's joint-position lead (envs.oracle)")
     parser.add_argument("--demo-noise", type=float, default=0.0, help="DART noise on the demonstrations' executed actions")
+    parser.add_argument("--insertion", default="latch", choices=INSERTIONS, help="the oracle's insertion rule (envs.oracle)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     options = dict(action_space=args.action_space, clearance_mm=args.clearance_mm, seed=0, preset="demos",
@@ -79,12 +80,12 @@ def main() -> None:
         fits[label] = (model, buffer)
     start = time.perf_counter()
     stats = add_oracle_demonstrations(next(iter(fits.values()))[0], env, args.demonstrations, seed=0,
-                                      buffer=_Tee(*(b for _, b in fits.values())), meeting=args.meeting, joint_lead=args.joint_lead,
+                                      buffer=_Tee(*(b for _, b in fits.values())), meeting=args.meeting, joint_lead=args.joint_lead, insertion=args.insertion,
                                       noise=args.demo_noise)
     print(f"{args.action_space}, {args.clearance_mm:g} mm: {stats.successes}/{stats.episodes} demonstrations inserted "
           f"({stats.env_steps} env steps, {time.perf_counter() - start:.0f} s); standardised inputs: {args.normalize}; "
           f"joint_residual: {args.joint_residual}; meeting: {args.meeting}; joint lead: {args.joint_lead}; "
-          f"demo noise: {args.demo_noise:g}")
+          f"demo noise: {args.demo_noise:g}; insertion: {args.insertion}")
     for label, (model, _) in fits.items():
         start = time.perf_counter()
         loss = model.pretrain_bc(args.steps, preset.sac.batch_size)

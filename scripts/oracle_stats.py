@@ -13,7 +13,7 @@ import time
 import gymnasium as gym
 
 import envs
-from envs.oracle import JOINT_LEADS, MEETINGS, InsertionOracle
+from envs.oracle import INSERTIONS, JOINT_LEADS, MEETINGS, InsertionOracle
 
 
 def main() -> None:
@@ -26,13 +26,14 @@ def main() -> None:
     parser.add_argument("--joint-target", default="absolute", choices=["absolute", "delta"], help="joint_position's action form")
     parser.add_argument("--meeting", default="start", choices=MEETINGS, help="the oracle's meeting pose (envs.oracle)")
     parser.add_argument("--joint-lead", default="rate", choices=JOINT_LEADS, help="the oracle's joint-position lead (envs.oracle)")
+    parser.add_argument("--insertion", default="latch", choices=INSERTIONS, help="the oracle's insertion rule (envs.oracle)")
     args = parser.parse_args()
     print(f"{'action_space':<22}{'clearance mm':>13}{'inserted':>10}{'steps min/median/max':>22}{'deepest penetration mm':>24}{'wall s':>8}")
     for action_space in args.action_spaces:
         for clearance in args.clearances:
             env = gym.make(envs.ENV_ID, action_space=action_space, clearance_mm=clearance, controller_profile=args.profile,
                            joint_target=args.joint_target)
-            oracle = InsertionOracle(env, meeting=args.meeting, joint_lead=args.joint_lead)
+            oracle = InsertionOracle(env, meeting=args.meeting, joint_lead=args.joint_lead, insertion=args.insertion)
             steps, deepest, inserted = [], 0.0, 0
             start = time.perf_counter()
             for seed in range(args.first_seed, args.first_seed + args.seeds):

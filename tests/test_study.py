@@ -191,7 +191,9 @@ def test_report_view_draws_every_panel(api, smoke_study, browser, tmp_path):  # 
     assert len(verdicts) == 9 and all(v == "inconclusive" and why for v, why in verdicts), verdicts
     charts = wait_js(browser, "const k = Object.keys(window.dualarmCharts || {}); return k.length >= 9 && k;", what="the charts")
     assert {"study-learning-2", "study-learning-0.5", "study-disturbance-2", "study-peg_offset-0.5", "study-q_desired-0", "study-transfer"} <= set(charts)
-    assert len(chart_data(browser, "study-q_desired-0")) == 1 + 7  # steps and 7 joints
+    assert len(chart_data(browser, "study-q_desired-0")) == 1 + 7 + 7  # steps, 7 joints and their reference's 7 (dashed)
+    models = browser.execute_script("return document.querySelector('[data-panel=transfer] .models').innerText")
+    assert "final" in models and "untrained" in models  # smoke runs never insert: no best model
     assert chart_data(browser, "study-transfer")[0] == ["JP", "CI", "VCI"]
     text = browser.execute_script("return document.querySelector('[data-panel=transfer]').innerText")
     assert "real Franka" in text and "simulation proxy" in text  # the paper's real-robot results are the paper's

@@ -237,8 +237,11 @@ def evaluated_model(store: LocalArtifactStore, run_id: int, choice: ModelChoice,
         if store.exists(counters_key):
             counters = json.loads(store.get_bytes(counters_key))
             epoch, env_steps = counters.get("epoch"), counters.get("env_steps")
+    # a finished run without a positive best evaluation never inserted (one of before 2026-12-17 kept its first
+    # evaluation's model as "best" even so)
+    never = bool(run_result) and not run_result.get("best_success_rate")
     return {"asked": choice, "used": used, "epoch": epoch, "env_steps": env_steps,
-            "untrained": choice == "best" and used != "best"}
+            "untrained": (choice == "best" and used != "best") or never}
 
 
 def export_replay(store: LocalArtifactStore, key: str, recording) -> None:

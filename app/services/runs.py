@@ -175,5 +175,8 @@ class RunService:
             key = run_artifact_key(run_id, which)
             if self.store.exists(key):
                 return key
+        if checkpoint == "best":
+            raise NotFound(f"run {run_id} has no best model: none of its evaluations has inserted yet "
+                           "(a best model is kept only from one that did)")
         raise NotFound(f"run {run_id} has no {checkpoint or 'final'} model yet"
                        + ("" if checkpoint else " and no checkpoint"))

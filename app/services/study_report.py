@@ -9,10 +9,13 @@ Definitions (the report's, stated once):
 - a run **converged** when its last ``converge_k`` training-time evaluations all reach ``converged`` (0.9:
   the paper's "above 90%"); a group (action space x clearance) converged when at least half its runs did (the
   paper counts Cartesian impedance at 0.5 mm, 1 seed of 4 at 100%, as not converging);
-- a run is **qualified** to refute a claim when it converged or trained at least ``budget_env_steps`` (the
-  claim's budget): a run cut short is evidence of nothing but its budget;
+- a run is **qualified** to refute a learning claim when it converged or trained at least ``budget_env_steps``
+  (the claim's budget): a run cut short is evidence of nothing but its budget;
+- the robustness claims (disturbance, peg offset, q_desired, transfer) are the paper's about trained policies:
+  their panels show every run's data, and judge on the **converged runs only** (``judged_on_runs``), saying how
+  many of the evaluated runs that is;
 - a run is **untrained** when no evaluation of it ever inserted: it has no best model, its robustness
-  evaluations use its final model;
+  evaluations use its final model (and, not converged, it never counts for a robustness claim);
 - **capped**: where a run's episodes are shorter than the scripted oracle needs to insert there (measured,
   ``jobs.oracle_steps``), its success is capped, and every claim on it says so;
 - an episode's **duration** (disturbance panel) is the step of its first physical insertion, or the run's step
@@ -23,8 +26,8 @@ Definitions (the report's, stated once):
   intervals (scipy) do not; anything else is ``inconclusive``, with the intervals in its reason.
 
 Verdicts: ``pending`` while a job a claim needs is unfinished, failed or missing (``missing`` says which);
-``reproduced`` when the data shows the claim; ``refuted`` only when it shows the opposite with qualified runs
-and separated intervals; ``inconclusive`` otherwise, with why in numbers.
+``reproduced`` when the data shows the claim; ``refuted`` only when it shows the opposite with separated
+intervals, on qualified (learning) or converged (robustness) runs; ``inconclusive`` otherwise, with why in numbers.
 """
 
 from __future__ import annotations
@@ -282,28 +285,10 @@ def _steps(n: int) -> str:
     return str(n)
 
 
-def _untrained_note(run_ids: Iterable[int], judged: dict[int, Judged]) -> str:
-    ids = sorted(set(run_ids))
-    un = [i for i in ids if i in judged and judged[i].untrained]
-    return f"; {len(un)} of {len(ids)} runs never inserted in training (untrained: their final model evaluated)" if un else ""
-
-
 def cap_notes(runs: Iterable[RunInfo], profile: str = "sim") -> list[str]:
     """Where the runs' episodes are shorter than the oracle needs (``jobs.oracle_steps``): success is capped there."""
     notes = {cap_note(profile, r.action_space, r.clearance_mm, r.max_episode_steps) for r in runs}
     return sorted(n for n in notes if n)
-
-
-def _of_trained_policies(claims: list[dict], run_ids: Iterable[int], judged: dict[int, Judged]) -> list[dict]:
-    """The robustness claims are the paper's about trained policies: one the data shows on runs that did not all
-    converge is ``inconclusive``, saying so."""
-    ids = sorted(set(run_ids))
-    conv = sum(1 for i in ids if i in judged and judged[i].converged)
-    for c in claims:
-        if c["verdict"] == "reproduced" and conv < len(ids):
-            c["verdict"] = "inconclusive"
-            c["why"] += f"; shown only by runs of which {conv} of {len(ids)} converged: the claim is about trained policies"
-    return claims
 
 
 def judge_runs(runs: list[RunInfo], series: dict[int, dict[str, tuple[np.ndarray, np.ndarray]]], *, converged: float,
@@ -437,6 +422,29 @@ def _physical(row: dict) -> bool:
     return bool(row["physical_success"] if row.get("physical_success") is not None else row["success"])
 
 
+# --- the robustness panels: computed on every run, judged on the converged ones ----------------------------
+
+
+def _converged_only(run_ids: Iterable[int], judged: dict[int, Judged]) -> tuple[set[int], str]:
+    """The paper compares trained policies: the runs a robustness claim is judged on (the converged ones), and
+    a sentence saying how many of the evaluated runs that is."""
+    ids = sorted(set(run_ids))
+    conv = {i for i in ids if i in judged and judged[i].converged}
+    untrained = sum(1 for i in ids if i in judged and judged[i].untrained)
+    text = f"judged on converged runs only: {len(conv)} of {len(ids)}"
+    if untrained:
+        text += f" ({untrained} never inserted in training: untrained, their final model evaluated)"
+    return conv, text
+
+
+def _annotate(claims: list[dict], *notes: str | None) -> list[dict]:
+    extra = "; ".join(n for n in notes if n)
+    for c in claims:
+        if extra and c["verdict"] != "pending":
+            c["why"] += "; " + extra
+    return claims
+
+
 # --- disturbance ---------------------------------------------------------------------------------------
 
 
@@ -454,6 +462,16 @@ def bin_index(value: float, edges: Sequence[float]) -> int:
     return min(max(i, 0), len(edges) - 1)
 
 
+def _disturbance_stats(rows: list[dict]) -> dict:
+    durations = [row["duration"] for row in rows]
+    known = [row for row in rows if row["reference"] is not None]
+    with_ref = [row for row in known if row["reference"]]
+    return {"mean": _ms(durations)[0], "std": _ms(durations)[1], "mean_ci": mean_ci(durations),
+            "inserted": rate(sum(row["inserted"] for row in rows), len(rows)), "reference": rate(len(with_ref), len(known)),
+            "recovery": rate(sum(row["inserted"] for row in with_ref), len(with_ref)),
+            "reference_known": bool(rows) and len(known) == len(rows), "run_ids": sorted({row["run_id"] for row in rows})}
+
+
 def disturbance_panel(runs: list[RunInfo], evals: list[EvalInfo], episodes: dict[int, list[dict]], *, edges: Sequence[float],
                       recovered: float, judged: dict[int, Judged] | None = None, budget_env_steps: int = 4_000_000,
                       applies=lambda r: True) -> dict:
@@ -468,9 +486,8 @@ def disturbance_panel(runs: list[RunInfo], evals: list[EvalInfo], episodes: dict
         for ep in episodes.get(e.id, []):
             rows.append({"key": _group_key(r), "offset": ep.get("ee_offset_mm") or 0.0, "duration": duration(ep, r.max_episode_steps),
                          "inserted": _physical(ep), "reference": ep.get("reference_success"), "run_id": r.id})
-    groups, stats = [], {}
-    keys = sorted({row["key"] for row in rows}, key=lambda k: (_space_order(k[0]), -k[1]))
-    for key in keys:
+    groups = []
+    for key in sorted({row["key"] for row in rows}, key=lambda k: (_space_order(k[0]), -k[1])):
         mine = [row for row in rows if row["key"] == key]
         bins = []
         for i in range(len(edges)):
@@ -479,69 +496,60 @@ def disturbance_panel(runs: list[RunInfo], evals: list[EvalInfo], episodes: dict
             mean, std = _ms(ds)
             bins.append({"lo_mm": edges[i], "hi_mm": edges[i + 1] if i + 1 < len(edges) else None, "episodes": len(ds),
                          "mean_duration": mean, "std_duration": std, "mean_duration_ci": mean_ci(ds), "mean_offset_mm": _ms(offs)[0]})
-        durations = [row["duration"] for row in mine]
-        mean, std = _ms(durations)
-        known = [row for row in mine if row["reference"] is not None]
-        with_ref = [row for row in known if row["reference"]]
-        inserted = rate(sum(row["inserted"] for row in mine), len(mine))
-        reference = rate(len(with_ref), len(known))
-        recovery = rate(sum(row["inserted"] for row in with_ref), len(with_ref))
-        run_ids = sorted({row["run_id"] for row in mine})
-        stats[key] = {"mean": mean, "mean_ci": mean_ci(durations), "inserted": inserted, "reference": reference,
-                      "recovery": recovery, "reference_known": len(known) == len(mine), "run_ids": run_ids}
-        groups.append({"action_space": key[0], "clearance_mm": key[1], "run_ids": run_ids, "episodes": len(mine),
-                       "mean_duration": mean, "std_duration": std, "mean_duration_ci": stats[key]["mean_ci"],
-                       "inserted": inserted["rate"], "inserted_ci": inserted["ci"],
-                       "reference_inserted": reference["rate"], "reference_inserted_ci": reference["ci"],
-                       "recovered": recovery["rate"], "recovered_ci": recovery["ci"], "recovered_of": recovery["n"], "bins": bins})
-    claims = _of_trained_policies(_disturbance_claims(stats, missing, recovered, judged, budget_env_steps),
-                                  [row["run_id"] for row in rows], judged)
+        st = _disturbance_stats(mine)
+        groups.append({"action_space": key[0], "clearance_mm": key[1], "run_ids": st["run_ids"], "episodes": len(mine),
+                       "mean_duration": st["mean"], "std_duration": st["std"], "mean_duration_ci": st["mean_ci"],
+                       "inserted": st["inserted"]["rate"], "inserted_ci": st["inserted"]["ci"],
+                       "reference_inserted": st["reference"]["rate"], "reference_inserted_ci": st["reference"]["ci"],
+                       "reference_known": st["reference_known"],
+                       "recovered": st["recovery"]["rate"], "recovered_ci": st["recovery"]["ci"], "recovered_of": st["recovery"]["n"],
+                       "bins": bins})
+    conv, conv_text = _converged_only((row["run_id"] for row in rows), judged)
+    stats = {key: _disturbance_stats([row for row in rows if row["key"] == key and row["run_id"] in conv])
+             for key in sorted({row["key"] for row in rows if row["run_id"] in conv}, key=lambda k: (_space_order(k[0]), -k[1]))}
+    claims = _disturbance_claims(stats, missing, recovered, bool(rows))
     capped = cap_notes(members)
-    for claim in claims:
-        if capped and claim["verdict"] != "pending":
-            claim["why"] += "; " + "; ".join(capped)
+    _annotate(claims, conv_text if rows else None, *capped)
     return _panel("disturbance", "Disturbance recovery: episode duration vs end-effector offset (Fig. 7a)", claims,
                   {"edges_mm": list(edges), "groups": groups, "caps": sorted({r.max_episode_steps for r in members}),
-                   "capped": capped, "models": _models(evals, "disturbance", set(run_of))}, missing)
+                   "capped": capped, "judged_on_runs": sorted(conv), "models": _models(evals, "disturbance", set(run_of))}, missing)
 
 
-def _disturbance_claims(stats: dict, missing: list[str], recovered: float, judged: dict[int, Judged], budget: int) -> list[dict]:
+def _disturbance_claims(stats: dict, missing: list[str], recovered: float, any_rows: bool) -> list[dict]:
+    """``stats``: per group, of the converged runs only."""
     texts = CLAIMS["disturbance"]
     if missing:
         why = f"{len(missing)} missing: " + "; ".join(missing[:5]) + (" ..." if len(missing) > 5 else "")
         return [_claim(t, "pending", why) for t in texts]
-    if not stats:
+    if not any_rows:
         return [_claim(t, "inconclusive", "no disturbance episodes") for t in texts]
+    if not stats:
+        return [_claim(t, "inconclusive", "no converged run to judge") for t in texts]
     absent = _absent({s for s, _ in stats})
     if absent:
-        return [_claim(t, "inconclusive", absent) for t in texts]
-    all_runs = [i for v in stats.values() for i in v["run_ids"]]
+        return [_claim(t, "inconclusive", absent + " among the converged runs") for t in texts]
     # 1. recovery, judged against the undisturbed reference of each start
     parts, failing, undecided = [], [], []
     for (s, c), v in stats.items():
         name = f"{SHORT.get(s, s)} {c:g} mm"
         rec, ref = v["recovery"], v["reference"]
-        if not v["reference_known"]:  # rows stored before the reference was: every episode counts
-            rec = v["inserted"]
-            parts.append(f"{name} inserted {_rate_text(rec)} (no reference stored)")
+        if not v["reference_known"]:  # rows stored before the reference was: nothing to judge recovery against
+            parts.append(f"{name}: no reference stored (inserted {_rate_text(v['inserted'])})")
+            undecided.append(name)
         elif not rec["n"]:
             parts.append(f"{name}: no undisturbed reference inserted ({_rate_text(ref)}): nothing to recover to")
             undecided.append(name)
-            continue
         else:
             parts.append(f"{name} recovered {_rate_text(rec)} of the starts whose reference inserted ({_rate_text(ref)})")
-        if rec["ci"][0] >= recovered:
-            continue
-        if rec["ci"][1] < recovered and _qualification(v["run_ids"], judged, budget) is None:
-            failing.append(name)
-        else:
-            undecided.append(name)
+            if rec["ci"][1] < recovered:
+                failing.append(name)
+            elif rec["ci"][0] < recovered:
+                undecided.append(name)
     why = f"recovered: >= {recovered:.0%}, by the interval; " + "; ".join(parts)
     if failing:
         first = _claim(texts[0], "refuted", f"{', '.join(failing)} below; " + why)
     elif undecided:
-        q = _qualification(all_runs, judged, budget)
-        first = _claim(texts[0], "inconclusive", f"undecided: {', '.join(undecided)}; " + why + (f"; {q}" if q else ""))
+        first = _claim(texts[0], "inconclusive", f"undecided: {', '.join(undecided)}; " + why)
     else:
         first = _claim(texts[0], "reproduced", why)
     # 2. joint position faster, per clearance, by the mean durations' intervals
@@ -551,29 +559,48 @@ def _disturbance_claims(stats: dict, missing: list[str], recovered: float, judge
         others = [(s, stats[(s, c)]) for s in SPACES[1:] if (s, c) in stats]
         if jp is None or not others:
             verdicts.append("inconclusive")
-            why2.append(f"{c:g} mm: joint position or the others missing")
+            why2.append(f"{c:g} mm: joint position or the others have no converged run")
             continue
         why2.append(f"{c:g} mm: JP {jp['mean']:.1f} ({_ci_text(jp['mean_ci'])}) vs "
                     + ", ".join(f"{SHORT[s]} {v['mean']:.1f} ({_ci_text(v['mean_ci'])})" for s, v in others))
         sides = [separated(jp["mean_ci"], v["mean_ci"]) for _, v in others]
-        ids = jp["run_ids"] + [i for _, v in others for i in v["run_ids"]]
         if not jp["inserted"]["k"] and not any(v["inserted"]["k"] for _, v in others):
             verdicts.append("inconclusive")
             why2[-1] += " (every duration is the step cap: no episode inserted)"
         elif all(side == -1 for side in sides):
             verdicts.append("reproduced")
-        elif any(side == 1 for side in sides) and _qualification(ids, judged, budget) is None:
+        elif any(side == 1 for side in sides):
             verdicts.append("refuted")
         else:
             verdicts.append("inconclusive")
     v2 = "refuted" if "refuted" in verdicts else "reproduced" if all(v == "reproduced" for v in verdicts) else "inconclusive"
-    q = _qualification(all_runs, judged, budget) if v2 == "inconclusive" else None
-    second = _claim(texts[1], v2, "mean duration in steps (95% bootstrap interval), " + "; ".join(why2) + (f"; {q}" if q else "")
-                    + _untrained_note(all_runs, judged))
-    return [first, second]
+    return [first, _claim(texts[1], v2, "mean duration in steps (95% bootstrap interval), " + "; ".join(why2))]
 
 
 # --- peg offset ----------------------------------------------------------------------------------------
+
+
+def _peg_points(per: dict[tuple[str, float, float], dict[int, tuple[int, int]]], runs: set[int] | None = None) -> list[dict]:
+    """One point per action space, clearance and offset: the episodes pooled over the runs (or those of ``runs``),
+    with the rate's interval, the mean and std over runs and their IQM."""
+    points = []
+    for (space, clearance, offset), kn in sorted(per.items(), key=lambda kv: (_space_order(kv[0][0]), -kv[0][1], kv[0][2])):
+        kn = {rid: v for rid, v in kn.items() if runs is None or rid in runs}
+        if not kn:
+            continue
+        rates = [k / n for k, n in kn.values()]
+        mean, std = _ms(rates)
+        pooled = rate(sum(k for k, _ in kn.values()), sum(n for _, n in kn.values()))
+        points.append({"action_space": space, "clearance_mm": clearance, "offset_mm": offset, "runs": len(kn),
+                       "run_ids": sorted(kn), "mean_success": mean, "std_success": std, **_iqm_of(rates),
+                       "success": pooled["rate"], "success_ci": pooled["ci"], "k": pooled["k"], "n": pooled["n"], "run_rates": rates})
+    return points
+
+
+def _iqm_of(rates: Sequence[float]) -> dict:
+    """The IQM over runs under the names the robustness panels use (``mean_success``'s interval over seeds)."""
+    out = iqm(rates)
+    return {"iqm_success": out["iqm"], "iqm_success_ci": out["iqm_ci"]}
 
 
 def peg_offset_panel(runs: list[RunInfo], evals: list[EvalInfo], episodes: dict[int, list[dict]], *,
@@ -591,18 +618,13 @@ def peg_offset_panel(runs: list[RunInfo], evals: list[EvalInfo], episodes: dict[
             by_setting.setdefault(float(ep["setting"]), []).append(ep)
         for setting, rows in by_setting.items():
             per.setdefault((r.action_space, float(r.clearance_mm), setting), {})[r.id] = (sum(map(_physical, rows)), len(rows))
-    points = []
-    for (space, clearance, offset), kn in sorted(per.items(), key=lambda kv: (_space_order(kv[0][0]), -kv[0][1], kv[0][2])):
-        rates = [k / n for k, n in kn.values()]
-        mean, std = _ms(rates)
-        pooled = rate(sum(k for k, _ in kn.values()), sum(n for _, n in kn.values()))
-        points.append({"action_space": space, "clearance_mm": clearance, "offset_mm": offset, "runs": len(kn),
-                       "run_ids": sorted(kn), "mean_success": mean, "std_success": std, "success": pooled["rate"],
-                       "success_ci": pooled["ci"], "k": pooled["k"], "n": pooled["n"], "run_rates": rates})
-    claims = _of_trained_policies(_peg_claims(points, missing, judged, budget_env_steps),
-                                  [i for p in points for i in p["run_ids"]], judged)
+    points = _peg_points(per)
+    conv, conv_text = _converged_only((i for p in points for i in p["run_ids"]), judged)
+    claims = _peg_claims(_peg_points(per, conv), missing, bool(points))
+    _annotate(claims, conv_text if points else None, *cap_notes(members))
     return _panel("peg_offset", "Success under peg-position uncertainty (Fig. 7b)", claims,
-                  {"points": points, "models": _models(evals, "peg_offset", set(run_of))}, missing)
+                  {"points": points, "judged_on_runs": sorted(conv), "capped": cap_notes(members),
+                   "models": _models(evals, "peg_offset", set(run_of))}, missing)
 
 
 def _pool(points: list[dict]) -> dict:
@@ -620,18 +642,18 @@ def _runs_by_clearance(rates: dict[tuple[float, int], float]) -> list[list[float
     return [[col[i] for col in columns] for i in range(rows)]
 
 
-def _peg_claims(points: list[dict], missing: list[str], judged: dict[int, Judged], budget: int) -> list[dict]:
+def _peg_claims(points: list[dict], missing: list[str], any_points: bool) -> list[dict]:
+    """``points``: of the converged runs only."""
     texts = CLAIMS["peg_offset"]
     if missing:
         return [_claim(t, "pending", f"{len(missing)} missing: " + "; ".join(missing[:5])) for t in texts]
-    if not points:
+    if not any_points:
         return [_claim(t, "inconclusive", "no peg-offset episodes") for t in texts]
+    if not points:
+        return [_claim(t, "inconclusive", "no converged run to judge") for t in texts]
     absent = _absent({p["action_space"] for p in points})
     if absent:
-        return [_claim(t, "inconclusive", absent) for t in texts]
-    all_runs = [i for p in points for i in p["run_ids"]]
-    q = _qualification(all_runs, judged, budget)
-    offsets = sorted({p["offset_mm"] for p in points})
+        return [_claim(t, "inconclusive", absent + " among the converged runs") for t in texts]
     clearances = sorted({p["clearance_mm"] for p in points})
     # 1. the smallest offset against the largest, per space and clearance; the larger clearance against the smaller
     sides, parts = [], []
@@ -649,12 +671,12 @@ def _peg_claims(points: list[dict], missing: list[str], judged: dict[int, Judged
             sides.append(separated(wide["ci"], narrow["ci"]))
             parts.append(f"{SHORT[s]}: {clearances[-1]:g} mm clearance {_rate_text(wide)} vs {clearances[0]:g} mm {_rate_text(narrow)}")
     why1 = "; ".join(parts)
-    if any(side == -1 for side in sides) and q is None:
+    if any(side == -1 for side in sides):
         first = _claim(texts[0], "refuted", "a rate rises with the offset or at the smaller clearance beyond its interval: " + why1)
     elif sides and all(side == 1 for side in sides):
         first = _claim(texts[0], "reproduced", why1)
     else:
-        first = _claim(texts[0], "inconclusive", "intervals overlap: " + why1 + (f"; {q}" if q else "") + _untrained_note(all_runs, judged))
+        first = _claim(texts[0], "inconclusive", "intervals overlap: " + why1)
     # 2. the ranking JP > CI > VCI over every offset and clearance
     overall = {s: _pool([p for p in points if p["action_space"] == s]) for s in SPACES}
     run_scores = {s: _runs_by_clearance({(p["clearance_mm"], rid): rr for p in points if p["action_space"] == s
@@ -668,15 +690,18 @@ def _peg_claims(points: list[dict], missing: list[str], judged: dict[int, Judged
     why2 = f"success over offsets and clearances: {order}; over runs: {poi_text}"
     if all(p == 1 for p in pairs):
         second = _claim(texts[1], "reproduced", why2, probability_of_improvement=pois)
-    elif any(p == -1 for p in pairs) and q is None:
+    elif any(p == -1 for p in pairs):
         second = _claim(texts[1], "refuted", why2, probability_of_improvement=pois)
     else:
-        second = _claim(texts[1], "inconclusive", "intervals overlap or the order is reversed within them: " + why2
-                        + (f"; {q}" if q else ""), probability_of_improvement=pois)
+        second = _claim(texts[1], "inconclusive", "intervals overlap: " + why2, probability_of_improvement=pois)
     return [first, second]
 
 
 # --- q_desired -----------------------------------------------------------------------------------------
+
+
+MIN_PUSH_N = 20.0  # a push weaker than this may move nothing a policy could react to: it decides nothing
+STEP_FLOOR_RAD = 1e-3  # below this, q_desired "moving" is numerical noise
 
 
 def q_desired_panel(runs: list[RunInfo], recording: dict | None, missing: list[str], *, judged: dict[int, Judged] | None = None,
@@ -686,7 +711,9 @@ def q_desired_panel(runs: list[RunInfo], recording: dict | None, missing: list[s
     ``reference_q_desired`` (T' x 2 x 7: the same start without the push; None where it was not stored).
 
     The test: the policy reacts when, within ``REACTION_STEPS`` of the push's start, its q_desired departs from
-    the reference's by more than the reference's own largest step-to-step change over the episode."""
+    the reference's by more than the reference's own largest step-to-step change over those steps (at least
+    ``STEP_FLOOR_RAD``). Judged on a converged run and a push of at least ``MIN_PUSH_N``; ``pending`` while a
+    joint-position disturbance evaluation is still missing (the episode with the largest push may change)."""
     judged = judged or {}
     text = CLAIMS["q_desired"][0]
     title = "Desired joint positions after a disturbance (Fig. 8)"
@@ -707,31 +734,53 @@ def q_desired_panel(runs: list[RunInfo], recording: dict | None, missing: list[s
             "arms": [{"arm": arm, "joints": [q[:, arm, j].round(5).tolist() for j in range(q.shape[2])]} for arm in range(q.shape[1])]}
     if ref is not None:
         data["reference"] = [{"arm": arm, "joints": [ref[:, arm, j].round(5).tolist() for j in range(ref.shape[2])]} for arm in range(ref.shape[1])]
-    q_ok = _qualification([recording["run_id"]], judged, budget_env_steps) if judged else None
-    push = f"push of {recording.get('disturbance_n') or 0:.1f} N"
-    if window is None:
+    force = float(recording.get("disturbance_n") or 0.0)
+    push = f"push of {force:.1f} N"
+    run_id = recording["run_id"]
+    trained = run_id in judged and judged[run_id].converged
+    if missing:
+        claim = _claim(text, "pending", f"{len(missing)} missing: " + "; ".join(missing[:3]))
+    elif window is None:
         claim = _claim(text, "inconclusive", f"the recorded episode has no push ({push})")
     elif ref is None:
         claim = _claim(text, "inconclusive", "the undisturbed reference of the recorded episode was not stored (recorded before it was)")
+    elif min(len(q), len(ref)) < window[0] + REACTION_STEPS + 1:
+        claim = _claim(text, "inconclusive", f"the episode or its reference ended within {REACTION_STEPS} steps of the push's start")
     else:
-        start = window[0]
-        end = min(start + REACTION_STEPS, len(q), len(ref))
-        ref_motion = np.abs(np.diff(ref, axis=0)).max(axis=(1, 2)) if len(ref) > 1 else np.zeros(1)
-        variation = float(ref_motion.max())
-        departure = float(np.abs(q[start:end] - ref[start:end]).max()) if end > start else 0.0
+        start, end = window[0], window[0] + REACTION_STEPS
+        variation = max(float(np.abs(np.diff(ref[start:end + 1], axis=0)).max()), STEP_FLOOR_RAD)
+        departure = float(np.abs(q[start:end] - ref[start:end]).max())
         numbers = (f"{push}; within {REACTION_STEPS} steps of its start q_desired departs from the undisturbed reference's by "
-                   f"{departure:.4f} rad at most, against the reference's own largest step-to-step change of {variation:.4f} rad")
+                   f"{departure:.4f} rad at most, against the reference's own largest step-to-step change there of {variation:.4f} rad")
         data["reaction"] = {"departure_rad": departure, "reference_variation_rad": variation, "steps": REACTION_STEPS}
-        if departure > variation:
+        if not trained:
+            claim = _claim(text, "inconclusive", numbers + f"; run {run_id} did not converge: the claim is about a trained policy")
+        elif departure > variation:
             claim = _claim(text, "reproduced", numbers)
-        elif q_ok is None and judged:
-            claim = _claim(text, "refuted", numbers)
+        elif force < MIN_PUSH_N:
+            claim = _claim(text, "inconclusive", numbers + f"; a push below {MIN_PUSH_N:g} N decides nothing")
         else:
-            claim = _claim(text, "inconclusive", numbers + (f"; {q_ok}" if q_ok else ""))
-    return _panel("q_desired", title, _of_trained_policies([claim], [recording["run_id"]], judged), data, missing)
+            claim = _claim(text, "refuted", numbers)
+    return _panel("q_desired", title, [claim], data, missing)
 
 
 # --- transfer ------------------------------------------------------------------------------------------
+
+
+def _transfer_bars(per: dict[str, dict[int, tuple[int, int]]], clearance_of: dict[int, float], runs: set[int] | None = None) -> list[dict]:
+    bars = []
+    for space in sorted(per, key=_space_order):
+        kn = {rid: v for rid, v in per[space].items() if runs is None or rid in runs}
+        if not kn:
+            continue
+        rates = [k / n for k, n in kn.values()]
+        mean, std = _ms(rates)
+        pooled = rate(sum(k for k, _ in kn.values()), sum(n for _, n in kn.values()))
+        bars.append({"action_space": space, "runs": len(kn), "run_ids": sorted(kn),
+                     "clearances_mm": sorted({clearance_of[i] for i in kn}), "mean_success": mean, "std_success": std,
+                     **_iqm_of(rates), "success": pooled["rate"], "success_ci": pooled["ci"], "k": pooled["k"], "n": pooled["n"],
+                     "run_rates": rates})
+    return bars
 
 
 def transfer_panel(runs: list[RunInfo], evals: list[EvalInfo], episodes: dict[int, list[dict]], *,
@@ -744,24 +793,19 @@ def transfer_panel(runs: list[RunInfo], evals: list[EvalInfo], episodes: dict[in
         if e.panel == "transfer" and e.run_id in run_of and episodes.get(e.id):
             rows = episodes[e.id]
             per.setdefault(run_of[e.run_id].action_space, {})[e.run_id] = (sum(map(_physical, rows)), len(rows))
-    bars = []
-    for space in sorted(per, key=_space_order):
-        rates = [k / n for k, n in per[space].values()]
-        mean, std = _ms(rates)
-        pooled = rate(sum(k for k, _ in per[space].values()), sum(n for _, n in per[space].values()))
-        bars.append({"action_space": space, "runs": len(per[space]), "run_ids": sorted(per[space]),
-                     "clearances_mm": sorted({run_of[i].clearance_mm for i in per[space]}), "mean_success": mean, "std_success": std,
-                     "success": pooled["rate"], "success_ci": pooled["ci"], "k": pooled["k"], "n": pooled["n"], "run_rates": rates})
+    clearance_of = {r.id: r.clearance_mm for r in members}
+    bars = _transfer_bars(per, clearance_of)
+    conv, conv_text = _converged_only((i for b in bars for i in b["run_ids"]), judged)
+    judged_bars = _transfer_bars(per, clearance_of, conv)
     texts = [f"{t} (simulation proxy: real_safe)" for t in CLAIMS["transfer"]]
-    absent = _absent({b["action_space"] for b in bars})
     if missing:
         claims = [_claim(t, "pending", f"{len(missing)} missing: " + "; ".join(missing[:5])) for t in texts]
-    elif absent:
-        claims = [_claim(t, "inconclusive", absent) for t in texts]
+    elif not bars:
+        claims = [_claim(t, "inconclusive", "no transfer episodes") for t in texts]
+    elif _absent({b["action_space"] for b in judged_bars}):
+        claims = [_claim(t, "inconclusive", _absent({b["action_space"] for b in judged_bars}) + " among the converged runs") for t in texts]
     else:
-        m = {b["action_space"]: b for b in bars}
-        all_runs = [i for b in bars for i in b["run_ids"]]
-        q = _qualification(all_runs, judged, budget_env_steps)
+        m = {b["action_space"]: b for b in judged_bars}
         pois = {f"{SHORT[a]}>{SHORT[b]}": probability_of_improvement(m[a]["run_rates"], m[b]["run_rates"])
                 for a, b in (("cartesian_impedance", "joint_position"), ("cartesian_impedance", "variable_impedance"),
                              ("variable_impedance", "joint_position"))}
@@ -770,24 +814,15 @@ def transfer_panel(runs: list[RunInfo], evals: list[EvalInfo], episodes: dict[in
         jp, ci, vci = (m[s]["success_ci"] for s in SPACES)
 
         def verdict(sides: list[int]) -> str:
-            if all(s == 1 for s in sides):
-                return "reproduced"
-            if any(s == -1 for s in sides) and q is None:
-                return "refuted"
-            return "inconclusive"
+            return "reproduced" if all(s == 1 for s in sides) else "refuted" if any(s == -1 for s in sides) else "inconclusive"
 
-        best = verdict([separated(ci, jp), separated(ci, vci)])
-        last = verdict([separated(ci, jp), separated(vci, jp)])
-        tail = (f"; {q}" if q else "") + _untrained_note(all_runs, judged)
-        claims = [_claim(texts[0], best, numbers + (tail if best == "inconclusive" else ""), probability_of_improvement=pois),
-                  _claim(texts[1], last, numbers + (tail if last == "inconclusive" else ""), probability_of_improvement=pois)]
-    claims = _of_trained_policies(claims, [i for b in bars for i in b["run_ids"]], judged)
+        claims = [_claim(texts[0], verdict([separated(ci, jp), separated(ci, vci)]), numbers, probability_of_improvement=pois),
+                  _claim(texts[1], verdict([separated(ci, jp), separated(vci, jp)]), numbers, probability_of_improvement=pois)]
     capped = cap_notes(members, "real_safe")
-    for claim in claims:
-        if capped and claim["verdict"] != "pending":
-            claim["why"] += "; " + "; ".join(capped)
+    _annotate(claims, conv_text if bars else None, *capped)
     return _panel("transfer", "Transfer to safety-limited control (Fig. 9; simulation proxy: real_safe)", claims,
-                  {"bars": bars, "models": _models(evals, "transfer", set(run_of)), "capped": capped}, missing, note=TRANSFER_NOTE)
+                  {"bars": bars, "judged_on_runs": sorted(conv), "models": _models(evals, "transfer", set(run_of)), "capped": capped},
+                  missing, note=TRANSFER_NOTE)
 
 
 # --- CSV --------------------------------------------------------------------------------------------

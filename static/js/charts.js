@@ -42,7 +42,7 @@ export function joinSeries(series) {
 }
 
 /**
- * lineChart(el, id, {title, xLabel, yLabel, series: [{label, points}], bands: [{label, x, mean, std | lo, hi}], shade, yRange})
+ * lineChart(el, id, {title, xLabel, yLabel, series: [{label, points, color?, dash?}], bands: [{label, x, mean, std | lo, hi}], shade, yRange})
  * A band is mean +- std, or the interval [lo, hi] where the band gives one (e.g. a 95% interval).
  * Replaces the chart registered under id (live updates redraw in place).
  */
@@ -65,7 +65,9 @@ export function lineChart(el, id, opts) {
     });
   } else {
     data = joinSeries(opts.series);
-    opts.series.forEach((s, i) => series.push({ label: s.label, stroke: color(i), width: 1.5, spanGaps: true, points: { show: s.points.length < 60 } }));
+    // a series may name its colour's index (s.color) and be dashed (s.dash), e.g. a reference beside its trace
+    opts.series.forEach((s, i) => series.push({ label: s.label, stroke: color(s.color ?? i), width: s.dash ? 1 : 1.5, dash: s.dash,
+      spanGaps: true, points: { show: s.points.length < 60 } }));
   }
   const options = {
     width, height: opts.height || 240, series, bands,
@@ -174,7 +176,7 @@ export function barChart(el, id, opts) {
   const old = window.dualarmCharts[id];
   if (old) old.destroy();
   el.replaceChildren(canvas);
-  const chart = { data: [opts.bars.map((b) => b.label), opts.bars.map((b) => b.mean), opts.bars.map((b) => b.std)],
+  const chart = { data: [opts.bars.map((b) => b.label), opts.bars.map((b) => b.mean), opts.bars.map((b) => whisker(b))],
                   dualarm: { id, bars: opts.bars.length }, destroy: () => canvas.remove() };
   window.dualarmCharts[id] = chart;
   return chart;

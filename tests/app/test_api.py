@@ -110,7 +110,9 @@ def test_a_finished_run_its_model_curves_and_csv(client, finished):
     assert r.status_code == 200 and r.headers["content-type"] == "application/zip"
     model = SAC.load(io.BytesIO(r.content))
     assert model.observation_space["desired_goal"].shape == (6,)
-    assert client.get(f"/api/runs/{run_id}/model", params={"checkpoint": "best"}).status_code == 200
+    r = client.get(f"/api/runs/{run_id}/model", params={"checkpoint": "best"})  # a smoke run never inserts: no best model
+    assert r.status_code == 404 and "none of its evaluations has inserted" in r.json()["detail"]
+    assert client.get(f"/api/runs/{run_id}/model", params={"checkpoint": "latest"}).status_code == 200
     assert client.get(f"/api/runs/{run_id}/model", params={"checkpoint": "../../etc"}).status_code == 422
     names = {m["name"]: m["points"] for m in client.get(f"/api/runs/{run_id}/metric-names").json()}
     assert names["train/episode_success"] == 10 and names["eval/success_rate"] == 5

@@ -58,28 +58,28 @@ def test_the_q_desired_panel_shows_the_largest_recorded_push(services, make_env)
     run = _claim(db, "train")
     assert queue.complete(db, run.id, "w")
     evaluation = _claim(db, "evaluate")
-    env = make_env(action_space="joint_position", clearance_mm=2.0, max_episode_steps=15)
+    env = make_env(action_space="joint_position", clearance_mm=2.0, max_episode_steps=20)
     for episode, force in enumerate((5.0, 30.0, 12.0)):  # real recordings of a real env, one per push
         env.reset(seed=episode, options={"disturbance_n": force, "record": True})
-        for _ in range(15):
+        for _ in range(20):
             env.step(env.action_space.sample() * 0.0)
         key = f"evaluations/{evaluation.id}/episodes/setting40_episode{episode}.npz"
         recording = env.unwrapped.recording()
         size = store.put_bytes(key, recording.to_bytes())
         env.reset(seed=episode, options={"disturbance_n": 0.0, "record": True})  # its undisturbed reference
-        for _ in range(15):
+        for _ in range(20):
             env.step(env.action_space.sample() * 0.0)
         store.put_bytes(reference_key(key), env.unwrapped.recording().to_bytes())
-        row = {"setting": 40.0, "episode": episode, "seed": episode, "success": False, "episode_length": 15, "first_success_step": None,
+        row = {"setting": 40.0, "episode": episode, "seed": episode, "success": False, "episode_length": 20, "first_success_step": None,
                "final_goal_distance_mm": 100.0, "ee_offset_mm": 1.0, "physical_success": False, "max_penetration_mm": 0.0,
                "max_penetration_inserted_mm": 0.0, "disturbance_n": force}
         with db.transaction() as s:
-            results.record_episode(s, evaluation.id, run.id, row, episodes_done=episode + 1, recording=(key, size, 15, {}))
+            results.record_episode(s, evaluation.id, run.id, row, episodes_done=episode + 1, recording=(key, size, 20, {}))
     assert queue.complete(db, evaluation.id, "w")
     panel = services.studies.report(study["id"])["panels"]["q_desired"]
     assert panel["data"]["disturbance_n"] == 30.0  # the largest of the three
-    assert len(panel["data"]["steps"]) == 15 and panel["data"]["window"] == [10, 15]
+    assert len(panel["data"]["steps"]) == 20 and panel["data"]["window"] == [10, 20]
     # the same (zero) action with and without the push: q_desired never departs from the reference's, and the
     # run has no evaluation: no reaction, and nothing that could refute one
     assert panel["data"]["reaction"]["departure_rad"] == 0.0 and len(panel["data"]["reference"]) == 2
-    assert panel["verdict"] == "inconclusive" and "0 of 1 runs converged" in panel["claims"][0]["why"]
+    assert panel["verdict"] == "inconclusive" and f"run {run.id} did not converge" in panel["claims"][0]["why"]

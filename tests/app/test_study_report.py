@@ -148,7 +148,17 @@ def test_disturbance_recovery_and_speed_flip_with_the_data():
     # the same data from runs that did not converge shows nothing about trained policies
     p = disturbance_panel(runs, evals, _disturbance_data(runs), edges=[0.0, 10.0, 20.0], recovered=0.5,
                           judged=_trained(runs, converged=False), budget_env_steps=BUDGET)
-    assert [c["verdict"] for c in p["claims"]] == ["inconclusive", "inconclusive"] and "0 of 6 converged" in p["claims"][0]["why"]
+    assert [c["verdict"] for c in p["claims"]] == ["inconclusive", "inconclusive"]
+    assert "judged on converged runs only: 0 of 6" in p["claims"][0]["why"]
+    # one unconverged JP run that never recovers is left out; the converged one decides
+    data = _disturbance_data(runs)
+    data[101] = [_ep(offset=5.0, reference=True) for _ in range(10)]
+    judged = {**_trained(runs), 1: Judged(converged=False, trained_env_steps=BUDGET, untrained=True)}
+    p = disturbance_panel(runs, evals, data, edges=[0.0, 10.0, 20.0], recovered=0.5, judged=judged, budget_env_steps=BUDGET)
+    assert p["claims"][0]["verdict"] == "reproduced" and p["data"]["judged_on_runs"] == [2, 3, 4, 5, 6]
+    assert "5 of 6 (1 never inserted in training" in p["claims"][0]["why"]
+    jp = next(g for g in p["data"]["groups"] if g["action_space"] == "joint_position")
+    assert jp["recovered"] == 0.5  # the data shows every run
     # JP slower than the others: refuted
     p = disturbance_panel(runs, evals, _disturbance_data(runs, jp_first=90), edges=[0.0, 10.0, 20.0], recovered=0.5,
                           judged=_trained(runs), budget_env_steps=BUDGET)
@@ -167,9 +177,13 @@ def test_disturbance_without_inserted_references_is_inconclusive():
     runs = _runs()
     episodes = {100 + r.id: [_ep(offset=5.0, reference=False) for _ in range(4)] for r in runs}
     p = disturbance_panel(runs, _evals(runs, "disturbance"), episodes, edges=[0.0, 10.0], recovered=0.5,
-                          judged=_trained(runs, converged=False, steps=1000), budget_env_steps=BUDGET)
+                          judged=_trained(runs), budget_env_steps=BUDGET)
     assert [c["verdict"] for c in p["claims"]] == ["inconclusive", "inconclusive"]
     assert "nothing to recover to" in p["claims"][0]["why"] and "step cap" in p["claims"][1]["why"]
+    # rows stored before the reference was: recovery cannot be judged, whatever they show
+    old = {k: [{**e, "reference_success": None} for e in v] for k, v in _disturbance_data(runs, jp_recover=False).items()}
+    p = disturbance_panel(runs, _evals(runs, "disturbance"), old, edges=[0.0, 10.0], recovered=0.5, judged=_trained(runs))
+    assert p["claims"][0]["verdict"] == "inconclusive" and "no reference stored" in p["claims"][0]["why"]
     runs[0] = RunInfo(**{**runs[0].__dict__, "status": "running"})
     p = disturbance_panel(runs, _evals(runs, "disturbance"), episodes, edges=[0.0, 10.0], recovered=0.5)
     assert p["verdict"] == "pending" and any("run 1" in m and "running" in m for m in p["missing"])

@@ -54,8 +54,9 @@ def test_overrides_merge_table_by_table_and_null_removes():
         ({"report": {"disturbance_bins_mm": [10.0, 5.0]}}, ["report"]),
         ({"name": "other"}, ["name"]),
         # a study's evaluations judge on starts of their own, never on those that picked the best model
-        ({"evaluations": {"peg_offset": {"seed": 1_000_000}}}, ["evaluations", "peg_offset"]),
-        ({"evaluations": {"peg_offset": {"seed": 999_990, "episodes": 20}}}, ["evaluations", "peg_offset"]),
+        ({"evaluations": {"peg_offset": {"seed": 1_000_000}}}, ["evaluations", "peg_offset", "seed"]),
+        ({"evaluations": {"peg_offset": {"seed": 999_990, "episodes": 20}}}, ["evaluations", "peg_offset", "seed"]),
+        ({"grid": {"seed": [2000]}}, ["evaluations"]),  # run seed 2000 evaluates on 3,000,000 + its episodes
     ],
 )
 def test_bad_overrides_name_the_field(overrides, loc):

@@ -18,8 +18,8 @@ import gymnasium as gym
 import numpy as np
 
 from envs.oracle import InsertionOracle
+from jobs.seeds import DEMO_SEED_OFFSET, SEED_STRIDE
 
-DEMO_SEED_OFFSET = 2_000_000  # demonstration starts never coincide with training or evaluation starts
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,7 +44,7 @@ def _batched(obs: dict) -> dict:
 
 
 def add_oracle_demonstrations(model, env: gym.Env, episodes: int, seed: int, buffer=None, meeting: str = "start",
-                              joint_lead: str = "rate", noise: float = 0.0) -> DemonstrationStats:
+                              joint_lead: str = "rate", noise: float = 0.0, insertion: str = "latch") -> DemonstrationStats:
     """Run ``episodes`` oracle episodes on ``env`` (the run's env options and episode limit) and add every
     transition to ``buffer`` (default ``model.replay_buffer``). Seeds ``DEMO_SEED_OFFSET + 1000 * seed + i``:
     starts never used for training, evaluation or the choice of the best model. ``noise > 0``: every executed
@@ -56,8 +56,8 @@ def add_oracle_demonstrations(model, env: gym.Env, episodes: int, seed: int, buf
     trajectories = []
     for episode in range(episodes):
         rng = np.random.default_rng([seed, episode, 11])
-        obs, _ = env.reset(seed=DEMO_SEED_OFFSET + 1000 * seed + episode)
-        oracle = InsertionOracle(env, meeting=meeting, joint_lead=joint_lead)
+        obs, _ = env.reset(seed=DEMO_SEED_OFFSET + SEED_STRIDE * seed + episode)
+        oracle = InsertionOracle(env, meeting=meeting, joint_lead=joint_lead, insertion=insertion)
         oracle.reset()
         done = False
         qs, qds, first_success = [], [], None

@@ -103,7 +103,9 @@ def evaluate(
     ``on_episode`` as it finishes. Returns False if a stop request ended it early (resume by passing the
     finished pairs as ``done``)."""
     finished = set(done)
-    references: dict[int, tuple[EpisodeRecording, bool]] = {}  # seed -> the undisturbed episode (disturbance only)
+    # seed -> the undisturbed episode (disturbance only): its end-effector path, its success, and its recording
+    # where the episode is one that is recorded (the others' recordings are not kept: 180 per paper evaluation)
+    references: dict[int, tuple[np.ndarray, bool, EpisodeRecording | None]] = {}
     need_path = config.kind in ("disturbance", "disturbance_recovery")
     for setting in config.setting_values:
         for episode in range(config.episodes_per_setting):
@@ -119,9 +121,9 @@ def evaluate(
             if need_path:
                 if seed not in references:
                     ref_info, ref, _, _ = run_episode(model, env, seed, {"disturbance_n": 0.0, "record": True})
-                    references[seed] = (ref, bool(ref_info["is_physical_success"]))
-                reference, reference_success = references[seed]
-                ee_offset = push_offset_mm(recording.ee_pose[:, 0, :3], reference.ee_pose[:, 0, :3])
+                    references[seed] = (ref.ee_pose[:, 0, :3].copy(), bool(ref_info["is_physical_success"]), ref if keep else None)
+                ref_path, reference_success, reference = references[seed]
+                ee_offset = push_offset_mm(recording.ee_pose[:, 0, :3], ref_path)
             result = EpisodeResult(
                 setting=setting, episode=episode, seed=seed, success=bool(info["is_success"]), episode_length=steps,
                 first_success_step=first_success, final_goal_distance_mm=float(info["goal_distance_mm"]),

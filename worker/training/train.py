@@ -27,6 +27,7 @@ from stable_baselines3 import SAC, HerReplayBuffer
 
 import envs
 from worker.training import replay_buffer
+from jobs.seeds import EVAL_SEED_OFFSET, SEED_STRIDE
 from worker.training.callbacks import Counters, TrainingHooks, evaluate_policy_success
 from jobs.config import Preset, TrainConfig
 from worker.training.curriculum import StartSpreadCurriculum
@@ -35,7 +36,6 @@ from worker.training.demo_starts import DemoStarts
 from worker.training.demonstrations import add_oracle_demonstrations
 from worker.training.sinks import JsonlFileSink, MetricPoint, MetricSink
 
-EVAL_SEED_OFFSET = 1_000_000  # evaluation starts never coincide with training starts
 
 
 @dataclasses.dataclass(frozen=True)
@@ -214,7 +214,7 @@ def train(
             # An epoch budget: the hooks stop at the epoch; this bound is never reached first.
             remaining = (budget.epochs - counters.epoch) * preset.env.max_episode_steps + 1
 
-        eval_seed = EVAL_SEED_OFFSET + 1000 * config.seed
+        eval_seed = EVAL_SEED_OFFSET + SEED_STRIDE * config.seed
 
         def evaluate(m):
             return evaluate_policy_success(m, eval_env, preset.eval.episodes, eval_seed)

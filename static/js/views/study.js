@@ -17,7 +17,8 @@ const clearances = (items) => [...new Set(items.map((g) => g.clearance_mm))].sor
 function claimsHtml(panel) {
   return html`<ul class="claims">${panel.claims.map((c) => html`<li><span class="verdict ${c.verdict}">${c.verdict}</span> ${c.claim}<br><span class="muted">${c.why}</span></li>`)}</ul>
     ${panel.missing.length ? html`<details class="muted"><summary>waiting for ${panel.missing.length}</summary><ul>${panel.missing.map((m) => html`<li>${m}</li>`)}</ul></details>` : ""}
-    ${panel.note ? html`<p class="note">${panel.note}</p>` : ""}`;
+    ${panel.note ? html`<p class="note">${panel.note}</p>` : ""}
+    ${panel.data.models?.length ? html`<p class="models muted">evaluated models: ${panel.data.models.map((m) => `run ${m.run_id} ${m.used ?? "?"}${m.epoch != null ? ` (epoch ${m.epoch}, ${m.env_steps} env steps)` : ""}${m.untrained ? " untrained" : ""}`).join("; ")}</p>` : ""}`;
 }
 
 function chartBox(id, title) {
@@ -54,7 +55,7 @@ function drawDisturbance(el, panel) {
     lineChart(el.querySelector(`[id="study-disturbance-${c}"]`), `study-disturbance-${c}`, { xLabel: "end-effector offset, mm (bin centre; band: 95% interval)", yLabel: "episode duration, steps", bands });
   }
   el.querySelector(".panel-table").innerHTML = html`<table><thead><tr><th>action space</th><th>clearance</th><th>episodes</th><th>inserted (95%)</th><th title="the same starts without the push">reference inserted</th><th title="of the starts whose reference inserted">recovered (95%)</th><th>duration, mean (95%)</th><th>per bin (mm: mean, n)</th><th>runs</th></tr></thead><tbody>
-    ${groups.map((g) => html`<tr><td>${g.action_space}</td><td>${g.clearance_mm} mm</td><td>${g.episodes}</td><td>${fmt(g.inserted)} ${ci(g.inserted_ci)}</td><td>${fmt(g.reference_inserted)}</td><td>${fmt(g.recovered)} ${ci(g.recovered_ci)} of ${g.recovered_of}</td><td>${fmt(g.mean_duration, 1)} ${ci(g.mean_duration_ci)}</td>
+    ${groups.map((g) => html`<tr><td>${g.action_space}</td><td>${g.clearance_mm} mm</td><td>${g.episodes}</td><td>${fmt(g.inserted)} ${ci(g.inserted_ci)}</td><td>${g.reference_known ? fmt(g.reference_inserted) : "not stored"}</td><td>${g.reference_known ? html`${fmt(g.recovered)} ${ci(g.recovered_ci)} of ${g.recovered_of}` : "-"}</td><td>${fmt(g.mean_duration, 1)} ${ci(g.mean_duration_ci)}</td>
       <td>${g.bins.filter((b) => b.episodes).map((b) => `${binLabel(b)}: ${fmt(b.mean_duration, 0)} (${b.episodes})`).join(", ")}</td><td>${runLinks(g.run_ids)}</td></tr>`)}</tbody></table>`;
 }
 
@@ -83,10 +84,12 @@ function drawQDesired(el, panel) {
   el.querySelector(".panel-charts").innerHTML = html`${d.arms.map((a) => chartBox(`study-q_desired-${a.arm}`, `arm ${a.arm} (${a.arm === 0 ? "peg" : "hole"})`))}`;
   for (const a of d.arms) {
     const series = a.joints.map((values, j) => ({ label: `q${j + 1}`, points: values.map((v, k) => [d.steps[k], v]) }));
+    const ref = (d.reference || []).find((r) => r.arm === a.arm);  // the same start without the push, dashed
+    if (ref) ref.joints.forEach((values, j) => series.push({ label: `q${j + 1} ref`, color: j, dash: [4, 4], points: values.map((v, k) => [k + 1, v]) }));
     lineChart(el.querySelector(`[id="study-q_desired-${a.arm}"]`), `study-q_desired-${a.arm}`, { xLabel: "step", yLabel: "q_desired, rad", series, shade: d.window ? [d.window] : [] });
   }
   el.querySelector(".panel-table").innerHTML = html`<p class="muted">run <a href="#/runs/${d.run_id}">${d.run_id}</a>, evaluation ${d.evaluation_id}, episode <a href="#/episodes/${d.episode_id}">${d.episode_id}</a> (3D replay there);
-    push ${fmt(d.disturbance_n, 1)} N during steps ${d.window ? `${d.window[0] + 1}-${d.window[1]}` : "–"} (shaded)${d.reaction ? html`; within ${d.reaction.steps} steps of the push q_desired departs from the undisturbed reference's by ${fmt(d.reaction.departure_rad, 4)} rad, against the reference's own largest step of ${fmt(d.reaction.reference_variation_rad, 4)} rad` : ""}</p>`;
+    ${d.reference ? "dashed: the same start without the push; " : ""}push ${fmt(d.disturbance_n, 1)} N during steps ${d.window ? `${d.window[0] + 1}-${d.window[1]}` : "–"} (shaded)${d.reaction ? html`; within ${d.reaction.steps} steps of the push q_desired departs from the undisturbed reference's by ${fmt(d.reaction.departure_rad, 4)} rad, against the reference's own largest step of ${fmt(d.reaction.reference_variation_rad, 4)} rad` : ""}</p>`;
 }
 
 function drawTransfer(el, panel) {
