@@ -114,7 +114,8 @@ def test_a_study_created_twice_with_one_key_is_created_once(api):
     api.call("POST", f"/api/studies/{ids[0]}/cancel", status=202)
 
 
-RATE_KEYS = ("rate", "last", "last_k", "success", "inserted", "reference_inserted", "recovered", "iqm")
+RATE_KEYS = ("rate", "last", "last_k", "success", "inserted", "reference_inserted", "recovered", "iqm", "iqm_success", "mean",
+             "mean_success")
 
 
 def _rates_without_interval(node, path="") -> list[str]:

@@ -340,7 +340,7 @@ def learning_panel(runs: list[RunInfo], series: dict[int, dict[str, tuple[np.nda
             "env_steps": mean_std_on_grid([series.get(r.id, {}).get("env_steps", (np.zeros(0), np.zeros(0))) for r in members], points),
             "epoch": mean_std_on_grid([series.get(r.id, {}).get("epoch", (np.zeros(0), np.zeros(0))) for r in members], points),
             "runs": per_run,
-            "final": {"mean": mean, "std": std, **iqm(last_rates), "last_k": pooled["rate"], "last_k_ci": pooled["ci"],
+            "final": {"mean": mean, "std": std, "mean_ci": mean_ci(last_rates), **iqm(last_rates), "last_k": pooled["rate"], "last_k_ci": pooled["ci"],
                       "last_k_episodes": pooled["n"], "converged_runs": n_conv, "n_runs": len(members),
                       "converged": 2 * n_conv >= len(members) and n_conv > 0},
         })
@@ -592,7 +592,7 @@ def _peg_points(per: dict[tuple[str, float, float], dict[int, tuple[int, int]]],
         mean, std = _ms(rates)
         pooled = rate(sum(k for k, _ in kn.values()), sum(n for _, n in kn.values()))
         points.append({"action_space": space, "clearance_mm": clearance, "offset_mm": offset, "runs": len(kn),
-                       "run_ids": sorted(kn), "mean_success": mean, "std_success": std, **_iqm_of(rates),
+                       "run_ids": sorted(kn), "mean_success": mean, "std_success": std, "mean_success_ci": mean_ci(rates), **_iqm_of(rates),
                        "success": pooled["rate"], "success_ci": pooled["ci"], "k": pooled["k"], "n": pooled["n"], "run_rates": rates})
     return points
 
@@ -778,7 +778,7 @@ def _transfer_bars(per: dict[str, dict[int, tuple[int, int]]], clearance_of: dic
         pooled = rate(sum(k for k, _ in kn.values()), sum(n for _, n in kn.values()))
         bars.append({"action_space": space, "runs": len(kn), "run_ids": sorted(kn),
                      "clearances_mm": sorted({clearance_of[i] for i in kn}), "mean_success": mean, "std_success": std,
-                     **_iqm_of(rates), "success": pooled["rate"], "success_ci": pooled["ci"], "k": pooled["k"], "n": pooled["n"],
+                     "mean_success_ci": mean_ci(rates), **_iqm_of(rates), "success": pooled["rate"], "success_ci": pooled["ci"], "k": pooled["k"], "n": pooled["n"],
                      "run_rates": rates})
     return bars
 

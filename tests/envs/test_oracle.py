@@ -10,9 +10,9 @@ from envs.oracle import InsertionOracle
 POLYGON_CORNER_M = (0.012 + 0.25e-3) * (1 / np.cos(np.pi / 32) - 1)
 
 
-def run_oracle(env, seed, steps=400):
+def run_oracle(env, seed, steps=400, **options):
     obs, info = env.reset(seed=seed)
-    oracle = InsertionOracle(env)
+    oracle = InsertionOracle(env, **options)
     oracle.reset()
     deepest = 0.0
     for _ in range(steps):
@@ -140,14 +140,9 @@ def test_the_home_meeting_pose_is_the_same_in_every_episode_and_still_inserts(ma
         poses.append((start._meeting_pos.copy(), home._meeting_pos.copy(), home._meeting_rot.copy()))
     (s0, h0, r0), (s1, h1, r1) = poses
     assert np.linalg.norm(s0 - s1) > 1e-3  # halfway between the starts: moves with them
-    np.testing.assert_allclose(h0, h1, atol=1e-9) and np.testing.assert_allclose(r0, r1, atol=1e-9)  # a function of nothing
-    obs, info = env.reset(seed=2)
-    oracle = InsertionOracle(env, meeting="home", joint_lead="full")
-    oracle.reset()
-    for _ in range(400):
-        obs, reward, terminated, truncated, info = env.step(oracle.act())
-        if terminated or truncated:
-            break
+    np.testing.assert_allclose(h0, h1, atol=1e-9)  # a function of nothing
+    np.testing.assert_allclose(r0, r1, atol=1e-9)
+    _, _, info, _, _ = run_oracle(env, 2, meeting="home", joint_lead="full")
     assert info["is_success"]
 
 
@@ -163,7 +158,15 @@ def test_the_full_joint_lead_asks_for_the_whole_linearised_step(make_env):
     assert lead(rate.act()) <= ctrl.dq_max + 1e-9 < lead(full.act())  # rate: at most one set-point step ahead
 
 
-@pytest.mark.parametrize("kwargs, field", [({"meeting": "middle"}, "meeting"), ({"joint_lead": "half"}, "joint_lead")])
+@pytest.mark.parametrize("clearance_mm", [2.0, 0.5])
+def test_the_smooth_insertion_rule_inserts_without_a_latch(make_env, clearance_mm):
+    env = make_env(action_space="cartesian_impedance", clearance_mm=clearance_mm)
+    _, _, info, _, _ = run_oracle(env, 1, meeting="home", insertion="smooth")
+    assert info["is_success"] and info["is_physical_success"]
+
+
+@pytest.mark.parametrize("kwargs, field", [({"meeting": "middle"}, "meeting"), ({"joint_lead": "half"}, "joint_lead"),
+                                           ({"insertion": "push"}, "insertion")])
 def test_bad_oracle_options_name_the_field(make_env, kwargs, field):
     with pytest.raises(ValueError, match=field):
         InsertionOracle(make_env(action_space="joint_position"), **kwargs)
