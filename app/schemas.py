@@ -245,6 +245,8 @@ class WorkerOut(_Out):
     started_at: dt.datetime
     heartbeat_at: dt.datetime
     alive: bool
+    slurm_job_id: str | None = Field(default=None, description="the worker's Slurm job (<array id>_<task>) where it runs as one")
+    slurm_node: str | None = Field(default=None, description="the Slurm node it runs on, where it runs as a Slurm job")
 
 
 class Health(BaseModel):

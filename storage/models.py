@@ -229,6 +229,9 @@ class Worker(Base):
     pid: Mapped[int] = mapped_column(Integer)
     device: Mapped[str] = mapped_column(String(16))
     status: Mapped[str] = mapped_column(String(16))  # jobs.vocabulary.WorkerStatus
+    # where the worker runs as a Slurm job (``dualarm workers slurm``): its job id (``<array>_<task>``) and node
+    slurm_job_id: Mapped[str | None] = mapped_column(String(64), default=None)
+    slurm_node: Mapped[str | None] = mapped_column(String(255), default=None)
     current_job_id: Mapped[int | None] = mapped_column(ForeignKey("jobs.id", ondelete="SET NULL"), default=None)
     started_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
     heartbeat_at: Mapped[dt.datetime] = mapped_column(default=utcnow)

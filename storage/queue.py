@@ -337,11 +337,13 @@ def set_progress(s: Session, job_id: int, timesteps_done: int | None = None, lat
 # --- workers -----------------------------------------------------------------------------------------
 
 
-def register_worker(db: Database, worker_id: str, hostname: str, pid: int, device: str) -> None:
+def register_worker(db: Database, worker_id: str, hostname: str, pid: int, device: str, *,
+                    slurm_job_id: str | None = None, slurm_node: str | None = None) -> None:
     now = _now(db)
     with db.transaction() as s:
         s.execute(delete(Worker).where(Worker.id == worker_id))
-        s.add(Worker(id=worker_id, hostname=hostname, pid=pid, device=device, status="idle", started_at=now, heartbeat_at=now))
+        s.add(Worker(id=worker_id, hostname=hostname, pid=pid, device=device, status="idle", started_at=now, heartbeat_at=now,
+                     slurm_job_id=slurm_job_id, slurm_node=slurm_node))
 
 
 def worker_heartbeat(db: Database, worker_id: str, status: str, current_job_id: int | None) -> None:

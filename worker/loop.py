@@ -43,12 +43,27 @@ class WorkerOptions:
     kinds: tuple[str, ...] | None = None  # job kinds this worker takes (None: all)
     max_jobs: int | None = None  # exit after this many jobs (tests, batch use); None: run until stopped
     exit_when_idle: bool = False  # exit when the queue has nothing claimable (drain mode)
+    idle_exit_s: float | None = None  # exit once the queue has had nothing claimable for this long (Slurm workers)
 
     def __post_init__(self) -> None:
         if self.heartbeat_s <= 0 or self.lease_s <= self.heartbeat_s:
             raise ValueError(f"lease_s ({self.lease_s}) must exceed heartbeat_s ({self.heartbeat_s}) > 0")
         if self.poll_s <= 0:
             raise ValueError(f"poll_s must be > 0 (got {self.poll_s})")
+        if self.idle_exit_s is not None and self.idle_exit_s <= 0:
+            raise ValueError(f"idle_exit_s must be > 0 (got {self.idle_exit_s})")
+
+
+def slurm_identity(environ=os.environ) -> tuple[str | None, str | None]:
+    """This process's Slurm job id (``<array id>_<task>`` for an array task) and node, or ``(None, None)``
+    outside Slurm."""
+    job = environ.get("SLURM_JOB_ID")
+    if not job:
+        return None, None
+    array, task = environ.get("SLURM_ARRAY_JOB_ID"), environ.get("SLURM_ARRAY_TASK_ID")
+    if array and task is not None:
+        job = f"{array}_{task}"
+    return job, environ.get("SLURMD_NODENAME") or None
 
 
 def _detect_device(choice: str) -> str:
@@ -88,8 +103,12 @@ class Worker:
     def run(self) -> int:
         o = self.options
         self.db = Database(o.database_url)  # applies migrations
-        queue.register_worker(self.db, self.id, socket.gethostname(), os.getpid(), self.device)
-        log.info("worker %s: started (device %s, lease %.0f s, database %s)", self.id, self.device, o.lease_s, self.db.backend)
+        slurm_job, slurm_node = slurm_identity()
+        queue.register_worker(self.db, self.id, socket.gethostname(), os.getpid(), self.device,
+                              slurm_job_id=slurm_job, slurm_node=slurm_node)
+        where = f", Slurm job {slurm_job} on {slurm_node}" if slurm_job else ""
+        log.info("worker %s: started (device %s, lease %.0f s, database %s%s)", self.id, self.device, o.lease_s, self.db.backend, where)
+        idle_since = time.monotonic()
         try:
             while self.stop_level == 0:
                 if o.max_jobs is not None and self.jobs_done >= o.max_jobs:
@@ -98,10 +117,14 @@ class Worker:
                     job = queue.claim(self.db, self.id, o.lease_s, o.kinds)
                 except Exception as exc:  # noqa: BLE001 - a locked or unreachable database: try again, never "idle"
                     log.error("worker %s: claim failed: %s: %s", self.id, type(exc).__name__, exc)
+                    idle_since = time.monotonic()  # a database away is not an empty queue
                     self._sleep(o.poll_s)
                     continue
                 if job is None:
                     if o.exit_when_idle:
+                        break
+                    if o.idle_exit_s is not None and time.monotonic() - idle_since >= o.idle_exit_s:
+                        log.info("worker %s: nothing to claim for %.0f s: exiting", self.id, o.idle_exit_s)
                         break
                     self._safe(lambda: queue.worker_heartbeat(self.db, self.id, "idle", None))
                     self._sleep(o.poll_s)
@@ -113,6 +136,7 @@ class Worker:
                     error = f"the worker could not run the job: {type(exc).__name__}: {exc}"
                     self._safe(lambda: queue.fail(self.db, job.id, self.id, error, backoff_s=o.retry_backoff_s))
                 self.jobs_done += 1
+                idle_since = time.monotonic()
         finally:
             self._safe(lambda: queue.worker_heartbeat(self.db, self.id, "stopped", None))
             self.db.dispose()
