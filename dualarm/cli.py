@@ -1,4 +1,4 @@
-"""The ``dualarm`` command: local commands (env-demo, train, worker, serve, replay) and the HTTP client's
+"""The ``dualarm`` command: local commands (env-demo, train, worker, workers slurm, serve, replay) and the HTTP client's
 (submit, runs, show, eval, sweep, cancel: ``app.client``)."""
 
 from __future__ import annotations
@@ -171,6 +171,7 @@ def _worker(args: argparse.Namespace) -> int:
             kinds=tuple(args.kind) if args.kind else None,
             max_jobs=args.max_jobs,
             exit_when_idle=args.exit_when_idle,
+            idle_exit_s=args.idle_exit_s,
         )
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -190,6 +191,28 @@ def _worker(args: argparse.Namespace) -> int:
         print(f"error: the database at {where} cannot be used: {type(exc).__name__}: {exc} (check DUALARM_DATA_DIR "
               "or DUALARM_DATABASE_URL)", file=sys.stderr)
         return 2
+
+
+def _workers_slurm(args: argparse.Namespace) -> int:
+    from dualarm.slurm import SlurmError, SlurmWorkers, batch_script, submit
+
+    settings = get_settings()
+    try:
+        request = SlurmWorkers(
+            count=args.count, database_url=settings.resolved_database_url, artifacts_dir=settings.resolved_artifacts_dir,
+            log_dir=(args.log_dir or settings.data_dir / "slurm").resolve(), time=args.time, partition=args.partition,
+            account=args.account, cpus_per_task=args.cpus_per_task, gpus=args.gpus, mem=args.mem,
+            idle_exit_s=args.idle_exit_s, signal_lead_s=args.signal_lead_s,
+        )
+        if args.dry_run:
+            print(batch_script(request, hide_password=True), end="")
+            return 0
+        array, tasks = submit(request)
+    except SlurmError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"submitted {len(tasks)} Slurm worker job(s), array {array}: {' '.join(tasks)} (output: {request.log_dir})")
+    return 0
 
 
 def _serve(args: argparse.Namespace) -> int:
@@ -269,7 +292,33 @@ def build_parser() -> argparse.ArgumentParser:
     wk.add_argument("--kind", action="append", choices=JOB_KINDS, help="take only these job kinds (repeatable)")
     wk.add_argument("--max-jobs", type=int, help="exit after this many jobs")
     wk.add_argument("--exit-when-idle", action="store_true", help="exit when nothing is claimable (drain the queue)")
+    wk.add_argument("--idle-exit-s", type=float, help="exit once nothing has been claimable for this many seconds")
     wk.set_defaults(func=_worker)
+
+    wks = sub.add_parser("workers", help="start workers elsewhere: on a Slurm cluster")
+    wks_sub = wks.add_subparsers(dest="where", required=True)
+    sl = wks_sub.add_parser(
+        "slurm",
+        help="submit N `dualarm worker` jobs (a Slurm job array) against this service's PostgreSQL database",
+        description="Writes one sbatch script, a job array of --count tasks, each a `dualarm worker` against "
+        "DUALARM_DATABASE_URL (PostgreSQL: every node must reach it) and DUALARM_ARTIFACTS_DIR (a directory "
+        "every node mounts), and submits it; prints the Slurm job ids. Each worker exits once the queue has been "
+        "idle for --idle-exit-s; SIGTERM (scancel --signal=TERM, preemption, --signal-lead-s before the time "
+        "limit) is a warm stop: its job checkpoints and is resumed by another worker.",
+    )
+    sl.add_argument("--count", type=int, required=True, help="workers (array tasks) to submit")
+    sl.add_argument("--partition", help="Slurm partition (default: the cluster's)")
+    sl.add_argument("--time", default="04:00:00", help="each worker's time limit, Slurm's form (default 04:00:00)")
+    sl.add_argument("--cpus-per-task", type=int, default=1, help="CPUs per worker, also its torch threads (default 1)")
+    sl.add_argument("--gpus", type=int, default=0, help="GPUs per worker; > 0 sets its device to cuda (default 0)")
+    sl.add_argument("--mem", help="memory per worker, e.g. 8G (default: the cluster's)")
+    sl.add_argument("--account", help="Slurm account to charge")
+    sl.add_argument("--idle-exit-s", type=float, default=300.0, help="a worker exits after this long with nothing to claim (default 300)")
+    sl.add_argument("--signal-lead-s", type=int, default=120,
+                    help="SIGTERM this many seconds before the time limit, for a warm stop (default 120)")
+    sl.add_argument("--log-dir", type=Path, help="the workers' Slurm output files (default $DUALARM_DATA_DIR/slurm; on a shared disk)")
+    sl.add_argument("--dry-run", action="store_true", help="print the batch script (password hidden) and submit nothing")
+    sl.set_defaults(func=_workers_slurm)
 
     sv = sub.add_parser("serve", help="the whole service: migrations, the REST API and UI, embedded workers (DUALARM_*)")
     sv.add_argument("--host", help="default DUALARM_HOST (127.0.0.1)")
