@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: install browser run test demo bench
+.PHONY: install browser slurm run test demo bench
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -27,8 +27,13 @@ browser:
 	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver >/dev/null; \
 	else echo "note: chromium and chromium-driver are missing and cannot be installed here (needs root and apt): the browser tests will skip"; fi
 
+# A single-node Slurm cluster (slurmctld + slurmd from Debian's slurm-wlm, munge) for the Slurm tests, where
+# root and apt allow; elsewhere the Slurm tests skip and say why.
+slurm:
+	@scripts/slurm_local.sh
+
 # The whole test suite, then the curl smoke run against a live server (what CI runs).
-test: install browser
+test: install browser slurm
 	$(BIN)/python -m pytest
 	scripts/smoke.sh $(BIN)/dualarm
 
