@@ -26,8 +26,9 @@ SMOKE = {"action_space": "cartesian_impedance", "clearance_mm": 2, "seed": 0, "p
 
 
 class Server:
-    def __init__(self, base: str) -> None:
+    def __init__(self, base: str, data_dir: Path) -> None:
         self.base = base
+        self.data_dir = data_dir
 
     def call(self, method: str, path: str, body=None):
         req = urllib.request.Request(self.base + path, method=method, data=json.dumps(body).encode() if body is not None else None,
@@ -56,7 +57,7 @@ def server(tmp_path_factory):
     proc = subprocess.Popen([sys.executable, "-m", "dualarm.cli", "serve"], env=env, stdout=log, stderr=subprocess.STDOUT)
     base = f"http://127.0.0.1:{port}"
     wait_healthy(port)
-    yield Server(base)
+    yield Server(base, tmp / "data")
     proc.send_signal(2)
     proc.wait(timeout=60)
     log.close()
@@ -153,6 +154,26 @@ def test_a_422_message_shows_next_to_the_bad_field(server, browser, tmp_path):
     assert browser.execute_script("return document.querySelector('#run-form [data-error-for=seed]').textContent") == ""
     assert "#/submit" in browser.current_url  # nothing was queued, the form stays
     shot(browser, tmp_path, "submit-422")
+
+
+def test_the_runs_page_lists_the_alive_workers_with_their_slurm_jobs(server, browser):
+    from storage import queue
+    from storage.db import Database
+
+    db = Database(f"sqlite:///{server.data_dir / 'dualarm.db'}")
+    try:
+        # a worker row as a Slurm array task registers it (tests/test_slurm.py makes real ones)
+        queue.register_worker(db, "node7-4242-abcdef", "node7", 4242, "cpu", slurm_job_id="77_3", slurm_node="node7")
+        browser.get(server.base + "/#/runs")
+        line = wait_js(browser, "const l = document.querySelector('#workers-line'); return l && l.innerText.includes('77_3') && l.innerText;",
+                       what="the workers line with the Slurm worker")
+        assert "Workers: 2 alive" in line and "node7 (cpu, idle, Slurm job 77_3 on node7)" in line, line
+        queue.worker_heartbeat(db, "node7-4242-abcdef", "stopped", None)
+        line = wait_js(browser, "const l = document.querySelector('#workers-line'); return l && !l.innerText.includes('77_3') && l.innerText;",
+                       what="the stopped worker to leave the line")
+        assert line.startswith("Workers: 1 alive") and "Slurm" not in line, line
+    finally:
+        db.dispose()
 
 
 def test_compare_draws_a_band_for_a_group_of_seeds(server, browser, tmp_path):

@@ -13,6 +13,7 @@ export async function render(root) {
   const opt = (values, cur) => html`<option value="">all</option>${options(values, cur)}`;
   root.innerHTML = html`
     <h1>Runs</h1>
+    <p id="workers-line" class="muted"></p>
     <div class="filters">
       <label>status <select name="status">${opt(m.statuses, s.status)}</select></label>
       <label>action space <select name="action_space">${opt(m.action_spaces, s.action_space)}</select></label>
@@ -38,7 +39,16 @@ export async function render(root) {
   const compareBtn = root.querySelector("#compare-selected");
   compareBtn.onclick = () => { location.hash = `#/compare?ids=${[...s.selected].join(",")}`; };
 
+  async function loadWorkers() {
+    const line = root.querySelector("#workers-line");
+    const alive = (await api.get("/api/workers")).filter((w) => w.alive);
+    if (!line) return;
+    line.innerHTML = alive.length ? html`Workers: ${alive.length} alive: ${alive.map((w, i) => html`${i ? "; " : ""}<span class="worker" data-worker-id="${w.id}">${w.hostname} (${w.device}, ${w.current_job_id ? `running job ${w.current_job_id}` : w.status}${w.slurm_job_id ? `, Slurm job ${w.slurm_job_id} on ${w.slurm_node || "?"}` : ""})</span>`)}`
+      : "Workers: none alive (queued jobs wait for `dualarm worker`, `dualarm serve --workers N` or `dualarm workers slurm`).";
+  }
+
   async function load() {
+    loadWorkers().catch(() => {});
     const page = await api.get(`/api/runs${query({ status: s.status, action_space: s.action_space, clearance_mm: s.clearance_mm, preset: s.preset, sort: s.sort, limit: s.limit, offset: s.offset })}`);
     const tbody = root.querySelector("#runs-table tbody");
     if (!tbody) return;
