@@ -21,7 +21,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app.schemas import ErrorOut, ValidationErrorOut
 from app.services.errors import BadRequest, Conflict, NotFound
-from jobs.enqueue import InvalidJobConfig
+from jobs.validation import InvalidJobConfig
 
 _DESCRIPTIONS = {
     401: "a token is required (DUALARM_API_TOKEN) and was not sent",

@@ -9,14 +9,14 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from jobs.config import TrainConfig
 from jobs.evaluation import EvaluationConfig
-from jobs.vocabulary import GridKey, JobStatusName, StudyName, StudyPanel, Verdict, WorkerStatus, XAxis
+from jobs.vocabulary import DEFAULT_MAX_ATTEMPTS, GridKey, JobStatusName, StudyName, StudyPanel, StudyStatusName, Verdict, WorkerStatus, XAxis
 
 T = TypeVar("T")
 
 PROVENANCE = ("what ran the latest attempt: code (git commit, +dirty, or the package version), python, torch, "
               "stable-baselines3, gymnasium, pybullet, numpy, host, platform, device, torch_threads, worker; null before it ran")
 Priority = Field(default=0, ge=-1000, le=1000, description="higher runs first")
-MaxAttempts = Field(default=3, ge=1, le=10, description="attempts before the job ends failed")
+MaxAttempts = Field(default=DEFAULT_MAX_ATTEMPTS, ge=1, le=10, description="attempts before the job ends failed")
 
 
 class RunCreate(TrainConfig):
@@ -196,7 +196,7 @@ class StudyOut(BaseModel):
     spec: dict[str, Any] = Field(description="the definition as resolved and validated, overrides applied")
     created_at: dt.datetime
     cancelled_at: dt.datetime | None
-    status: str = Field(description="queued, running, finished (every job finished) or cancelled")
+    status: StudyStatusName = Field(description="queued, running, finished (every job finished) or cancelled")
     runs: dict[str, int] = Field(description="training runs per status")
     evaluations: dict[str, int] = Field(description="evaluations queued so far, per status")
     evaluations_planned: int = Field(description="evaluations the study queues in all: one per run and evaluation that applies to it, none for a run that failed or was cancelled")
@@ -294,6 +294,9 @@ class Meta(BaseModel):
     curricula: list[str]
     studies: list[dict[str, Any]] = Field(description="the built-in study definitions: name, description, preset, runs, evaluation jobs and episodes")
     study_panels: list[str]
+    run_defaults: dict[str, Any] = Field(
+        default_factory=dict, description="each training-config field's default (TrainConfig), for the UI's run form; "
+                                          "required fields (action_space, clearance_mm, seed) have none")
 
 
 class RunConfigOut(BaseModel):

@@ -40,9 +40,10 @@ from sqlalchemy import insert
 from storage.db import Database
 from storage.models import Job, MetricPoint
 from storage.queue import set_progress
-from jobs.enqueue import validate_train_config
+from jobs.validation import validate_train_config
+from jobs.vocabulary import JobStatus
 
-STATUSES = ("queued", "running", "succeeded", "failed", "cancelled")
+STATUSES = tuple(s.value for s in JobStatus)
 SPACES = ("joint_position", "cartesian_impedance", "variable_impedance")
 
 

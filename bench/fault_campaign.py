@@ -45,7 +45,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
-from app.supervision import alive, children_of, descendants  # noqa: E402 - the process tree, from /proc
+from dualarm.supervision import alive, children_of, descendants  # noqa: E402 - the process tree, from /proc
 PY = sys.executable
 SMOKE = {"action_space": "cartesian_impedance", "clearance_mm": 2, "preset": "smoke"}
 TERMINAL = ("succeeded", "failed", "cancelled")

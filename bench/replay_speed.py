@@ -30,7 +30,7 @@ from app.settings import Settings
 from storage.artifacts import LocalArtifactStore
 from storage.db import Database
 from storage.models import RecordedEpisode
-from jobs.enqueue import enqueue_evaluation, enqueue_training
+from storage.enqueue import enqueue_evaluation, enqueue_training
 
 
 def record(steps: int):

@@ -28,7 +28,7 @@ from sqlalchemy.engine import make_url
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from jobs.enqueue import enqueue_training  # noqa: E402
+from storage.enqueue import enqueue_training  # noqa: E402
 from storage.db import Database  # noqa: E402
 from storage.models import Job, MetricPoint, Worker  # noqa: E402
 

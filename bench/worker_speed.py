@@ -51,7 +51,7 @@ def bare_run(steps: int) -> float:
 def worker_run(steps: int) -> tuple[float, float]:
     from storage.db import Database
     from storage.queue import get_job
-    from jobs.enqueue import enqueue_training
+    from storage.enqueue import enqueue_training
 
     with tempfile.TemporaryDirectory() as tmp:
         env = {**os.environ, "DUALARM_DATA_DIR": tmp, "DUALARM_TORCH_THREADS": "1", "DUALARM_DEVICE": "cpu"}
@@ -107,7 +107,7 @@ def _ingest_proc(url: str, job_id: int, seconds: float, out: str) -> None:
 
 def ingest(seconds: float) -> None:
     from storage.db import Database
-    from jobs.enqueue import enqueue_training
+    from storage.enqueue import enqueue_training
 
     with tempfile.TemporaryDirectory() as tmp:
         url = f"sqlite:///{Path(tmp) / 'dualarm.db'}"

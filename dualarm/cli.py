@@ -1,5 +1,5 @@
 """The ``dualarm`` command: local commands (env-demo, train, worker, workers slurm, serve, replay) and the HTTP client's
-(submit, runs, show, eval, sweep, cancel: ``app.client``)."""
+(submit, runs, show, eval, sweep, cancel: ``dualarm.client``)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import sys
 import time
 from pathlib import Path
 
-from app.run_args import add_run_config_args, run_config_from_args
+from dualarm.run_args import add_run_config_args, run_config_from_args
 from app.settings import Settings, get_settings
 from jobs.vocabulary import JOB_KINDS
 
@@ -92,7 +92,7 @@ class _EvalPrinter:
 def _train(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
-    from jobs.config import TrainConfig
+    from jobs.config import TrainConfig, run_name
 
     try:
         config = TrainConfig(**run_config_from_args(args))
@@ -102,9 +102,7 @@ def _train(args: argparse.Namespace) -> int:
     from worker.training.train import train  # imports torch and SB3: only now
 
     settings = get_settings()
-    name = f"{config.action_space}_{config.clearance_mm:g}mm_{config.preset}_seed{config.seed}"
-    if config.cartesian_orientation == "fixed" or config.initial_offset != 0.10:
-        name += f"_{config.cartesian_orientation}-orientation_offset{config.initial_offset:g}"
+    name = run_name(config.model_dump(mode="json"))  # the service's name for the same config
     run_dir = args.run_dir or settings.data_dir / "runs" / name
     preset = config.resolved_preset()
     budget = preset.budget
@@ -179,7 +177,7 @@ def _worker(args: argparse.Namespace) -> int:
     from sqlalchemy.engine import make_url
     from sqlalchemy.exc import SQLAlchemyError
 
-    from app.supervision import watch_supervisor
+    from dualarm.supervision import watch_supervisor
 
     worker = Worker(options)
     worker.install_signal_handlers()
@@ -216,7 +214,7 @@ def _workers_slurm(args: argparse.Namespace) -> int:
 
 
 def _serve(args: argparse.Namespace) -> int:
-    from app.serve import serve
+    from dualarm.serve import serve
 
     from pydantic import ValidationError
 
@@ -233,7 +231,7 @@ def _replay(args: argparse.Namespace) -> int:
     import logging
     import threading
 
-    from app.replay_server import ReplayServer
+    from dualarm.replay_server import ReplayServer
     from app.services import Services
     from storage.artifacts import LocalArtifactStore
     from storage.db import Database
@@ -245,7 +243,7 @@ def _replay(args: argparse.Namespace) -> int:
     db = Database(settings.resolved_database_url)
     services = Services(db, LocalArtifactStore(settings.resolved_artifacts_dir), max_sweep_runs=settings.max_sweep_runs,
                         worker_alive_s=settings.lease_s)
-    from app.supervision import PortInUse, watch_supervisor
+    from dualarm.supervision import PortInUse, watch_supervisor
 
     try:
         server = ReplayServer(services, host=args.host or settings.host, port=port)
@@ -264,37 +262,8 @@ def _replay(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="dualarm", description="Dual-arm peg-in-hole with SAC + HER: an experiment service.")
-    sub = parser.add_subparsers(dest="command", required=True)
-    demo = sub.add_parser("env-demo", help="run the scripted oracle on the environment and print each outcome")
-    demo.add_argument("--action-space", default="all", help="joint_position | cartesian_impedance | variable_impedance | all")
-    demo.add_argument("--clearance-mm", type=float, default=0.5, help="hole minus peg diameter, mm, in (0, 10]")
-    demo.add_argument("--seed", type=int, default=0)
-    demo.add_argument("--episodes", type=int, default=2, help="episodes per action space")
-    demo.set_defaults(func=_env_demo)
-
-    tr = sub.add_parser("train", help="train one SAC + HER run locally (metrics, checkpoints, model under a run directory)")
-    add_run_config_args(tr)
-    tr.add_argument("--run-dir", type=Path, help="default: $DUALARM_DATA_DIR/runs/<action>_<clearance>_<preset>_seed<seed>")
-    tr.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its latest checkpoint")
-    tr.add_argument("--device", default="auto", help="auto | cpu | cuda")
-    tr.add_argument("--torch-threads", type=int, default=1, help="torch threads (1 was fastest per process on 2 cores)")
-    tr.add_argument("--no-progress", action="store_true", help="no progress bar (for logs)")
-    tr.set_defaults(func=_train)
-
-    wk = sub.add_parser(
-        "worker",
-        help="consume the job queue (settings from DUALARM_*: database, artifacts, lease, device, torch threads)",
-        description="Claims queued jobs and runs each in a child process. SIGTERM/Ctrl-C once: the current job "
-        "checkpoints and goes back to the queue; twice: it is killed (and resumes from its last checkpoint).",
-    )
-    wk.add_argument("--kind", action="append", choices=JOB_KINDS, help="take only these job kinds (repeatable)")
-    wk.add_argument("--max-jobs", type=int, help="exit after this many jobs")
-    wk.add_argument("--exit-when-idle", action="store_true", help="exit when nothing is claimable (drain the queue)")
-    wk.add_argument("--idle-exit-s", type=float, help="exit once nothing has been claimable for this many seconds")
-    wk.set_defaults(func=_worker)
-
+def _add_workers_slurm(sub) -> None:
+    """``dualarm workers slurm``."""
     wks = sub.add_parser("workers", help="start workers elsewhere: on a Slurm cluster")
     wks_sub = wks.add_subparsers(dest="where", required=True)
     sl = wks_sub.add_parser(
@@ -320,6 +289,40 @@ def build_parser() -> argparse.ArgumentParser:
     sl.add_argument("--dry-run", action="store_true", help="print the batch script (password hidden) and submit nothing")
     sl.set_defaults(func=_workers_slurm)
 
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="dualarm", description="Dual-arm peg-in-hole with SAC + HER: an experiment service.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    demo = sub.add_parser("env-demo", help="run the scripted oracle on the environment and print each outcome")
+    demo.add_argument("--action-space", default="all", help="joint_position | cartesian_impedance | variable_impedance | all")
+    demo.add_argument("--clearance-mm", type=float, default=0.5, help="hole minus peg diameter, mm, in (0, 10]")
+    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--episodes", type=int, default=2, help="episodes per action space")
+    demo.set_defaults(func=_env_demo)
+
+    tr = sub.add_parser("train", help="train one SAC + HER run locally (metrics, checkpoints, model under a run directory)")
+    add_run_config_args(tr)
+    tr.add_argument("--run-dir", type=Path, help="default: $DUALARM_DATA_DIR/runs/<the run's name>, e.g. joint_position-2mm-fast-seed0")
+    tr.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its latest checkpoint")
+    tr.add_argument("--device", default="auto", help="auto | cpu | cuda")
+    tr.add_argument("--torch-threads", type=int, default=1, help="torch threads (1 was fastest per process on 2 cores)")
+    tr.add_argument("--no-progress", action="store_true", help="no progress bar (for logs)")
+    tr.set_defaults(func=_train)
+
+    wk = sub.add_parser(
+        "worker",
+        help="consume the job queue (settings from DUALARM_*: database, artifacts, lease, device, torch threads)",
+        description="Claims queued jobs and runs each in a child process. SIGTERM/Ctrl-C once: the current job "
+        "checkpoints and goes back to the queue; twice: it is killed (and resumes from its last checkpoint).",
+    )
+    wk.add_argument("--kind", action="append", choices=JOB_KINDS, help="take only these job kinds (repeatable)")
+    wk.add_argument("--max-jobs", type=int, help="exit after this many jobs")
+    wk.add_argument("--exit-when-idle", action="store_true", help="exit when nothing is claimable (drain the queue)")
+    wk.add_argument("--idle-exit-s", type=float, help="exit once nothing has been claimable for this many seconds")
+    wk.set_defaults(func=_worker)
+
+    _add_workers_slurm(sub)
+
     sv = sub.add_parser("serve", help="the whole service: migrations, the REST API and UI, embedded workers (DUALARM_*)")
     sv.add_argument("--host", help="default DUALARM_HOST (127.0.0.1)")
     sv.add_argument("--port", type=int, help="default DUALARM_PORT (8000)")
@@ -331,7 +334,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--port", type=int, help="default DUALARM_VISER_PORT (8080)")
     rp.set_defaults(func=_replay)
 
-    from app.client import add_client_commands
+    from dualarm.client import add_client_commands
 
     add_client_commands(sub)
     return parser

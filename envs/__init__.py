@@ -2,9 +2,8 @@
 
 from gymnasium.envs.registration import register, registry
 
-from envs.config import ACTION_SPACES, CONTROLLER_PROFILES, EnvConfig
+from envs.config import ACTION_SPACES, CONTROLLER_PROFILES, ENV_ID, EnvConfig
 
-ENV_ID = "DualArmPegInHole-v0"
 MAX_EPISODE_STEPS = 400
 
 if ENV_ID not in registry:

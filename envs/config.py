@@ -11,6 +11,8 @@ import dataclasses
 import math
 from typing import Any, Literal, get_args
 
+ENV_ID = "DualArmPegInHole-v0"  # the gymnasium id (envs/__init__.py registers it)
+
 ActionSpace = Literal["joint_position", "cartesian_impedance", "variable_impedance"]
 ACTION_SPACES = get_args(ActionSpace)
 ControllerProfile = Literal["sim", "real_safe"]

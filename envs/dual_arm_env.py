@@ -15,12 +15,12 @@ import numpy as np
 from gymnasium import spaces
 
 from envs.assets import TOOL_LINK, PegHoleGeometry, hole_urdf, peg_urdf
-from envs.config import EnvConfig
+from envs.config import ENV_ID, EnvConfig
 from envs.controllers import CONTROLLER_LIMITS, arm_action_dim, make_controller
 from envs.recording import EpisodeRecorder, EpisodeRecording
 from envs.robot import PANDA_TORQUE_LIMITS, PANDA_VELOCITY_LIMITS, SOLVER_SPEED_CAP, PandaArm
 from envs.rotations import canonical_quat, rotation_aligning
-from envs.sim import PhysicsProfile, Simulation
+from envs.sim import POLICY_HZ, PhysicsProfile, Simulation
 from envs.task import PegInHoleTask
 
 # The paper's initial joint positions (rad).
@@ -61,7 +61,7 @@ class DualArmPegInHoleEnv(gym.Env):
     limit is the registered TimeLimit.
     """
 
-    metadata = {"render_modes": [], "render_fps": 60}
+    metadata = {"render_modes": [], "render_fps": int(POLICY_HZ)}
 
     def __init__(self, **options: Any) -> None:
         super().__init__()
@@ -72,8 +72,8 @@ class DualArmPegInHoleEnv(gym.Env):
         self.compute_reward = self.task.compute_reward
 
         self.sim = Simulation(PROFILES[self.config.controller_profile])
-        client = self.sim.client
-        base_quat = client.getQuaternionFromEuler([0.0, 0.0, BASE_YAW])
+        client = self.sim.client  # the arms hold the client: they are the simulation layer's too
+        base_quat = self.sim.quaternion_from_euler([0.0, 0.0, BASE_YAW])
         self._peg_offset_m = (0.0, 0.0)
         self.arms = (
             PandaArm(client, peg_urdf(self.geometry), [-BASE_SEPARATION_M / 2, 0.0, 0.0], base_quat, Q_HOME[PEG_ARM]),
@@ -222,7 +222,6 @@ class DualArmPegInHoleEnv(gym.Env):
         """Run the controllers and physics for one policy step; returns the deepest penetration (m)."""
         penetration = 0.0
         peg_arm, hole_arm = self.arms
-        client = self.sim.client
         for k in range(n_physics_steps):
             for i, (arm, ctrl) in enumerate(zip(self.arms, self.controllers)):
                 # The first physics step uses the state read at the end of the last policy step; joint
@@ -231,8 +230,7 @@ class DualArmPegInHoleEnv(gym.Env):
                 dyn = arm.dynamics(state.q, mass=ctrl.needs_mass, jacobian=ctrl.needs_jacobian)
                 arm.apply_torque(ctrl.torque(state, dyn))
             if disturbed:
-                com = client.getLinkState(peg_arm.body, TOOL_LINK)[0]
-                client.applyExternalForce(peg_arm.body, TOOL_LINK, self._disturbance_force.tolist(), com, client.WORLD_FRAME)
+                self.sim.push_link(peg_arm.body, TOOL_LINK, self._disturbance_force.tolist())
             self.sim.step()
             penetration = max(penetration, self.sim.max_penetration_m(peg_arm.body, hole_arm.body))
         return penetration
@@ -356,11 +354,11 @@ class DualArmPegInHoleEnv(gym.Env):
     def _recording_meta(self, seed: int | None) -> dict[str, Any]:
         cfg = self.episode_config
         return {
-            "env_id": "DualArmPegInHole-v0",
+            "env_id": ENV_ID,
             "config": dataclasses.asdict(cfg),
             "seed": seed,
             "action_dim": int(self.action_space.shape[0]),
-            "policy_dt_s": 1.0 / 60.0,
+            "policy_dt_s": 1.0 / POLICY_HZ,
             "arms": [
                 {"name": name, "base_position": arm.base_position.tolist(), "base_quat": arm.base_quat.tolist(),
                  "tool": "peg" if i == PEG_ARM else "hole"}

@@ -74,6 +74,14 @@ class Simulation:
     def step(self) -> None:
         self.client.stepSimulation()
 
+    def quaternion_from_euler(self, rpy) -> tuple[float, float, float, float]:
+        return self.client.getQuaternionFromEuler(list(rpy))
+
+    def push_link(self, body: int, link: int, force) -> None:
+        """Apply ``force`` (N, world frame) at ``link``'s centre of mass for the next physics step."""
+        com = self.client.getLinkState(body, link)[0]
+        self.client.applyExternalForce(body, link, list(force), com, self.client.WORLD_FRAME)
+
     def max_penetration_m(self, body_a: int, body_b: int) -> float:
         """Deepest penetration (m, >= 0) among the current contacts between two bodies."""
         contacts = self.client.getContactPoints(bodyA=body_a, bodyB=body_b)

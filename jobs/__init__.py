@@ -6,9 +6,10 @@
 - ``jobs.evaluation``: the evaluation config.
 - ``jobs.artifacts``: where a run's and an evaluation's files live in the artifact store.
 - ``jobs.outcomes``: what a job process reports to its worker.
-- ``jobs.enqueue``: validation (errors that name the field, the value and what is allowed) and queueing.
+- ``jobs.validation``: a job config's validation (errors that name the field, the value and what is allowed);
+  ``storage.enqueue`` queues what it accepted.
 
-Nothing here imports torch, SB3, FastAPI or viser (the API process imports it). ``jobs.vocabulary``,
-``jobs.artifacts`` and ``jobs.outcomes`` import nothing of the project: the storage layer may use them.
-This file imports nothing, so that importing one of those never pulls in the rest.
+Nothing here imports torch, SB3, FastAPI, viser or a database (the API process imports it; tests/test_layers.py
+checks): the domain imports only ``envs`` (the env's config), and the storage layer sits above it. This file
+imports nothing, so that importing one module of it never pulls in the rest.
 """

@@ -132,16 +132,19 @@ class SacOverrides(_Strict):
 class TrainConfig(_Strict):
     """A training run: what the CLI takes, the worker queues and the API echoes."""
 
-    action_space: ActionSpace
+    action_space: ActionSpace = Field(description="the single-arm controllers the policy commands (docs/ENVIRONMENT.md)")
     clearance_mm: float = Field(gt=0.0, le=CLEARANCE_MM_MAX, description="hole minus peg diameter, mm")
-    seed: int = Field(ge=0, le=2**31 - 1)
-    preset: PresetName = "fast"
+    seed: int = Field(ge=0, le=2**31 - 1, description="the run's seed: its networks, training starts and demonstrations")
+    preset: PresetName = Field(default="fast", description="the training preset, jobs/presets/<name>.toml")
     total_timesteps: int | None = Field(default=None, ge=1, le=1_000_000_000, description="env steps")
     epochs: int | None = Field(default=None, ge=1, le=10_000_000, description="training episodes")
     initial_offset: float = Field(default=0.10, ge=0.0, le=INITIAL_OFFSET_MAX, description="start-pose noise, fraction of each joint's value")
     disturbance_n: float = Field(default=0.0, ge=0.0, le=DISTURBANCE_N_MAX, description="training-time disturbance force, N")
     peg_offset_mm: float = Field(default=0.0, ge=0.0, le=PEG_OFFSET_MM_MAX, description="training-time peg offset, mm")
-    cartesian_orientation: CartesianOrientation = "action"
+    cartesian_orientation: CartesianOrientation = Field(
+        default="action", description="Cartesian spaces: the policy commands orientation too (action, the paper) or the "
+                                      "controller holds the approach axis (fixed: easier; not the paper)",
+    )
     joint_target: JointTarget = Field(
         default="absolute", description="joint_position: the action is q_desired (absolute, the paper) or a change of q (delta)"
     )

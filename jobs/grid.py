@@ -10,7 +10,7 @@ import math
 from typing import Any
 
 from jobs.config import TrainConfig
-from jobs.enqueue import InvalidJobConfig, validate_train_config
+from jobs.validation import InvalidJobConfig, validate_train_config
 from jobs.vocabulary import GRID_KEYS
 
 

@@ -18,12 +18,12 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from jobs.config import TrainConfig
-from jobs.enqueue import InvalidJobConfig
+from jobs.validation import InvalidJobConfig
 from jobs.evaluation import EvaluationConfig
 from jobs.grid import GridError, expand_grid
 from jobs.oracle_steps import cap_note
 from jobs.seeds import reserved
-from jobs.vocabulary import STUDY_NAMES, GridKey, ModelChoice, PresetName, StudyEvaluation
+from jobs.vocabulary import DEFAULT_MAX_ATTEMPTS, STUDY_NAMES, GridKey, ModelChoice, PresetName, StudyEvaluation
 
 STUDY_DIR = Path(__file__).with_name("studies")
 MAX_STUDY_EPISODES = 200_000  # evaluation episodes of one study (the paper's: 24 runs x ~350)
@@ -87,7 +87,7 @@ class StudySpec(_Strict):
     grid: dict[GridKey, list[Any]]
     evaluations: dict[StudyEvaluation, StudyEvaluationSpec] = Field(default_factory=dict)
     report: ReportSettings = ReportSettings()
-    max_attempts: int = Field(default=3, ge=1, le=100)
+    max_attempts: int = Field(default=DEFAULT_MAX_ATTEMPTS, ge=1, le=100)
 
 
 class StudyError(ValueError):

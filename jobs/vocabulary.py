@@ -23,6 +23,21 @@ FINISHED = frozenset({JobStatus.SUCCEEDED, JobStatus.FAILED, JobStatus.CANCELLED
 UNFINISHED = frozenset({JobStatus.QUEUED, JobStatus.RUNNING})
 JobStatusName = Literal[tuple(s.value for s in JobStatus)]  # the same, as a field type
 
+
+class StudyStatus(StrEnum):
+    """A study's state, derived from its jobs (``app.services.studies``); not stored."""
+
+    QUEUED = "queued"
+    RUNNING = "running"
+    FINISHED = "finished"  # every job planned has finished
+    CANCELLED = "cancelled"
+
+
+STUDY_ENDED = frozenset({StudyStatus.FINISHED, StudyStatus.CANCELLED})
+StudyStatusName = Literal[tuple(s.value for s in StudyStatus)]
+
+DEFAULT_MAX_ATTEMPTS = 3  # attempts before a job ends failed, where a request names none
+
 JobKind = Literal["train", "evaluate"]
 JOB_KINDS = get_args(JobKind)
 

@@ -5,7 +5,7 @@ yourdfpy's default handler drops the `meshes` folder of its `package://meshes/..
 fails silently), each under a frame at its recorded base pose; the peg and the hole built from the same
 geometry as the simulation (`envs.assets.hole_shapes`); a grid for the floor; an arrow for the
 disturbance force while it acts. Imports ``envs`` and viser only (never torch, never the service): the live
-replay server (``app.replay_server``) and the API's export both build on it.
+replay server (``dualarm.replay_server``) and the API's export both build on it.
 """
 
 from __future__ import annotations

@@ -14,7 +14,7 @@ from sqlalchemy import JSON, BigInteger, Boolean, DateTime, Float, ForeignKey, I
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 from sqlalchemy.types import TypeDecorator
 
-from jobs.vocabulary import JobStatus
+from jobs.vocabulary import DEFAULT_MAX_ATTEMPTS, JobStatus
 
 
 def utcnow() -> dt.datetime:
@@ -63,7 +63,7 @@ class Job(Base):
     seed: Mapped[int | None] = mapped_column(BigInteger, default=None)
     preset: Mapped[str | None] = mapped_column(String(32), default=None)
     attempts: Mapped[int] = mapped_column(Integer, default=0)
-    max_attempts: Mapped[int] = mapped_column(Integer, default=3)
+    max_attempts: Mapped[int] = mapped_column(Integer, default=DEFAULT_MAX_ATTEMPTS)
     available_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
     lease_expires_at: Mapped[dt.datetime | None] = mapped_column(default=None)
     worker_id: Mapped[str | None] = mapped_column(String(128), default=None)

@@ -20,12 +20,11 @@ from sqlalchemy.orm import Session
 from storage.db import Database
 from storage.idempotency import KeyClaim
 from storage.idempotency import record as record_key
-from jobs.vocabulary import FINISHED, JOB_KINDS, JobStatus
+from jobs.vocabulary import DEFAULT_MAX_ATTEMPTS, FINISHED, JobStatus
+from storage.job_rows import add_job
 from storage.models import Job, Revision, Worker, utcnow
 from storage.studies import queue_evaluations
 
-DEFAULT_MAX_ATTEMPTS = 3
-RUN_LABELS = ("action_space", "clearance_mm", "seed", "preset")
 BACKOFF_CAP_S = 3600.0
 
 
@@ -68,24 +67,12 @@ def enqueue(
     labels: dict[str, Any] | None = None,
     idempotency: KeyClaim | None = None,
 ) -> Job:
-    """Queue one job. ``config`` must already be validated by its job kind (see ``jobs.enqueue``);
-    ``labels``: the config's filter columns (``RUN_LABELS``) for a training run; ``idempotency``: the
-    request's key, recorded in the same transaction (``storage/idempotency.py``; IntegrityError if taken)."""
-    if kind not in JOB_KINDS:
-        raise ValueError(f"kind must be one of {list(JOB_KINDS)} (got {kind!r})")
-    if max_attempts < 1:
-        raise ValueError(f"max_attempts must be >= 1 (got {max_attempts})")
-    labels = labels or {}
-    unknown = set(labels) - set(RUN_LABELS)
-    if unknown:
-        raise ValueError(f"labels must be among {list(RUN_LABELS)} (got {sorted(unknown)})")
+    """Queue one job (``storage.job_rows.add_job``: ``config`` already validated by its job kind, see
+    ``jobs.validation``; ``labels``: a training run's filter columns); ``idempotency``: the request's key,
+    recorded in the same transaction (``storage/idempotency.py``; IntegrityError if taken)."""
     with db.transaction() as s:
-        job = Job(
-            kind=kind, config=config, priority=priority, max_attempts=max_attempts, run_id=run_id,
-            sweep_id=sweep_id, study_id=study_id, total_timesteps=total_timesteps, available_at=_now(db), **labels,
-        )
-        s.add(job)
-        s.flush()
+        job = add_job(s, _now(db), kind, config, priority=priority, max_attempts=max_attempts, run_id=run_id,
+                      sweep_id=sweep_id, study_id=study_id, total_timesteps=total_timesteps, labels=labels)
         if idempotency is not None:
             record_key(s, idempotency, job.id)
         s.refresh(job)

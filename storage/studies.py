@@ -14,6 +14,7 @@ from typing import Any
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from storage.job_rows import add_job
 from storage.models import Job, Study
 
 
@@ -42,9 +43,6 @@ def queue_evaluations(s: Session, run_id: int, now) -> list[int]:
     for ev in study.evaluations:
         if not all(run.config.get(k) in v for k, v in ev["only"].items()):
             continue
-        job = Job(kind="evaluate", config={**ev["config"], "run_id": run.id}, run_id=run.id, study_id=study.id,
-                  priority=run.priority + 1, max_attempts=run.max_attempts, total_timesteps=ev["episodes"], available_at=now)
-        s.add(job)
-        jobs.append(job)
-    s.flush()
+        jobs.append(add_job(s, now, "evaluate", {**ev["config"], "run_id": run.id}, run_id=run.id, study_id=study.id,
+                            priority=run.priority + 1, max_attempts=run.max_attempts, total_timesteps=ev["episodes"]))
     return [j.id for j in jobs]

@@ -75,17 +75,20 @@ def free_port() -> int:
 
 
 def wait_healthy(port: int, timeout: float = 30.0) -> None:
-    """Wait until a `dualarm serve` on ``port`` answers /api/health (or give up after ``timeout``)."""
+    """Wait until a `dualarm serve` on ``port`` answers /api/health; fail the test after ``timeout`` seconds."""
     import time
     import urllib.request
 
     end = time.monotonic() + timeout
+    last: OSError | None = None
     while time.monotonic() < end:
         try:
             urllib.request.urlopen(f"http://127.0.0.1:{port}/api/health", timeout=1)
             return
-        except OSError:
+        except OSError as exc:
+            last = exc
             time.sleep(0.25)
+    pytest.fail(f"the server on port {port} did not answer /api/health within {timeout:.0f} s (last: {last})")
 
 
 # --- one trained model for the whole test run ----------------------------------------------------------
@@ -111,4 +114,4 @@ def trained_run(tmp_path_factory):
 
 
 # --- processes ------------------------------------------------------------------------------------------
-from app.supervision import alive, children_of, descendants  # noqa: E402,F401 - the tests' process helpers
+from dualarm.supervision import alive, children_of, descendants  # noqa: E402,F401 - the tests' process helpers

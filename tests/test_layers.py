@@ -13,16 +13,14 @@ PACKAGES = ("dualarm", "app", "worker", "replay", "jobs", "storage", "envs", "mi
 # What each package may import of the project (besides itself).
 ALLOWED = {
     "envs": set(),
-    "jobs": {"envs", "storage"},  # storage: jobs.enqueue queues through it
-    "storage": {"jobs"},  # only jobs.vocabulary, jobs.artifacts and jobs.outcomes: checked below
+    "jobs": {"envs"},  # the domain is pure: it validates, storage.enqueue queues
+    "storage": {"jobs"},  # storage.enqueue validates a job's config (jobs.validation) before it queues it
     "replay": {"envs"},
     "worker": {"envs", "jobs", "storage", "replay"},  # replay: the worker makes a recorded episode's `.viser`
     "app": {"envs", "jobs", "storage", "replay"},
     "migrations": {"storage", "jobs"},
     "dualarm": {"app", "envs", "jobs", "storage", "replay", "worker"},
 }
-# The modules of jobs/ that import nothing of the project: the storage layer may use them.
-JOBS_LEAVES = {"jobs", "jobs.vocabulary", "jobs.artifacts", "jobs.outcomes"}
 
 
 def _module_name(path: Path) -> str:
@@ -69,7 +67,8 @@ GRAPH = _graph()
 
 def test_the_graph_is_the_projects():
     assert {"app.main", "jobs.config", "storage.queue", "worker.loop", "envs.dual_arm_env", "replay.scene"} <= set(GRAPH)
-    assert "storage.queue" in GRAPH["jobs.enqueue"] and "jobs.vocabulary" in GRAPH["storage.queue"]
+    assert "storage.queue" in GRAPH["storage.enqueue"] and "jobs.validation" in GRAPH["storage.enqueue"]
+    assert "jobs.vocabulary" in GRAPH["storage.queue"]
 
 
 def _cycles(graph):
@@ -123,9 +122,51 @@ def test_each_layer_imports_only_the_layers_below_it(package):
     assert bad == []
 
 
-def test_storage_uses_only_the_leaves_of_the_domain():
-    bad = sorted(f"{m} imports {t}" for m, ts in GRAPH.items() if m.startswith("storage") for t in ts
-                 if t.startswith("jobs") and t not in JOBS_LEAVES)
-    assert bad == []
-    leaves_import = {t for m in JOBS_LEAVES for t in GRAPH.get(m, ())} - JOBS_LEAVES
-    assert leaves_import == set(), "jobs' leaf modules must import nothing of the project but each other"
+def _third_party(package: str) -> set[str]:
+    """The top-level names of what ``package``'s modules import from outside the project."""
+    names = set()
+    for path in (ROOT / package).rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+            if isinstance(node, ast.Import):
+                names |= {a.name.split(".")[0] for a in node.names}
+            elif isinstance(node, ast.ImportFrom) and not node.level and node.module:
+                names.add(node.module.split(".")[0])
+    return names - set(PACKAGES)
+
+
+def test_the_domain_touches_no_database_and_no_learning_library():
+    # jobs/ validates and plans; queueing is storage's, training the worker's: the API process imports jobs/
+    assert _third_party("jobs") & {"sqlalchemy", "alembic", "torch", "stable_baselines3", "pybullet"} == set()
+
+
+def test_the_service_layer_is_the_http_service_only():
+    # the CLI client, its argument parsing and the process supervision are the command's (dualarm/), not app/'s
+    assert _third_party("app") & {"argparse", "subprocess", "signal", "urllib", "uvicorn", "tqdm", "viser"} == set()
+
+
+LIBRARY_PACKAGES = ("dualarm", "app", "worker", "replay", "jobs", "storage", "envs")  # not bench, scripts, migrations, tests
+
+
+def test_no_function_of_the_library_is_longer_than_60_lines():
+    long = sorted(
+        f"{path.relative_to(ROOT)}:{node.lineno} {node.name} ({node.end_lineno - node.lineno + 1} lines)"
+        for package in LIBRARY_PACKAGES for path in (ROOT / package).rglob("*.py")
+        for node in ast.walk(ast.parse(path.read_text(), filename=str(path)))
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.end_lineno - node.lineno + 1 > 60
+    )
+    assert long == []
+
+
+# SB3's private state that the training code once reached into; its public API (a subclass's ``train``,
+# ``load(force_reset=...)``, callbacks) says the same
+SB3_PRIVATE = {"_n_updates", "_last_obs", "_last_original_obs", "_last_episode_starts", "_episode_num", "_total_timesteps"}
+
+
+def test_the_worker_uses_only_sb3s_public_api():
+    used = sorted(
+        f"{path.relative_to(ROOT)}:{node.lineno} .{node.attr}"
+        for path in (ROOT / "worker").rglob("*.py")
+        for node in ast.walk(ast.parse(path.read_text(), filename=str(path)))
+        if isinstance(node, ast.Attribute) and node.attr in SB3_PRIVATE
+    )
+    assert used == []

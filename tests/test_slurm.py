@@ -115,7 +115,7 @@ def _job_state(task: str) -> str:
 
 
 def _enqueue(db: Database, **config) -> int:
-    from jobs.enqueue import enqueue_training
+    from storage.enqueue import enqueue_training
 
     return enqueue_training(db, {**SMOKE, **config}).id
 
@@ -220,18 +220,21 @@ def test_scancel_signal_term_requeues_the_run_and_another_slurm_worker_resumes_i
 
 def test_a_worker_at_its_time_limit_stops_warm_and_its_run_resumes_on_another(cluster):
     db = cluster.database
-    run = _enqueue(db, seed=1, total_timesteps=3000)
+    # Long enough that no machine finishes it within the first worker's minute (Slurm may signal up to ~30 s
+    # late): 3000 env steps of the smoke preset took 42 s on a loaded 2-core machine, and a run that ends before
+    # the signal tests nothing.
+    run = _enqueue(db, seed=1, total_timesteps=20000)
     # One minute, the warning a second before it: the SIGTERM comes at the limit (Slurm enforces limits on a
     # ~30 s tick), and KillWait (60 s in scripts/slurm_local.sh) leaves the warm stop its time before a SIGKILL.
     (first,) = cluster.submit("--count", "1", "--time", "1", "--signal-lead-s", "1", "--idle-exit-s", "3")
     wait_for(lambda: not _in_queue(first), 240, "the time-limited worker to end")
     back = _job(db, run)
-    assert back.status == "queued" and back.attempts == 0 and back.timesteps_done > 0, (back.status, back.attempts, back.error)
+    assert back.status == "queued" and back.attempts == 0 and 0 < back.timesteps_done < 20000, (back.status, back.attempts, back.error)
     assert "SIGTERM received, warm stop" in cluster.log(first), cluster.log(first)
     assert _job_state(first) in ("TIMEOUT", "COMPLETED")
     (second,) = cluster.submit("--count", "1", "--time", "00:15:00", "--idle-exit-s", "3")
     wait_for(lambda: _job(db, run).status == "succeeded", 600, "the resumed run to finish")
-    _assert_resumed_once(db, run, second, total=3000)
+    _assert_resumed_once(db, run, second, total=20000)
 
 
 def _assert_resumed_once(db, run: int, second: str, total: int = 1500) -> None:

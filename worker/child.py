@@ -101,7 +101,7 @@ def _retryable(exc: BaseException) -> bool:
 
 def run_training(db: Database, store: LocalArtifactStore, args: ChildArgs, stop_requested: Callable[[], bool]):
     from worker.db_sink import DatabaseMetricSink
-    from jobs.enqueue import validate_train_config
+    from jobs.validation import validate_train_config
     from worker.training.train import train
 
     with db.read() as s:
@@ -173,7 +173,7 @@ def run_evaluation(db: Database, store: LocalArtifactStore, args: ChildArgs, sto
     import torch
     from stable_baselines3 import SAC
 
-    from jobs.enqueue import validate_evaluation_config, validate_train_config
+    from jobs.validation import validate_evaluation_config, validate_train_config
     from worker.training.evaluation import EpisodeResult, evaluate, make_eval_env, summarize
     from worker.training.policy import FastPolicy
     from worker.training.train import resolve_device

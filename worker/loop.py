@@ -178,42 +178,7 @@ class Worker:
         child = ctx.Process(target=child_main, args=(args, stop_event, sender), name=f"dualarm-job-{job.id}", daemon=False)
         child.start()
         sender.close()
-        reason = None  # why we asked the child to stop: "cancel" | "shutdown" | "lost"
-        outcome = None
-        renewed = time.monotonic()  # the last time the lease was renewed
-        while True:
-            if self._wait_for_outcome(receiver, o.heartbeat_s):
-                try:
-                    outcome = receiver.recv()
-                except EOFError:  # the child died without an outcome
-                    pass
-                break
-            if not child.is_alive():
-                break
-            lease = self._safe(lambda: queue.heartbeat(self.db, job.id, self.id, o.lease_s))
-            self._safe(lambda: queue.worker_heartbeat(self.db, self.id, "stopping" if self.stop_level else "busy", job.id))
-            if lease is not None and lease.held:
-                renewed = time.monotonic()
-            unrenewed = time.monotonic() - renewed > o.lease_s - o.heartbeat_s  # it may expire before the next try
-            if (lease is not None and not lease.held) or unrenewed:
-                # Another worker may own it (or soon): stop at once, never write beside the new owner.
-                log.error("worker %s: %s the lease of job %d; killing its process", self.id,
-                          "lost" if lease is not None else "could not renew", job.id)
-                reason = "lost"
-                child.kill()
-                break
-            if lease is not None and lease.cancel_requested and reason is None:
-                log.info("worker %s: job %d cancel requested; asking it to stop", self.id, job.id)
-                reason = "cancel"
-                stop_event.set()
-            if self.stop_level >= 1 and reason is None:
-                reason = "shutdown"
-                stop_event.set()
-            if self.stop_level >= 2:
-                log.warning("worker %s: killing job %d (cold stop)", self.id, job.id)
-                reason = "shutdown"
-                child.kill()
-                break
+        outcome, reason = self._supervise(job, child, stop_event, receiver)
         if outcome is None and reason != "lost":
             try:
                 if receiver.poll(0.5):  # the child may have sent its outcome just before it exited
@@ -226,6 +191,43 @@ class Worker:
             child.join()
         receiver.close()
         return self._settle(job, outcome, reason, child.exitcode)
+
+    def _supervise(self, job, child, stop_event, receiver):
+        """Heartbeat ``job`` while its process runs; returns ``(outcome, reason)``: the child's outcome (None if it
+        sent none) and why this worker asked it to stop (``cancel`` | ``shutdown`` | ``lost``, or None)."""
+        o = self.options
+        reason = None
+        renewed = time.monotonic()  # the last time the lease was renewed
+        while True:
+            if self._wait_for_outcome(receiver, o.heartbeat_s):
+                try:
+                    return receiver.recv(), reason
+                except EOFError:  # the child died without an outcome
+                    return None, reason
+            if not child.is_alive():
+                return None, reason
+            lease = self._safe(lambda: queue.heartbeat(self.db, job.id, self.id, o.lease_s))
+            self._safe(lambda: queue.worker_heartbeat(self.db, self.id, "stopping" if self.stop_level else "busy", job.id))
+            if lease is not None and lease.held:
+                renewed = time.monotonic()
+            unrenewed = time.monotonic() - renewed > o.lease_s - o.heartbeat_s  # it may expire before the next try
+            if (lease is not None and not lease.held) or unrenewed:
+                # Another worker may own it (or soon): stop at once, never write beside the new owner.
+                log.error("worker %s: %s the lease of job %d; killing its process", self.id,
+                          "lost" if lease is not None else "could not renew", job.id)
+                child.kill()
+                return None, "lost"
+            if lease is not None and lease.cancel_requested and reason is None:
+                log.info("worker %s: job %d cancel requested; asking it to stop", self.id, job.id)
+                reason = "cancel"
+                stop_event.set()
+            if self.stop_level >= 1 and reason is None:
+                reason = "shutdown"
+                stop_event.set()
+            if self.stop_level >= 2:
+                log.warning("worker %s: killing job %d (cold stop)", self.id, job.id)
+                child.kill()
+                return None, "shutdown"
 
     def _wait_for_outcome(self, receiver, seconds: float) -> bool:
         """Wait up to ``seconds`` for the child's outcome; return early (False) on a stop request, so that a stop

@@ -13,6 +13,7 @@ from jobs.vocabulary import (
     CHECKPOINTS, CURRICULA, EVAL_KINDS, GRID_KEYS, MODEL_CHOICES, PRESET_NAMES, RUN_SORT_COLUMNS, STUDY_PANELS, UNFINISHED, X_AXES,
     JobStatusName,
 )
+from jobs.config import TrainConfig
 from jobs.study import definitions
 
 router = APIRouter(prefix="/api", tags=["service"])
@@ -36,4 +37,10 @@ async def meta():
                 evaluation_kinds=list(EVAL_KINDS), model_choices=list(MODEL_CHOICES), checkpoints=list(CHECKPOINTS),
                 x_axes=list(X_AXES), run_sort_columns=list(RUN_SORT_COLUMNS), grid_keys=list(GRID_KEYS),
                 cartesian_orientations=list(CARTESIAN_ORIENTATIONS), joint_targets=list(JOINT_TARGETS), curricula=list(CURRICULA),
-                studies=definitions(), study_panels=list(STUDY_PANELS))
+                studies=definitions(), study_panels=list(STUDY_PANELS), run_defaults=run_defaults())
+
+
+def run_defaults() -> dict:
+    """Every ``TrainConfig`` field's default, as JSON (declared once, in ``jobs.config``)."""
+    return {name: (f.default.model_dump(mode="json", exclude_none=True) if hasattr(f.default, "model_dump") else f.default)
+            for name, f in TrainConfig.model_fields.items() if not f.is_required()}

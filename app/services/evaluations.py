@@ -8,7 +8,7 @@ from sqlalchemy import select
 
 from app.schemas import EvaluationEpisodeOut, EvaluationOut
 from app.services.runs import Jobs
-from jobs.enqueue import enqueue_evaluation
+from storage.enqueue import enqueue_evaluation
 from storage.db import Database
 from storage.idempotency import KeyClaim
 from storage.models import EvaluationEpisode, Job

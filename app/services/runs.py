@@ -12,8 +12,8 @@ from app.services.cache import LruCache
 from app.services.errors import BadRequest, Conflict, NotFound
 from jobs.artifacts import evaluation_prefix, model_candidates, run_artifact_key, run_prefix
 from jobs.config import TrainConfig, load_preset, run_name
-from jobs.enqueue import enqueue_training
-from jobs.vocabulary import FINISHED, RUN_SORT_COLUMNS, UNFINISHED, Checkpoint, JobKind
+from storage.enqueue import enqueue_training
+from jobs.vocabulary import FINISHED, RUN_SORT_COLUMNS, UNFINISHED, Checkpoint, JobKind, JobStatus
 from storage import queue, results
 from storage.artifacts import LocalArtifactStore
 from storage.db import Database
@@ -25,7 +25,7 @@ PAGE_CACHE_SIZE = 64  # runs pages (queries) kept per API process
 
 
 def run_out(job: Job) -> RunOut:
-    end = job.finished_at or (utcnow() if job.status == "running" else None)
+    end = job.finished_at or (utcnow() if job.status == JobStatus.RUNNING else None)
     return RunOut.model_validate({
         **{k: getattr(job, k) for k in RunOut.model_fields if hasattr(job, k) and k not in ("name", "duration_s", "progress")},
         "name": run_name(job),
@@ -122,7 +122,7 @@ class RunService:
             revision = jobs_revision(s)  # first: the rows read below are at least this new
             rows, total = self._select(s, **query)
         items = [run_out(r).model_dump(mode="json") for r in rows]
-        running = [(i, r.started_at) for i, r in enumerate(rows) if r.status == "running" and r.started_at]
+        running = [(i, r.started_at) for i, r in enumerate(rows) if r.status == JobStatus.RUNNING and r.started_at]
         return self._render(self._pages.put(key, (revision, items, running, total)), query)
 
     @staticmethod

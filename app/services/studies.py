@@ -20,10 +20,10 @@ from app.services.errors import BadRequest, NotFound
 from app.services.metrics import MetricService
 from app.services.runs import RunService
 from envs.recording import EpisodeRecording
-from jobs.enqueue import InvalidJobConfig, validate_train_config
+from jobs.validation import InvalidJobConfig, validate_train_config
 from jobs.artifacts import reference_key
 from jobs.study import ReportSettings, StudyError, applies, plan
-from jobs.vocabulary import FINISHED, STUDY_PANELS
+from jobs.vocabulary import FINISHED, STUDY_PANELS, JobStatus, StudyStatus
 from storage import queue
 from storage.artifacts import LocalArtifactStore
 from storage.db import Database
@@ -82,7 +82,7 @@ class StudyService:
         runs = [j for j in jobs if j.kind == "train"]
         evals = [j for j in jobs if j.kind == "evaluate"]
         # A run that failed or was cancelled gets no evaluations: they are not planned any more.
-        planned = sum(1 for r in runs if r.status not in ("failed", "cancelled")
+        planned = sum(1 for r in runs if r.status not in (JobStatus.FAILED, JobStatus.CANCELLED)
                       for e in study.evaluations if applies(e["only"], r.config))
         planned = max(planned, len(evals))
         # Progress: every job planned counts one, a finished job 1, a job part-done its fraction (evaluations
@@ -91,13 +91,13 @@ class StudyService:
         total = len(runs) + planned
         finished = all(j.status in FINISHED for j in jobs) and len(evals) >= planned
         if study.cancelled_at is not None:
-            status = "cancelled"
+            status = StudyStatus.CANCELLED
         elif finished:
-            status = "finished"
-        elif any(j.status == "running" for j in jobs):
-            status = "running"
+            status = StudyStatus.FINISHED
+        elif any(j.status == JobStatus.RUNNING for j in jobs):
+            status = StudyStatus.RUNNING
         else:
-            status = "queued"
+            status = StudyStatus.QUEUED
         return {
             "id": study.id, "name": study.name, "definition": study.definition, "spec": study.spec,
             "created_at": study.created_at, "cancelled_at": study.cancelled_at, "status": status,
@@ -163,7 +163,7 @@ class StudyService:
         }
         for name, panel in panels.items():
             panel["csv_url"] = f"/api/studies/{study_id}/report/{name}.csv"
-        provenance = collections.Counter((j.provenance or {}).get("code") or "unknown" for j in jobs if j.status != "queued")
+        provenance = collections.Counter((j.provenance or {}).get("code") or "unknown" for j in jobs if j.status != JobStatus.QUEUED)
         versions = {}
         for j in jobs:
             for key in ("python", "torch", "stable_baselines3", "gymnasium", "pybullet", "numpy"):

@@ -42,7 +42,7 @@ import numpy as np
 
 from app.services.curves import mean_std_on_grid
 from jobs.oracle_steps import cap_note
-from jobs.vocabulary import VERDICTS
+from jobs.vocabulary import UNFINISHED, VERDICTS, JobStatus
 
 SPACES = ("joint_position", "cartesian_impedance", "variable_impedance")
 SHORT = {"joint_position": "JP", "cartesian_impedance": "CI", "variable_impedance": "VCI"}
@@ -71,7 +71,6 @@ CLAIMS = {
 TRANSFER_NOTE = ("Simulation proxy (real_safe): the paper's transfer results are on two real Franka Panda arms; these are "
                  "simulation runs with the real_safe controller profile (1 kHz, torque, velocity and stiffness limits) and a "
                  "5% start deviation.")
-UNFINISHED = ("queued", "running")
 REACTION_STEPS = 5  # q_desired: "within a few steps" of the push's start
 BOOTSTRAP_REPS = 1000  # the report is computed per request: enough for two decimals of an interval
 
@@ -251,7 +250,7 @@ def _missing_runs(runs: Iterable[RunInfo]) -> list[str]:
     for r in runs:
         if r.status in UNFINISHED:
             out.append(f"run {r.id} ({SHORT.get(r.action_space, r.action_space)}, {r.clearance_mm:g} mm, seed {r.seed}) is {r.status}")
-        elif r.status != "succeeded":
+        elif r.status != JobStatus.SUCCEEDED:
             out.append(f"run {r.id} ({SHORT.get(r.action_space, r.action_space)}, {r.clearance_mm:g} mm, seed {r.seed}) {r.status}: rerun it")
     return out
 
@@ -401,13 +400,13 @@ def missing_evaluations(runs: list[RunInfo], evals: list[EvalInfo], panel: str, 
             continue
         members.append(r)
         e = by_run.get(r.id)
-        if r.status != "succeeded":
+        if r.status != JobStatus.SUCCEEDED:
             missing.extend(_missing_runs([r]))
         elif e is None:
             missing.append(f"run {r.id}'s {panel} evaluation was never queued")
         elif e.status in UNFINISHED:
             missing.append(f"evaluation {e.id} (run {r.id}) is {e.status}")
-        elif e.status != "succeeded":
+        elif e.status != JobStatus.SUCCEEDED:
             missing.append(f"evaluation {e.id} (run {r.id}) {e.status}: queue it again")
     return missing, members
 

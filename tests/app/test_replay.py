@@ -14,7 +14,7 @@ from fastapi.testclient import TestClient
 from sqlalchemy import insert
 
 from app.main import create_app
-from app.replay_server import ReplayServer
+from dualarm.replay_server import ReplayServer
 from replay.scene import EE_LINK_NAME, camera_framing, forward_ee_poses
 from app.services import Services
 from app.settings import Settings
@@ -24,7 +24,7 @@ from storage.artifacts import LocalArtifactStore
 from storage.db import Database
 from storage.models import RecordedEpisode
 from tests.conftest import free_port, wait_healthy
-from jobs.enqueue import enqueue_evaluation, enqueue_training
+from storage.enqueue import enqueue_evaluation, enqueue_training
 
 pytestmark = pytest.mark.slow
 SMOKE = {"action_space": "joint_position", "clearance_mm": 2.0, "seed": 0, "preset": "smoke"}

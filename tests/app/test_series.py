@@ -7,7 +7,7 @@ import pytest
 
 from app.services import Services
 from app.services.curves import downsample
-from jobs.enqueue import enqueue_training
+from storage.enqueue import enqueue_training
 from storage import results
 from storage.artifacts import LocalArtifactStore
 from storage.db import Database

@@ -39,7 +39,7 @@ def test_client_creates_retry_on_connection_errors_with_one_idempotency_key(monk
     import json
     import threading
 
-    from app import client as client_mod
+    from dualarm import client as client_mod
 
     monkeypatch.setattr(client_mod.time, "sleep", lambda s: None)
     seen = []

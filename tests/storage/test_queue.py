@@ -15,7 +15,8 @@ from storage import queue
 from storage.db import Database, downgrade, upgrade
 from storage.models import Job, MetricPoint, utcnow
 from worker.db_sink import DatabaseMetricSink
-from jobs.enqueue import InvalidJobConfig, enqueue_evaluation, enqueue_training
+from jobs.validation import InvalidJobConfig
+from storage.enqueue import enqueue_evaluation, enqueue_training
 from worker.training.sinks import MetricPoint as Point
 
 SMOKE = {"action_space": "cartesian_impedance", "clearance_mm": 2.0, "seed": 0, "preset": "smoke"}

@@ -4,7 +4,7 @@ run, once, none for a cancelled study or a run of no study (SQLite and PostgreSQ
 import pytest
 from sqlalchemy import select, update
 
-from jobs.enqueue import enqueue_training
+from storage.enqueue import enqueue_training
 from jobs.study import plan
 from storage import queue
 from storage.db import Database, upgrade

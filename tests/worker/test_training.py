@@ -37,7 +37,7 @@ def test_the_best_model_is_saved_only_by_an_evaluation_that_inserted_and_beat_th
         evaluate=evaluate,
         save_checkpoint=lambda m, c, best: saved.append((c.epoch, c.best_success_rate, best)), stop_requested=lambda: False,
     )
-    hooks.model = SimpleNamespace(num_timesteps=0, _n_updates=0)
+    hooks.model = SimpleNamespace(num_timesteps=0, gradient_steps_done=0)
     for epoch in range(6):
         hooks.counters.epoch = epoch
         hooks.run_evaluation()
@@ -207,7 +207,8 @@ def test_cli_train_runs_the_smoke_preset_and_rejects_bad_input(tmp_path):
     )
     assert ok.returncode == 0, ok.stderr
     assert "eval success" in ok.stdout and "done: 300 env steps" in ok.stdout
-    assert (tmp_path / "runs" / "joint_position_2mm_smoke_seed3" / "model.zip").exists()
+    # the folder is the run's name as the service gives it (jobs.config.run_name)
+    assert (tmp_path / "runs" / "joint_position-2mm-smoke-seed3" / "model.zip").exists()
     bad = subprocess.run(
         [dualarm, "train", "--action-space", "joint_position", "--clearance-mm", "2", "--seed", "3", "--set", "batch_size=-4"],
         capture_output=True, text=True, env=env, timeout=120,
@@ -253,7 +254,7 @@ def test_cli_train_stops_on_sigterm_with_a_checkpoint_and_resumes(tmp_path):
     cmd = [dualarm, "train", "--action-space", "cartesian_impedance", "--clearance-mm", "2", "--seed", "0",
            "--preset", "smoke", "--total-timesteps", "3000", "--no-progress"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-    run = tmp_path / "runs" / "cartesian_impedance_2mm_smoke_seed0"
+    run = tmp_path / "runs" / "cartesian_impedance-2mm-smoke-seed0"
     deadline = time.monotonic() + 120
     while not (run / "metrics.jsonl").exists() and time.monotonic() < deadline:
         time.sleep(0.2)

@@ -17,7 +17,7 @@ from storage import queue
 from storage.artifacts import LocalArtifactStore
 from storage.db import Database
 from storage.models import Artifact, EvaluationEpisode, Job, MetricPoint, RecordedEpisode, Worker
-from jobs.enqueue import enqueue_evaluation, enqueue_training
+from storage.enqueue import enqueue_evaluation, enqueue_training
 from tests.conftest import alive, children_of
 
 SMOKE = {"action_space": "cartesian_impedance", "clearance_mm": 2.0, "seed": 0, "preset": "smoke"}

@@ -91,7 +91,7 @@ class TrainingHooks(BaseCallback):
     def _sync_counters(self) -> None:
         c = self.counters
         c.env_steps = self.model.num_timesteps
-        c.gradient_steps = int(self.model._n_updates)
+        c.gradient_steps = int(self.model.gradient_steps_done)
         c.wall_time_s = self.wall_time()
 
     def _on_step(self) -> bool:

@@ -155,7 +155,18 @@ def _cat_samples(a: DictReplayBufferSamples, b: DictReplayBufferSamples) -> Dict
     return DictReplayBufferSamples(*(cat(x, y) for x, y in zip(a, b)))
 
 
-class DemoSAC(SAC):
+class CountingSAC(SAC):
+    """SB3's ``SAC``, counting its gradient steps in a public attribute, ``gradient_steps_done`` (saved with the
+    model; a resumed run sets it from its checkpoint's counters). Every run's algorithm is one of these."""
+
+    gradient_steps_done = 0
+
+    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        super().train(gradient_steps, batch_size)
+        self.gradient_steps_done += gradient_steps
+
+
+class DemoSAC(CountingSAC):
     """SB3 ``SAC`` with a demonstration buffer, a batch share, Q-filtered BC and BC pretraining (module docstring).
 
     ``demo_buffer`` (a ``HerReplayBuffer`` like the policy's) is set after construction (``attach_demonstrations``)
@@ -228,6 +239,7 @@ class DemoSAC(SAC):
     # --- the update -----------------------------------------------------------------------------
 
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        """SAC's update (entropy, critics, actor, target), with the demonstration rows and terms; logs the means."""
         if self.bc_pretrain_steps and not self.bc_pretrained and self.demo_buffer is not None:
             self.demo_stats["bc_pretrain_loss"] = self.pretrain_bc(self.bc_pretrain_steps, batch_size)
             self.bc_pretrained = True
@@ -244,58 +256,67 @@ class DemoSAC(SAC):
             data, n_demo = self.sample_batch(batch_size)
             if normalize:
                 self._update_normalizers(data.observations)
-            discounts = data.discounts if data.discounts is not None else self.gamma
             if self.use_sde:
                 self.actor.reset_noise()
-
             actions_pi, log_prob = self.actor.action_log_prob(data.observations)
             log_prob = log_prob.reshape(-1, 1)
-            if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
-                ent_coef = th.exp(self.log_ent_coef.detach())
-                ent_coef_loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
-                self.ent_coef_optimizer.zero_grad()
-                ent_coef_loss.backward()
-                self.ent_coef_optimizer.step()
-            else:
-                ent_coef = self.ent_coef_tensor
+            ent_coef = self._entropy_step(log_prob)
             logs["ent_coef"].append(ent_coef.item())
-
-            with th.no_grad():
-                next_actions, next_log_prob = self.actor.action_log_prob(data.next_observations)
-                next_q = th.cat(self.critic_target(data.next_observations, next_actions), dim=1)
-                next_q, _ = th.min(next_q, dim=1, keepdim=True)
-                next_q = next_q - ent_coef * next_log_prob.reshape(-1, 1)
-                target_q = data.rewards + (1 - data.dones) * discounts * next_q
-            current_q = self.critic(data.observations, data.actions)
-            critic_loss = 0.5 * sum(F.mse_loss(q, target_q) for q in current_q)
-            logs["critic_loss"].append(critic_loss.item())
-            self.critic.optimizer.zero_grad()
-            critic_loss.backward()
-            self.critic.optimizer.step()
-
-            q_pi = th.cat(self.critic(data.observations, actions_pi), dim=1)
-            min_q_pi, _ = th.min(q_pi, dim=1, keepdim=True)
-            sac_term = ent_coef * log_prob - min_q_pi
-            if self.bc_weight > 0 and n_demo > 0:
-                # >= 1: a young critic's Q is ~0, and dividing by it would let its noise swamp the cloning term
-                sac_term = sac_term / min_q_pi.abs().mean().detach().clamp_min(1.0)
-                actor_loss = sac_term.mean() + self.bc_weight * self._bc_term(data, n_demo, logs)
-            else:
-                actor_loss = sac_term.mean()
-            logs["actor_loss"].append(actor_loss.item())
-            self.actor.optimizer.zero_grad()
-            actor_loss.backward()
-            self.actor.optimizer.step()
-
+            logs["critic_loss"].append(self._critic_step(data, ent_coef))
+            logs["actor_loss"].append(self._actor_step(data, n_demo, actions_pi, log_prob, ent_coef, logs))
             if gradient_step % self.target_update_interval == 0:
                 polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
                 polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
 
-        self._n_updates += gradient_steps
+        self.gradient_steps_done += gradient_steps
         self.demo_stats.update({k: float(np.mean(v)) for k, v in logs.items() if v})
-        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/n_updates", self.gradient_steps_done, exclude="tensorboard")
         for key in ("ent_coef", "actor_loss", "critic_loss"):
             self.logger.record(f"train/{key}", self.demo_stats[key])
+
+    def _entropy_step(self, log_prob: th.Tensor) -> th.Tensor:
+        """The entropy coefficient for this step (after its own update, where it is learned)."""
+        if self.ent_coef_optimizer is None or self.log_ent_coef is None:
+            return self.ent_coef_tensor
+        ent_coef = th.exp(self.log_ent_coef.detach())
+        ent_coef_loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
+        self.ent_coef_optimizer.zero_grad()
+        ent_coef_loss.backward()
+        self.ent_coef_optimizer.step()
+        return ent_coef
+
+    def _critic_step(self, data: DictReplayBufferSamples, ent_coef: th.Tensor) -> float:
+        """One step of the critics toward the soft Bellman target; their loss."""
+        discounts = data.discounts if data.discounts is not None else self.gamma
+        with th.no_grad():
+            next_actions, next_log_prob = self.actor.action_log_prob(data.next_observations)
+            next_q = th.cat(self.critic_target(data.next_observations, next_actions), dim=1)
+            next_q, _ = th.min(next_q, dim=1, keepdim=True)
+            next_q = next_q - ent_coef * next_log_prob.reshape(-1, 1)
+            target_q = data.rewards + (1 - data.dones) * discounts * next_q
+        current_q = self.critic(data.observations, data.actions)
+        critic_loss = 0.5 * sum(F.mse_loss(q, target_q) for q in current_q)
+        self.critic.optimizer.zero_grad()
+        critic_loss.backward()
+        self.critic.optimizer.step()
+        return critic_loss.item()
+
+    def _actor_step(self, data: DictReplayBufferSamples, n_demo: int, actions_pi: th.Tensor, log_prob: th.Tensor,
+                    ent_coef: th.Tensor, logs: dict[str, list[float]]) -> float:
+        """One step of the actor: SAC's term, plus the BC term on the demonstration rows where ``bc_weight`` > 0."""
+        q_pi = th.cat(self.critic(data.observations, actions_pi), dim=1)
+        min_q_pi, _ = th.min(q_pi, dim=1, keepdim=True)
+        sac_term = ent_coef * log_prob - min_q_pi
+        if self.bc_weight > 0 and n_demo > 0:
+            # >= 1: a young critic's Q is ~0, and dividing by it would let its noise swamp the cloning term
+            sac_term = sac_term / min_q_pi.abs().mean().detach().clamp_min(1.0)
+            actor_loss = sac_term.mean() + self.bc_weight * self._bc_term(data, n_demo, logs)
+        else:
+            actor_loss = sac_term.mean()
+        self.actor.optimizer.zero_grad()
+        actor_loss.backward()
+        self.actor.optimizer.step()
+        return actor_loss.item()
 
     def _bc_term(self, data: DictReplayBufferSamples, n_demo: int, logs: dict[str, list[float]]) -> th.Tensor:
         """The cloning loss on the batch's first ``n_demo`` rows (the demonstrations'), a mean over them, Q-filtered

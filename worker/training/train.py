@@ -31,7 +31,7 @@ from jobs.seeds import EVAL_SEED_OFFSET, SEED_STRIDE
 from worker.training.callbacks import Counters, TrainingHooks, evaluate_policy_success
 from jobs.config import Preset, TrainConfig
 from worker.training.curriculum import StartSpreadCurriculum
-from worker.training.demo_sac import DemoPolicy, DemoSAC, NormalizingExtractor
+from worker.training.demo_sac import CountingSAC, DemoPolicy, DemoSAC, NormalizingExtractor
 from worker.training.demo_starts import DemoStarts
 from worker.training.demonstrations import add_oracle_demonstrations
 from worker.training.sinks import JsonlFileSink, MetricPoint, MetricSink
@@ -57,9 +57,9 @@ def make_env(config: TrainConfig, preset: Preset) -> gym.Env:
 
 
 def algorithm_class(config: TrainConfig) -> type[SAC]:
-    """SB3's ``SAC`` for the plain recipe; ``DemoSAC`` (the same update plus the demonstration terms) when any
-    option of the demonstration recipe is on."""
-    return DemoSAC if config.uses_demo_sac() else SAC
+    """SB3's ``SAC`` (as ``CountingSAC``, which counts its gradient steps) for the plain recipe; ``DemoSAC`` (the
+    same update plus the demonstration terms) when any option of the demonstration recipe is on."""
+    return DemoSAC if config.uses_demo_sac() else CountingSAC
 
 
 def build_model(config: TrainConfig, preset: Preset, env: gym.Env, device: str) -> SAC:
@@ -168,108 +168,127 @@ def train(
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     _write_or_check_config(run_dir, config, preset, resume)
-    latest = run_dir / "checkpoints" / "latest"
     sink = sink if sink is not None else JsonlFileSink(run_dir / "metrics.jsonl")
-
-    env = make_env(config, preset)
-    curriculum = None
-    if config.curriculum == "start_spread":
-        env = curriculum = StartSpreadCurriculum(env, target=config.initial_offset)
-    demo_starts = None
-    if config.demo_starts > 0:
-        env = demo_starts = DemoStarts(env, share=config.demo_starts, seed=config.seed)
-    eval_env = make_env(config, preset)  # evaluation: always the run's own, full start spread
+    envs = _RunEnvs.make(config, preset)
     try:
-        if resume and (latest / "model.zip").exists():
-            model, counters = _load_checkpoint(latest, env, device, algorithm_class(config))
-            sink.discard_after(counters.env_steps)  # points after the checkpoint come again
-            resumed = True
-            if uses_demo_buffer(config) or demo_starts is not None:
-                # The demonstrations' own buffer and states are not checkpointed: the same seeded oracle episodes
-                # make them again (their points at env step 0 were kept).
-                stats = _make_demonstrations(model, config, preset, eval_env, uses_demo_buffer(config), resumed=True)
-        else:
-            # No checkpoint yet (a first attempt that died before its first one): start from scratch,
-            # and drop whatever points that attempt wrote (-1: its demonstration points at env step 0 too).
-            if resume:
-                sink.discard_after(-1)
-            model = build_model(config, preset, env, device)
-            counters = Counters()
-            resumed = False
-            if config.demonstrations:
-                stats = _make_demonstrations(model, config, preset, eval_env, uses_demo_buffer(config))
-                sink.write([MetricPoint("train/demonstration_env_steps", float(stats.env_steps), 0, 0, 0.0),
-                            MetricPoint("train/demonstration_successes", float(stats.successes), 0, 0, 0.0)])
-        if demo_starts is not None:
-            demo_starts.set_trajectories(stats.trajectories)
-            if counters.demo_start_k is not None:
-                demo_starts.k = counters.demo_start_k  # resumed: where the reverse curriculum was
-
-        if curriculum is not None and counters.curriculum_offset is not None:
-            curriculum.offset = counters.curriculum_offset  # resumed: where the curriculum was
+        model, counters, resumed = _start(config, preset, envs, run_dir / "checkpoints" / "latest", sink, device, resume)
+        hooks = _hooks(config, preset, run_dir, model, counters, envs, sink, stop_requested, on_progress)
+        hooks.init_callback(model)  # also when nothing is left to learn (a finished run resumed)
         budget = preset.budget
         if budget.total_timesteps is not None:
             remaining = max(0, budget.total_timesteps - model.num_timesteps)
         else:
             # An epoch budget: the hooks stop at the epoch; this bound is never reached first.
             remaining = (budget.epochs - counters.epoch) * preset.env.max_episode_steps + 1
-
-        eval_seed = EVAL_SEED_OFFSET + SEED_STRIDE * config.seed
-
-        def evaluate(m):
-            return evaluate_policy_success(m, eval_env, preset.eval.episodes, eval_seed)
-
-        def save_checkpoint(m, c, best):
-            if curriculum is not None:
-                c.curriculum_offset = curriculum.offset
-            if demo_starts is not None:
-                c.demo_start_k = demo_starts.k
-            _save_checkpoint(run_dir, m, c, best)
-
-        hooks = TrainingHooks(
-            sink=sink,
-            counters=counters,
-            total_timesteps=budget.total_timesteps,
-            total_epochs=budget.epochs,
-            eval_every_epochs=preset.eval.every_epochs,
-            checkpoint_every_epochs=preset.checkpoint_every_epochs,
-            evaluate=evaluate,
-            save_checkpoint=save_checkpoint,
-            stop_requested=stop_requested,
-            on_progress=on_progress,
-            extra_metrics=(lambda: getattr(model, "demo_stats", {})),
-        )
-        hooks.init_callback(model)  # also when nothing is left to learn (a finished run resumed)
         learn_start = time.perf_counter()
         if remaining > 0 and not _budget_done(counters, budget):
             model.learn(total_timesteps=remaining, callback=hooks, reset_num_timesteps=not resumed, progress_bar=progress_bar)
-        learn_wall = time.perf_counter() - learn_start
-
-        final_rate = None
-        if not hooks.stopped_by_request and counters.epoch > counters.last_eval_epoch:
-            hooks.run_evaluation()
-        if not hooks.stopped_by_request:
-            final_rate = hooks.last_success_rate
-        hooks.checkpoint()  # the end (or the stop) is a checkpoint too: resume continues from here
-        model_path = None
-        if not hooks.stopped_by_request:
-            model_path = run_dir / "model.zip"
-            export_plain_model(model, model_path)
-        return TrainResult(
-            run_dir=run_dir,
-            env_steps=model.num_timesteps,
-            epochs=counters.epoch,
-            gradient_steps=int(model._n_updates),
-            wall_time_s=counters.wall_time_s,
-            best_success_rate=counters.best_success_rate,
-            final_success_rate=final_rate,
-            model_path=model_path,
-            stopped=hooks.stopped_by_request,
-            learn_wall_time_s=learn_wall,
-        )
+        return _finish(run_dir, model, counters, hooks, learn_wall=time.perf_counter() - learn_start)
     finally:
-        env.close()
-        eval_env.close()
+        envs.close()
+
+
+@dataclasses.dataclass
+class _RunEnvs:
+    """A run's two envs: the training env (wrapped by the start-spread curriculum and the demonstration starts
+    where the config asks) and the evaluation env (always the run's own, full start spread)."""
+
+    train: gym.Env
+    eval: gym.Env
+    curriculum: StartSpreadCurriculum | None = None
+    demo_starts: DemoStarts | None = None
+
+    @classmethod
+    def make(cls, config: TrainConfig, preset: Preset) -> "_RunEnvs":
+        env = make_env(config, preset)
+        curriculum = demo_starts = None
+        if config.curriculum == "start_spread":
+            env = curriculum = StartSpreadCurriculum(env, target=config.initial_offset)
+        if config.demo_starts > 0:
+            env = demo_starts = DemoStarts(env, share=config.demo_starts, seed=config.seed)
+        return cls(train=env, eval=make_env(config, preset), curriculum=curriculum, demo_starts=demo_starts)
+
+    def close(self) -> None:
+        self.train.close()
+        self.eval.close()
+
+
+def _start(config: TrainConfig, preset: Preset, envs: _RunEnvs, latest: Path, sink: MetricSink, device: str,
+           resume: bool) -> tuple[SAC, Counters, bool]:
+    """The model and counters to learn from: the latest checkpoint's (``resume``), else new ones; the
+    demonstrations made (again), and the curricula put back where the checkpoint left them. Returns
+    ``(model, counters, resumed)``."""
+    own_buffer = uses_demo_buffer(config)
+    stats = None
+    if resume and (latest / "model.zip").exists():
+        model, counters = _load_checkpoint(latest, envs.train, device, algorithm_class(config))
+        sink.discard_after(counters.env_steps)  # points after the checkpoint come again
+        resumed = True
+        if own_buffer or envs.demo_starts is not None:
+            # The demonstrations' own buffer and states are not checkpointed: the same seeded oracle episodes
+            # make them again (their points at env step 0 were kept).
+            stats = _make_demonstrations(model, config, preset, envs.eval, own_buffer, resumed=True)
+    else:
+        # No checkpoint yet (a first attempt that died before its first one): start from scratch,
+        # and drop whatever points that attempt wrote (-1: its demonstration points at env step 0 too).
+        if resume:
+            sink.discard_after(-1)
+        model, counters, resumed = build_model(config, preset, envs.train, device), Counters(), False
+        if config.demonstrations:
+            stats = _make_demonstrations(model, config, preset, envs.eval, own_buffer)
+            sink.write([MetricPoint("train/demonstration_env_steps", float(stats.env_steps), 0, 0, 0.0),
+                        MetricPoint("train/demonstration_successes", float(stats.successes), 0, 0, 0.0)])
+    if envs.demo_starts is not None:
+        envs.demo_starts.set_trajectories(stats.trajectories)
+        if counters.demo_start_k is not None:
+            envs.demo_starts.k = counters.demo_start_k  # resumed: where the reverse curriculum was
+    if envs.curriculum is not None and counters.curriculum_offset is not None:
+        envs.curriculum.offset = counters.curriculum_offset  # resumed: where the curriculum was
+    return model, counters, resumed
+
+
+def _hooks(config: TrainConfig, preset: Preset, run_dir: Path, model: SAC, counters: Counters, envs: _RunEnvs,
+           sink: MetricSink, stop_requested: Callable[[], bool],
+           on_progress: Callable[[int, int | None, int], None] | None) -> TrainingHooks:
+    """The callback that evaluates, checkpoints, writes metrics and stops the run."""
+    eval_seed = EVAL_SEED_OFFSET + SEED_STRIDE * config.seed
+
+    def evaluate(m):
+        return evaluate_policy_success(m, envs.eval, preset.eval.episodes, eval_seed)
+
+    def save_checkpoint(m, c, best):
+        if envs.curriculum is not None:
+            c.curriculum_offset = envs.curriculum.offset
+        if envs.demo_starts is not None:
+            c.demo_start_k = envs.demo_starts.k
+        _save_checkpoint(run_dir, m, c, best)
+
+    return TrainingHooks(
+        sink=sink, counters=counters, total_timesteps=preset.budget.total_timesteps, total_epochs=preset.budget.epochs,
+        eval_every_epochs=preset.eval.every_epochs, checkpoint_every_epochs=preset.checkpoint_every_epochs,
+        evaluate=evaluate, save_checkpoint=save_checkpoint, stop_requested=stop_requested, on_progress=on_progress,
+        extra_metrics=(lambda: getattr(model, "demo_stats", {})),
+    )
+
+
+def _finish(run_dir: Path, model: SAC, counters: Counters, hooks: TrainingHooks, learn_wall: float) -> TrainResult:
+    """After ``learn``: the last evaluation (unless stopped), the last checkpoint, the plain model's export."""
+    final_rate = None
+    if not hooks.stopped_by_request and counters.epoch > counters.last_eval_epoch:
+        hooks.run_evaluation()
+    if not hooks.stopped_by_request:
+        final_rate = hooks.last_success_rate
+    hooks.checkpoint()  # the end (or the stop) is a checkpoint too: resume continues from here
+    model_path = None
+    if not hooks.stopped_by_request:
+        model_path = run_dir / "model.zip"
+        export_plain_model(model, model_path)
+    return TrainResult(
+        run_dir=run_dir, env_steps=model.num_timesteps, epochs=counters.epoch,
+        gradient_steps=int(model.gradient_steps_done), wall_time_s=counters.wall_time_s,
+        best_success_rate=counters.best_success_rate, final_success_rate=final_rate, model_path=model_path,
+        stopped=hooks.stopped_by_request, learn_wall_time_s=learn_wall,
+    )
 
 
 class CheckpointError(RuntimeError):
@@ -295,9 +314,10 @@ def _make_demonstrations(model: SAC, config: TrainConfig, preset: Preset, env: g
     return add_oracle_demonstrations(model, env, config.demonstrations, config.seed, buffer=buffer)
 
 
-def _load_checkpoint(latest: Path, env: gym.Env, device: str, algorithm: type[SAC] = SAC) -> tuple[SAC, Counters]:
+def _load_checkpoint(latest: Path, env: gym.Env, device: str, algorithm: type[SAC] = CountingSAC) -> tuple[SAC, Counters]:
     try:
-        model = algorithm.load(latest / "model.zip", env=env, device=device)
+        # force_reset: the saved last observation belongs to the old process's env, so learning starts a fresh episode
+        model = algorithm.load(latest / "model.zip", env=env, device=device, force_reset=True)
         with warnings.catch_warnings():
             # A stop mid-episode leaves a partial episode in the buffer; HER closes it on load, which is
             # right here: the resumed run starts a new episode.
@@ -313,8 +333,7 @@ def _load_checkpoint(latest: Path, env: gym.Env, device: str, algorithm: type[SA
             f"checkpoint {latest} cannot be loaded ({type(exc).__name__}: {exc}); "
             f"delete {latest} to restart the run from scratch"
         ) from exc
-    # The saved last observation belongs to the old process's env: start a fresh episode.
-    model._last_obs = None
+    model.gradient_steps_done = counters.gradient_steps  # also for a checkpoint saved before the attribute existed
     return model, counters
 
 

@@ -16,23 +16,23 @@ export async function render(root, { query: p }) {
       <label>action space <select name="action_space">${options(m.action_spaces)}</select></label>
       <label>clearance (mm) <input name="clearance_mm" type="number" step="any" value="2"></label>
       <label>seed <input name="seed" type="number" value="0"></label>
-      <label>preset <select name="preset">${options(m.presets, "fast")}</select></label>
+      <label>preset <select name="preset">${options(m.presets)}</select></label>
       <label>total env steps (blank: preset's) <input name="total_timesteps" type="number"></label>
-      <label>initial offset <input name="initial_offset" type="number" step="any" value="0.1"></label>
-      <label>cartesian orientation <select name="cartesian_orientation">${options(m.cartesian_orientations, "action")}</select></label>
-      <label>joint target (joint position) <select name="joint_target">${options(m.joint_targets, "absolute")}</select></label>
-      <label>demonstrations (oracle episodes) <input name="demonstrations" type="number" min="0" value="0"></label>
-      <label>curriculum <select name="curriculum">${options(m.curricula, "none")}</select></label>
-      <label>demo batch share (0-0.9) <input name="demo_batch_share" type="number" step="any" min="0" max="0.9" value="0"></label>
-      <label>BC weight (Q-filtered) <input name="bc_weight" type="number" step="any" min="0" value="0"></label>
-      <label>Q-filter on BC <input name="q_filter" type="checkbox" checked></label>
-      <label>BC pretraining steps <input name="bc_pretrain_steps" type="number" min="0" value="0"></label>
-      <label>demo starts (fraction) <input name="demo_starts" type="number" step="any" min="0" max="1" value="0"></label>
+      <label>initial offset <input name="initial_offset" type="number" step="any"></label>
+      <label>cartesian orientation <select name="cartesian_orientation">${options(m.cartesian_orientations)}</select></label>
+      <label>joint target (joint position) <select name="joint_target">${options(m.joint_targets)}</select></label>
+      <label>demonstrations (oracle episodes) <input name="demonstrations" type="number" min="0"></label>
+      <label>curriculum <select name="curriculum">${options(m.curricula)}</select></label>
+      <label>demo batch share (0-0.9) <input name="demo_batch_share" type="number" step="any" min="0" max="0.9"></label>
+      <label>BC weight (Q-filtered) <input name="bc_weight" type="number" step="any" min="0"></label>
+      <label>Q-filter on BC <input name="q_filter" type="checkbox"></label>
+      <label>BC pretraining steps <input name="bc_pretrain_steps" type="number" min="0"></label>
+      <label>demo starts (fraction) <input name="demo_starts" type="number" step="any" min="0" max="1"></label>
       <label>critic LayerNorm <input name="critic_layer_norm" type="checkbox"></label>
       <label>normalize observations <input name="normalize_observations" type="checkbox"></label>
       <label>joint residual (joint position) <input name="joint_residual" type="checkbox"></label>
-      <label>training disturbance (N) <input name="disturbance_n" type="number" step="any" value="0"></label>
-      <label>training peg offset (mm) <input name="peg_offset_mm" type="number" step="any" value="0"></label>
+      <label>training disturbance (N) <input name="disturbance_n" type="number" step="any"></label>
+      <label>training peg offset (mm) <input name="peg_offset_mm" type="number" step="any"></label>
       <label>preset overrides (JSON) <textarea name="overrides" rows="2" placeholder='{"net_arch_pi": [128, 128]}'></textarea></label>
       <label>priority <input name="priority" type="number" value="0"></label>
       <div><button type="submit">Queue run</button><div class="form-error error"></div></div>
@@ -57,6 +57,7 @@ export async function render(root, { query: p }) {
   for (const f of root.querySelectorAll("form")) fieldErrorSpans(f);
 
   const runForm = root.querySelector("#run-form");
+  setDefaults(runForm, m.run_defaults);
   const clone = p.get("clone");
   if (clone) await fillFrom(runForm, clone);
   runForm.onsubmit = async (ev) => {
@@ -64,14 +65,8 @@ export async function render(root, { query: p }) {
     const f = Object.fromEntries(new FormData(runForm));
     let overrides;
     try { overrides = f.overrides.trim() ? JSON.parse(f.overrides) : undefined; } catch (err) { showFieldErrors(runForm, `overrides: invalid JSON: ${err.message}`); return; }
-    const body = { action_space: f.action_space, clearance_mm: num(f.clearance_mm), seed: num(f.seed), preset: f.preset,
-      total_timesteps: num(f.total_timesteps), initial_offset: num(f.initial_offset), cartesian_orientation: f.cartesian_orientation,
-      joint_target: f.joint_target, demonstrations: num(f.demonstrations), curriculum: f.curriculum,
-      demo_batch_share: num(f.demo_batch_share), bc_weight: num(f.bc_weight), bc_pretrain_steps: num(f.bc_pretrain_steps),
-      demo_starts: num(f.demo_starts), critic_layer_norm: f.critic_layer_norm === "on", normalize_observations: f.normalize_observations === "on",
-      joint_residual: f.joint_residual === "on", q_filter: f.q_filter === "on",
-      disturbance_n: num(f.disturbance_n),
-      peg_offset_mm: num(f.peg_offset_mm), overrides, priority: num(f.priority) };
+    const body = runBody(runForm);
+    body.overrides = overrides;
     try { const r = await api.post("/api/runs", body); location.hash = `#/runs/${r.id}`; } catch (err) { showFieldErrors(runForm, err); }
   };
   const evalForm = root.querySelector("#eval-form");
@@ -94,6 +89,28 @@ export async function render(root, { query: p }) {
 }
 
 // "clone and edit": the form filled with a run's options (its overrides as JSON), to change and queue as a new run
+// The training config's defaults come from the server (GET /api/meta: run_defaults, from TrainConfig): none typed in here.
+function setDefaults(form, defaults) {
+  for (const [name, value] of Object.entries(defaults)) {
+    const el = form.elements[name];
+    if (!el || value === null || typeof value === "object") continue;  // a blank budget; no overrides
+    if (el.type === "checkbox") el.checked = value === true;
+    else el.value = String(value);
+  }
+}
+
+// The request body: one key per named field, typed by its input (checkbox, number, select/text).
+function runBody(form) {
+  const body = {};
+  for (const el of form.querySelectorAll("[name]")) {
+    if (el.name === "overrides") continue;
+    if (el.type === "checkbox") body[el.name] = el.checked;
+    else if (el.type === "number") body[el.name] = num(el.value);
+    else body[el.name] = el.value;
+  }
+  return body;
+}
+
 async function fillFrom(form, runId) {
   const { config } = await api.get(`/api/runs/${runId}/config`);
   for (const el of form.querySelectorAll("[name]")) {

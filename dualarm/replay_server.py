@@ -9,7 +9,7 @@ import dataclasses
 import threading
 import time
 
-from app.supervision import PortInUse
+from dualarm.supervision import PortInUse
 from envs.recording import EpisodeRecording
 from jobs.config import run_name
 from replay.scene import EpisodeScene, camera_framing

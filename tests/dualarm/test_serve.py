@@ -65,6 +65,7 @@ def test_sigkill_of_serve_ends_its_worker_job_and_replay_server_and_gives_the_jo
             if run["timesteps_done"] > 0:
                 break
             time.sleep(0.3)
+        assert run["timesteps_done"] > 0, f"run {run_id} made no progress in 60 s: {run['status']}"
         kids = descendants(proc.pid)
         assert len(kids) >= 3, kids  # worker, its job process, replay server
         proc.kill()

@@ -18,10 +18,9 @@ import uuid
 from pathlib import Path
 from typing import Any
 
-from app.run_args import add_run_config_args, run_config_from_args
-from jobs.vocabulary import EVAL_KINDS, MODEL_CHOICES, STUDY_NAMES, JobStatus
+from dualarm.run_args import add_run_config_args, run_config_from_args
+from jobs.vocabulary import EVAL_KINDS, FINISHED, MODEL_CHOICES, STUDY_ENDED, STUDY_NAMES, JobStatus, StudyStatus
 
-FINISHED = ("succeeded", "failed", "cancelled")
 CREATE_RETRIES = 4
 
 
@@ -124,7 +123,7 @@ def cmd_submit(args) -> int:
     print(f"run {run['id']} {run['status']}: final eval success {result.get('final_success_rate')}, "
           f"best {result.get('best_success_rate')}, {result.get('env_steps')} env steps"
           + (f"\n{run['error']}" if run.get("error") else ""))
-    return 0 if run["status"] == "succeeded" else 1
+    return 0 if run["status"] == JobStatus.SUCCEEDED else 1
 
 
 def cmd_runs(args) -> int:
@@ -161,7 +160,7 @@ def cmd_eval(args) -> int:
     ev = _wait(client, f"/api/evaluations/{ev['id']}", f"evaluation {ev['id']}")
     for row in ev.get("summary") or []:
         print(f"  setting {row['setting']:g}: success {row['success_rate']:.2f} over {row['episodes']} episodes")
-    return 0 if ev["status"] == "succeeded" else 1
+    return 0 if ev["status"] == JobStatus.SUCCEEDED else 1
 
 
 def cmd_sweep(args) -> int:
@@ -215,7 +214,7 @@ def cmd_study(args) -> int:
     report = client.get(f"/api/studies/{study['id']}/report")
     for name, panel in report["panels"].items():
         print(f"  {name:<12} {panel['verdict']:<11} " + " | ".join(f"{c['verdict']}: {c['why']}" for c in panel["claims"]))
-    return 0 if study["status"] == "finished" and not study["runs"].get("failed") else 1
+    return 0 if study["status"] == StudyStatus.FINISHED and not study["runs"].get(JobStatus.FAILED) else 1
 
 
 def _wait_study(client: Client, study_id: int, poll_s: float = 5.0) -> dict:
@@ -231,7 +230,7 @@ def _wait_study(client: Client, study_id: int, poll_s: float = 5.0) -> dict:
             bar.set_postfix_str(f"{study['status']}: runs {runs_done}/{len(study['run_ids'])}, "
                                 f"evaluations {evals_done}/{study['evaluations_planned']}")
             bar.refresh()
-            if study["status"] in ("finished", "cancelled"):
+            if study["status"] in STUDY_ENDED:
                 return study
             time.sleep(poll_s)
             study = client.get(path)
@@ -239,7 +238,7 @@ def _wait_study(client: Client, study_id: int, poll_s: float = 5.0) -> dict:
 
 def cmd_cancel(args) -> int:
     run = _client(args).post(f"/api/runs/{args.id}/cancel")
-    print(f"run {run['id']}: {run['status']}" + (" (stopping at its next step)" if run["status"] == "running" else ""))
+    print(f"run {run['id']}: {run['status']}" + (" (stopping at its next step)" if run["status"] == JobStatus.RUNNING else ""))
     return 0
 
 

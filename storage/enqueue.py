@@ -1,53 +1,20 @@
-"""Validation and queueing of the two job kinds, training runs and evaluations. Nothing here imports torch or
-SB3 (the API process uses it).
-
-A job's config is validated before it is queued (``ValueError`` naming the field, the value and what is
-allowed) and stored as the validated model's JSON, so what runs is exactly what was accepted.
+"""Queueing of the two job kinds, training runs and evaluations, through ``storage.queue.enqueue``: the config
+is validated first (``jobs.validation``) and stored as the validated model's JSON. Nothing here imports torch
+or SB3 (the API process uses it).
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from pydantic import ValidationError
-
 from jobs.config import TrainConfig
 from jobs.evaluation import EvaluationConfig
+from jobs.validation import InvalidJobConfig, total_timesteps, validate_evaluation_config, validate_train_config
+from jobs.vocabulary import DEFAULT_MAX_ATTEMPTS
 from storage.db import Database
 from storage.idempotency import KeyClaim
 from storage.models import Job
-from storage.queue import DEFAULT_MAX_ATTEMPTS, JobNotFound, enqueue, get_job
-
-
-class InvalidJobConfig(ValueError):
-    """A config that cannot be queued. ``errors``: one dict per problem (``loc``, ``msg``, ``input``)."""
-
-    def __init__(self, message: str, errors: list[dict[str, Any]]) -> None:
-        super().__init__(message)
-        self.errors = errors
-
-
-def _validate(model, data: dict[str, Any], what: str):
-    try:
-        return model.model_validate(data)
-    except ValidationError as exc:
-        errors = [{"loc": list(e["loc"]), "msg": e["msg"], "input": e.get("input")} for e in exc.errors(include_url=False)]
-        lines = "; ".join(f"{'.'.join(map(str, e['loc'])) or what}: {e['msg']} (got {e['input']!r})" for e in errors)
-        raise InvalidJobConfig(f"invalid {what}: {lines}", errors) from None
-
-
-def validate_train_config(data: dict[str, Any]) -> TrainConfig:
-    return _validate(TrainConfig, data, "training config")
-
-
-def validate_evaluation_config(data: dict[str, Any]) -> EvaluationConfig:
-    return _validate(EvaluationConfig, data, "evaluation config")
-
-
-def total_timesteps(config: TrainConfig) -> int:
-    preset = config.resolved_preset()
-    budget = preset.budget
-    return budget.total_timesteps if budget.total_timesteps is not None else budget.epochs * preset.env.max_episode_steps
+from storage.queue import JobNotFound, enqueue, get_job
 
 
 def enqueue_training(

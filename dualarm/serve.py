@@ -2,7 +2,7 @@
 
 Refuses to start if its API or replay port is taken. Applies migrations, starts ``DUALARM_WORKERS`` worker
 processes (each ``dualarm worker``, in its own session so a terminal's Ctrl-C reaches only this process, and
-ending when this process ends, however it ends: ``app/supervision.py``) and the live replay server (``dualarm replay`` on
+ending when this process ends, however it ends: ``dualarm/supervision.py``) and the live replay server (``dualarm replay`` on
 ``DUALARM_VISER_PORT``; 0: none), and serves the FastAPI app with uvicorn on ``DUALARM_HOST``:
 ``DUALARM_PORT``. Ctrl-C / SIGTERM: uvicorn stops, then every worker gets one SIGTERM (a warm stop: its job
 checkpoints and goes back to the queue), and after ``WORKER_STOP_GRACE_S`` a second one (cold), then a kill.
@@ -18,7 +18,7 @@ import sys
 import time
 
 from app.settings import Settings
-from app.supervision import PortInUse, check_port_free, supervised_env
+from dualarm.supervision import PortInUse, check_port_free, supervised_env
 
 log = logging.getLogger("dualarm.serve")
 WORKER_STOP_GRACE_S = 60.0

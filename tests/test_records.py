@@ -1,0 +1,84 @@
+"""Each record is declared once and the rest derived from it: a training config's fields (``jobs.config.TrainConfig``)
+arrive in the command line's options, the API's schemas, the sweep grid's keys, ``/api/meta``'s defaults and the
+UI's run form. A field added to the model and forgotten in one of them fails here."""
+
+import argparse
+import re
+from pathlib import Path
+
+from pydantic import Field
+
+from app.routes.service import run_defaults
+from app.schemas import RunCreate
+from dualarm.run_args import add_run_config_args, run_config_from_args
+from jobs.config import TrainConfig
+from jobs.vocabulary import GRID_KEYS
+
+ROOT = Path(__file__).resolve().parent.parent
+FIELDS = set(TrainConfig.model_fields)
+
+
+class Extended(TrainConfig):
+    """A copy of the model with one new option, as a maintainer would add it."""
+
+    tuning_knob: float = Field(default=0.5, ge=0.0, description="a new option")
+    fancy_switch: bool = Field(default=False, description="a new switch")
+
+
+def _parse(model, argv):
+    parser = argparse.ArgumentParser()
+    add_run_config_args(parser, model)
+    return run_config_from_args(parser.parse_args(argv), model), parser
+
+
+def test_a_new_field_arrives_in_the_command_line_without_another_edit():
+    required = ["--action-space", "joint_position", "--clearance-mm", "2", "--seed", "1"]
+    config, parser = _parse(Extended, required + ["--tuning-knob", "0.7", "--fancy-switch"])
+    assert config["tuning_knob"] == 0.7 and config["fancy_switch"] is True
+    assert "a new option (default 0.5)" in parser.format_help()
+    config, _ = _parse(Extended, required)
+    assert config["tuning_knob"] == 0.5 and config["fancy_switch"] is False
+    Extended(**config)  # what the options give is a valid config of the model
+
+
+def test_every_field_is_an_option_and_each_value_comes_through():
+    # a value away from its default for each field; the argv is written from the model, not by hand
+    changed = {"action_space": "variable_impedance", "clearance_mm": 0.5, "seed": 7, "preset": "demos",
+               "total_timesteps": 1234, "initial_offset": 0.05, "disturbance_n": 2.0, "peg_offset_mm": 0.5,
+               "cartesian_orientation": "fixed", "joint_target": "delta", "demonstrations": 3, "curriculum": "start_spread",
+               "demo_batch_share": 0.3, "bc_weight": 2.0, "q_filter": False, "bc_pretrain_steps": 5, "demo_starts": 0.1,
+               "critic_layer_norm": True, "normalize_observations": True, "joint_residual": True}
+    assert set(changed) == FIELDS - {"overrides", "epochs"}, "give the new field a value here"
+    argv = []
+    for name, value in changed.items():
+        if isinstance(value, bool):
+            argv.append(f"--{name.replace('_', '-')}" if value else f"--no-{name.replace('_', '-')}")
+        else:
+            argv += [f"--{name.replace('_', '-')}", str(value)]
+    config, _ = _parse(TrainConfig, argv + ["--set", "learning_rate=0.001"])
+    assert {k: config[k] for k in changed} == changed
+    assert config["overrides"] == {"learning_rate": 0.001}
+    assert _parse(TrainConfig, ["--action-space", "joint_position", "--clearance-mm", "2", "--seed", "0", "--epochs", "9"])[0]["epochs"] == 9
+
+
+def test_every_field_is_in_the_apis_create_schema_and_the_meta_defaults(tmp_path):
+    from app.main import create_app
+    from app.settings import Settings
+
+    assert FIELDS <= set(RunCreate.model_fields)
+    properties = create_app(Settings(data_dir=tmp_path)).openapi()["components"]["schemas"]["RunCreate"]["properties"]
+    assert FIELDS <= set(properties)
+    assert set(run_defaults()) == {n for n, f in TrainConfig.model_fields.items() if not f.is_required()}
+
+
+def test_every_field_but_the_budgets_and_overrides_is_a_grid_key():
+    assert set(GRID_KEYS) == FIELDS - {"total_timesteps", "epochs", "overrides"}
+
+
+def test_the_ui_run_form_has_an_input_for_every_field():
+    js = (ROOT / "static" / "js" / "views" / "submit.js").read_text()
+    form = js[js.index('<form id="run-form"'):js.index("</form>", js.index('<form id="run-form"'))]
+    names = set(re.findall(r'name="([a-z_]+)"', form))
+    # epochs: the form offers the env-step budget only
+    assert FIELDS - {"epochs"} <= names, sorted(FIELDS - {"epochs"} - names)
+    assert not re.search(r'name="(?!clearance_mm|seed|priority)[a-z_]+"[^>]*\bvalue="', form), "defaults come from /api/meta"
