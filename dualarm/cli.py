@@ -109,6 +109,7 @@ def _train(args: argparse.Namespace) -> int:
     print(f"train: {name} -> {run_dir}")
     print(f"  budget: {budget.total_timesteps} env steps" if budget.total_timesteps else f"  budget: {budget.epochs} epochs")
 
+    from jobs.artifacts import RunLayout
     from worker.training.sinks import JsonlFileSink
 
     # Ctrl-C or SIGTERM: stop at the next env step with a checkpoint (resume with --resume); a second one
@@ -127,7 +128,7 @@ def _train(args: argparse.Namespace) -> int:
         result = train(
             config,
             Path(run_dir),
-            sink=_EvalPrinter(JsonlFileSink(Path(run_dir) / "metrics.jsonl")),
+            sink=_EvalPrinter(JsonlFileSink(RunLayout(Path(run_dir)).metrics)),
             stop_requested=lambda: stop["requested"],
             resume=args.resume,
             progress_bar=not args.no_progress,

@@ -1,21 +1,72 @@
-"""Where a job's files live in the artifact store: the one place that knows the layout.
+"""Where a job's files live, in a run directory and in the artifact store: the one place that knows the layout.
 
-A run writes into its folder ``runs/<id>/`` (``run_prefix``): ``model.zip`` (the final model), and
-``checkpoints/latest/`` (model, replay buffer, counters: what a resume needs) and ``checkpoints/best/``
-(the model at its best evaluation). An evaluation writes its recordings under ``evaluations/<id>/``.
+A run writes into its folder (``RunLayout``; ``runs/<id>/`` in the store, ``run_prefix``): ``config.json``,
+``metrics.jsonl``, ``model.zip`` (the final model), and ``checkpoints/latest/`` (model, replay buffer,
+counters: what a resume needs) and ``checkpoints/best/`` (the model at its best evaluation, its counters).
+The training function, the worker, the API and the scripts all take their paths from here. An evaluation
+writes its recordings under ``evaluations/<id>/``.
 """
 
 from __future__ import annotations
 
+import dataclasses
+from pathlib import PurePath, PurePosixPath
+from typing import ClassVar
+
 from jobs.vocabulary import CHECKPOINTS, ArtifactKind, Checkpoint, ModelChoice
 
+
+@dataclasses.dataclass(frozen=True)
+class RunLayout:
+    """The files of a run's folder, under ``root``: a local run directory (``RunLayout(run_dir)``: the training
+    function writes it, the scripts read it) or, relative (``RunLayout()``), the same names under
+    ``runs/<id>/`` in the artifact store."""
+
+    root: PurePath = PurePosixPath()
+    MODEL: ClassVar[str] = "model.zip"
+    COUNTERS: ClassVar[str] = "counters.json"
+    REPLAY_BUFFER: ClassVar[str] = "replay_buffer.npz"
+    LEGACY_REPLAY_BUFFER: ClassVar[str] = "replay_buffer.pkl"  # SB3's pickle, in checkpoints before replay_buffer.npz
+
+    @property
+    def model(self):
+        """The final model (plain ``SAC.load``)."""
+        return self.root / self.MODEL
+
+    @property
+    def config(self):
+        return self.root / "config.json"
+
+    @property
+    def metrics(self):
+        return self.root / "metrics.jsonl"
+
+    @property
+    def checkpoints(self):
+        return self.root / "checkpoints"
+
+    @property
+    def latest(self):
+        """What a resume needs: model, replay buffer, counters."""
+        return self.checkpoints / "latest"
+
+    @property
+    def best(self):
+        """The model at the best evaluation, and its counters."""
+        return self.checkpoints / "best"
+
+    def checkpoint_model(self, which: Checkpoint):
+        return {"final": self.model, "latest": self.latest / self.MODEL, "best": self.best / self.MODEL}[which]
+
+
+_RELATIVE = RunLayout()
 # Inside a run's folder (the training function writes these paths; the worker registers them).
 RUN_FILES: dict[str, str] = {
-    "model": "model.zip",
-    "checkpoint_model": "checkpoints/latest/model.zip",
-    "replay_buffer": "checkpoints/latest/replay_buffer.npz",
-    "counters": "checkpoints/latest/counters.json",
-    "best_model": "checkpoints/best/model.zip",
+    "model": str(_RELATIVE.model),
+    "checkpoint_model": str(_RELATIVE.latest / RunLayout.MODEL),
+    "replay_buffer": str(_RELATIVE.latest / RunLayout.REPLAY_BUFFER),
+    "counters": str(_RELATIVE.latest / RunLayout.COUNTERS),
+    "best_model": str(_RELATIVE.best / RunLayout.MODEL),
 }
 CHECKPOINT_FILES: dict[str, ArtifactKind] = {"final": "model", "latest": "checkpoint_model", "best": "best_model"}
 assert set(CHECKPOINT_FILES) == set(CHECKPOINTS)
@@ -23,6 +74,12 @@ assert set(CHECKPOINT_FILES) == set(CHECKPOINTS)
 
 def run_prefix(run_id: int) -> str:
     return f"runs/{run_id}"
+
+
+def counters_key(run_id: int, which: Checkpoint) -> str:
+    """The key of the counters saved with checkpoint ``which`` (``latest`` or ``best``; the final model has none)."""
+    folder = {"latest": _RELATIVE.latest, "best": _RELATIVE.best}[which]
+    return f"{run_prefix(run_id)}/{folder / RunLayout.COUNTERS}"
 
 
 def evaluation_prefix(evaluation_id: int) -> str:

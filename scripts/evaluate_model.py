@@ -18,6 +18,7 @@ import torch
 from stable_baselines3 import SAC
 
 import envs
+from jobs.artifacts import RunLayout
 
 
 def main() -> None:
@@ -29,7 +30,8 @@ def main() -> None:
     parser.add_argument("--set", action="append", default=[], metavar="OPTION=VALUE")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    record = json.loads((args.run / "config.json").read_text())
+    layout = RunLayout(args.run)
+    record = json.loads(layout.config.read_text())
     cfg, preset = record["config"], record["preset"]
     options = {
         k: cfg[k] for k in ("action_space", "clearance_mm", "initial_offset", "disturbance_n", "peg_offset_mm", "cartesian_orientation",
@@ -39,7 +41,7 @@ def main() -> None:
     for pair in args.set:
         key, _, raw = pair.partition("=")
         options[key] = json.loads(raw) if raw[:1].isdigit() or raw in ("true", "false") else raw
-    path = {"best": args.run / "checkpoints/best/model.zip", "latest": args.run / "checkpoints/latest/model.zip", "final": args.run / "model.zip"}[args.checkpoint]
+    path = layout.checkpoint_model(args.checkpoint)
     # Checkpoints name a HER buffer and would need an env to load; the policy alone is what is evaluated.
     model = SAC.load(path, device="cpu", custom_objects={"replay_buffer_class": None, "replay_buffer_kwargs": {}, "buffer_size": 1})
     env = gym.make(envs.ENV_ID, max_episode_steps=preset["env"]["max_episode_steps"], **options)

@@ -11,11 +11,12 @@ import argparse
 import json
 from pathlib import Path
 
+from jobs.artifacts import RunLayout
 from worker.training.sinks import read_points
 
 
 def evaluations(run: Path) -> list[dict]:
-    points = read_points(run / "metrics.jsonl")
+    points = read_points(RunLayout(run).metrics)
     by_step: dict[int, dict] = {}
     for p in points:
         if p.name in ("eval/success_rate", "eval/mean_episode_length", "train/gradient_steps"):
@@ -32,7 +33,7 @@ def main() -> None:
     args = parser.parse_args()
     series = {}
     for run in args.runs:
-        config = json.loads((run / "config.json").read_text())["config"]
+        config = json.loads(RunLayout(run).config.read_text())["config"]
         config["overrides"] = {k: v for k, v in config.get("overrides", {}).items() if v is not None}
         rows = evaluations(run)
         series[run.name] = rows

@@ -17,6 +17,7 @@ from pathlib import Path
 import torch
 from stable_baselines3 import SAC
 
+from jobs.artifacts import RunLayout
 from jobs.config import TrainConfig
 from jobs.evaluation import EvaluationConfig
 from worker.training.evaluation import evaluate, make_eval_env, summarize
@@ -32,11 +33,11 @@ def main() -> None:
     parser.add_argument("--offsets", default="0,1,2,4")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    config = TrainConfig.model_validate(json.loads((args.run / "config.json").read_text())["config"])
+    layout = RunLayout(args.run)
+    config = TrainConfig.model_validate(json.loads(layout.config.read_text())["config"])
     preset = config.resolved_preset()
-    path = {"best": "checkpoints/best/model.zip", "latest": "checkpoints/latest/model.zip", "final": "model.zip"}[args.checkpoint]
     env = make_eval_env({**config.env_options(), "disturbance_n": 0.0, "peg_offset_mm": 0.0}, preset.env.max_episode_steps)
-    model = SAC.load(args.run / path, device="cpu", custom_objects={"replay_buffer_class": None, "replay_buffer_kwargs": {}, "buffer_size": 1})
+    model = SAC.load(layout.checkpoint_model(args.checkpoint), device="cpu", custom_objects={"replay_buffer_class": None, "replay_buffer_kwargs": {}, "buffer_size": 1})
     print(f"run {args.run} ({args.checkpoint}, {model.num_timesteps} env steps); {args.episodes} episodes per setting from seed {args.seed}")
     print(f"{'kind':<12}{'setting':>9}{'success':>9}{'first insertion':>17}{'EE offset mm':>14}")
     studies = [("standard", []), ("disturbance", [float(v) for v in args.forces.split(",")]),

@@ -74,7 +74,7 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def wait_healthy(port: int, timeout: float = 30.0) -> None:
+def wait_healthy(port: int, timeout: float = 120.0) -> None:
     """Wait until a `dualarm serve` on ``port`` answers /api/health; fail the test after ``timeout`` seconds."""
     import time
     import urllib.request

@@ -19,7 +19,7 @@ from typing import Any, Callable
 
 from sqlalchemy import select
 
-from jobs.artifacts import RUN_FILES, model_candidates, recording_key, reference_key, run_artifact_key, run_prefix, viser_key
+from jobs.artifacts import RUN_FILES, counters_key, model_candidates, recording_key, reference_key, run_artifact_key, run_prefix, viser_key
 from jobs.outcomes import Failed, Stopped, Succeeded
 from jobs.vocabulary import ModelChoice
 from storage import results
@@ -233,9 +233,9 @@ def evaluated_model(store: LocalArtifactStore, run_id: int, choice: ModelChoice,
     if used == "final":
         epoch, env_steps = run_result.get("epochs"), run_result.get("env_steps")
     else:
-        counters_key = run_artifact_key(run_id, "best").rsplit("/", 1)[0] + "/counters.json" if used == "best" else run_artifact_key(run_id, "counters")
-        if store.exists(counters_key):
-            counters = json.loads(store.get_bytes(counters_key))
+        saved = counters_key(run_id, "best" if used == "best" else "latest")
+        if store.exists(saved):
+            counters = json.loads(store.get_bytes(saved))
             epoch, env_steps = counters.get("epoch"), counters.get("env_steps")
     # a finished run without a positive best evaluation never inserted (one of before 2026-12-17 kept its first
     # evaluation's model as "best" even so)

@@ -19,9 +19,11 @@ from pathlib import Path
 import numpy as np
 from stable_baselines3 import HerReplayBuffer
 
+from jobs.artifacts import RunLayout
+
 FORMAT, VERSION = "dualarm.replay_buffer", 1
-FILE_NAME = "replay_buffer.npz"
-LEGACY_FILE_NAME = "replay_buffer.pkl"  # SB3's pickle: checkpoints written before this module still resume
+FILE_NAME = RunLayout.REPLAY_BUFFER
+LEGACY_FILE_NAME = RunLayout.LEGACY_REPLAY_BUFFER  # SB3's pickle: checkpoints written before this module still resume
 ROW_ARRAYS = ("actions", "rewards", "dones", "timeouts", "ep_start", "ep_length")
 
 

@@ -27,6 +27,7 @@ from stable_baselines3 import SAC, HerReplayBuffer
 
 import envs
 from worker.training import replay_buffer
+from jobs.artifacts import RunLayout
 from jobs.seeds import EVAL_SEED_OFFSET, SEED_STRIDE
 from worker.training.callbacks import Counters, TrainingHooks, evaluate_policy_success
 from jobs.config import Preset, TrainConfig
@@ -168,10 +169,10 @@ def train(
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     _write_or_check_config(run_dir, config, preset, resume)
-    sink = sink if sink is not None else JsonlFileSink(run_dir / "metrics.jsonl")
+    sink = sink if sink is not None else JsonlFileSink(RunLayout(run_dir).metrics)
     envs = _RunEnvs.make(config, preset)
     try:
-        model, counters, resumed = _start(config, preset, envs, run_dir / "checkpoints" / "latest", sink, device, resume)
+        model, counters, resumed = _start(config, preset, envs, RunLayout(run_dir).latest, sink, device, resume)
         hooks = _hooks(config, preset, run_dir, model, counters, envs, sink, stop_requested, on_progress)
         hooks.init_callback(model)  # also when nothing is left to learn (a finished run resumed)
         budget = preset.budget
@@ -220,7 +221,7 @@ def _start(config: TrainConfig, preset: Preset, envs: _RunEnvs, latest: Path, si
     ``(model, counters, resumed)``."""
     own_buffer = uses_demo_buffer(config)
     stats = None
-    if resume and (latest / "model.zip").exists():
+    if resume and (latest / RunLayout.MODEL).exists():
         model, counters = _load_checkpoint(latest, envs.train, device, algorithm_class(config))
         sink.discard_after(counters.env_steps)  # points after the checkpoint come again
         resumed = True
@@ -281,7 +282,7 @@ def _finish(run_dir: Path, model: SAC, counters: Counters, hooks: TrainingHooks,
     hooks.checkpoint()  # the end (or the stop) is a checkpoint too: resume continues from here
     model_path = None
     if not hooks.stopped_by_request:
-        model_path = run_dir / "model.zip"
+        model_path = RunLayout(run_dir).model
         export_plain_model(model, model_path)
     return TrainResult(
         run_dir=run_dir, env_steps=model.num_timesteps, epochs=counters.epoch,
@@ -317,17 +318,17 @@ def _make_demonstrations(model: SAC, config: TrainConfig, preset: Preset, env: g
 def _load_checkpoint(latest: Path, env: gym.Env, device: str, algorithm: type[SAC] = CountingSAC) -> tuple[SAC, Counters]:
     try:
         # force_reset: the saved last observation belongs to the old process's env, so learning starts a fresh episode
-        model = algorithm.load(latest / "model.zip", env=env, device=device, force_reset=True)
+        model = algorithm.load(latest / RunLayout.MODEL, env=env, device=device, force_reset=True)
         with warnings.catch_warnings():
             # A stop mid-episode leaves a partial episode in the buffer; HER closes it on load, which is
             # right here: the resumed run starts a new episode.
             warnings.filterwarnings("ignore", message="The last trajectory in the replay buffer will be truncated")
-            if (latest / replay_buffer.FILE_NAME).exists():
-                replay_buffer.load_filled(model.replay_buffer, latest / replay_buffer.FILE_NAME)
+            if (latest / RunLayout.REPLAY_BUFFER).exists():
+                replay_buffer.load_filled(model.replay_buffer, latest / RunLayout.REPLAY_BUFFER)
                 model.replay_buffer.truncate_last_trajectory()
             else:  # a checkpoint written before replay_buffer.npz: SB3's pickle of the whole buffer
-                model.load_replay_buffer(latest / replay_buffer.LEGACY_FILE_NAME, truncate_last_traj=True)
-        counters = Counters.load(latest / "counters.json")
+                model.load_replay_buffer(latest / RunLayout.LEGACY_REPLAY_BUFFER, truncate_last_traj=True)
+        counters = Counters.load(latest / RunLayout.COUNTERS)
     except Exception as exc:  # zip, pickle, JSON and shape errors all mean the same thing here
         raise CheckpointError(
             f"checkpoint {latest} cannot be loaded ({type(exc).__name__}: {exc}); "
@@ -364,33 +365,34 @@ def export_plain_model(model: SAC, path: Path) -> None:
 def _save_checkpoint(run_dir: Path, model: SAC, counters: Counters, best: bool) -> None:
     """Write a checkpoint beside the current one, then swap it in: a crash mid-write leaves the old one whole, and
     a write that fails (a full disk) removes what it had written."""
-    root = run_dir / "checkpoints"
+    layout = RunLayout(run_dir)
+    root = layout.checkpoints
     root.mkdir(parents=True, exist_ok=True)
     if best:  # two files replaced one by one: the folder stays readable for an evaluation of a running run
-        folder = root / "best"
+        folder = layout.best
         folder.mkdir(exist_ok=True)
-        model_tmp, counters_tmp = folder / "model.zip.tmp.zip", folder / "counters.json.tmp"
+        model_tmp, counters_tmp = folder / f"{layout.MODEL}.tmp.zip", folder / f"{layout.COUNTERS}.tmp"
         try:
             model.save(model_tmp)
             counters.save(counters_tmp)
-            os.replace(model_tmp, folder / "model.zip")
-            os.replace(counters_tmp, folder / "counters.json")
+            os.replace(model_tmp, folder / layout.MODEL)
+            os.replace(counters_tmp, folder / layout.COUNTERS)
         except BaseException:
             model_tmp.unlink(missing_ok=True)
             counters_tmp.unlink(missing_ok=True)
             raise
         return
-    tmp = root / "latest.tmp"
+    latest = layout.latest
+    tmp, old = latest.with_name(latest.name + ".tmp"), latest.with_name(latest.name + ".old")
     shutil.rmtree(tmp, ignore_errors=True)
     try:
         tmp.mkdir()
-        model.save(tmp / "model.zip")
-        replay_buffer.save_filled(model.replay_buffer, tmp / replay_buffer.FILE_NAME)
-        counters.save(tmp / "counters.json")
+        model.save(tmp / layout.MODEL)
+        replay_buffer.save_filled(model.replay_buffer, tmp / layout.REPLAY_BUFFER)
+        counters.save(tmp / layout.COUNTERS)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    latest, old = root / "latest", root / "latest.old"
     shutil.rmtree(old, ignore_errors=True)
     if latest.exists():
         os.replace(latest, old)
@@ -399,7 +401,7 @@ def _save_checkpoint(run_dir: Path, model: SAC, counters: Counters, best: bool) 
 
 
 def _write_or_check_config(run_dir: Path, config: TrainConfig, preset: Preset, resume: bool) -> None:
-    path = run_dir / "config.json"
+    path = RunLayout(run_dir).config
     record = {"config": config.model_dump(), "preset": preset.model_dump()}
     if path.exists():
         existing = json.loads(path.read_text())
