@@ -211,6 +211,7 @@ def test_replay_page_renders_a_webgl_scene_in_chromium(stored, tmp_path):
 
     from PIL import Image
     from selenium import webdriver
+    from selenium.common.exceptions import TimeoutException
     from selenium.webdriver.chrome.service import Service
 
     settings, db, store, run_id, ev_id, ids = stored
@@ -239,7 +240,10 @@ def test_replay_page_renders_a_webgl_scene_in_chromium(stored, tmp_path):
         end = time.monotonic() + 90
         while time.monotonic() < end:
             time.sleep(2)
-            driver.save_screenshot(str(path))
+            try:
+                driver.save_screenshot(str(path))
+            except TimeoutException:  # a renderer busy drawing on a loaded CPU (swiftshader): look again
+                continue
             img = Image.open(io.BytesIO(path.read_bytes())).convert("RGB")
             w, h = img.size
             centre = img.crop((w // 4, h // 4, 3 * w // 4, 3 * h // 4))  # the 3D view, away from panels and timeline
