@@ -20,8 +20,8 @@ from sqlalchemy.exc import OperationalError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app.schemas import ErrorOut, ValidationErrorOut
-from app.services.errors import BadRequest, Conflict, NotFound
-from jobs.validation import InvalidJobConfig
+from app.services.errors import Conflict, NotFound
+from jobs.validation import InvalidInput
 
 _DESCRIPTIONS = {
     401: "a token is required (DUALARM_API_TOKEN) and was not sent",
@@ -30,6 +30,7 @@ _DESCRIPTIONS = {
     422: "invalid input: each item names the field (loc), the problem and the value",
     503: "the database is unavailable; try again after Retry-After seconds",
 }
+REQUEST_PARTS = (["body"], ["query"], ["path"], ["header"])  # where FastAPI's locs start
 _MODELS = {401: ErrorOut, 404: ErrorOut, 409: ErrorOut, 422: ValidationErrorOut, 503: ErrorOut}
 
 
@@ -47,15 +48,11 @@ def install(app: FastAPI) -> None:
     async def _conflict(request, exc):
         return JSONResponse({"detail": str(exc)}, status_code=409)
 
-    @app.exception_handler(BadRequest)
-    async def _bad_request(request, exc):
-        return JSONResponse({"detail": [{"type": "value_error", "loc": exc.loc, "msg": exc.msg, "input": exc.value}]},
-                            status_code=422)
-
-    @app.exception_handler(InvalidJobConfig)
-    async def _invalid_config(request, exc):
-        detail = [{"type": e.get("type", "value_error"), "loc": ["body", *e["loc"]], "msg": e["msg"], "input": e["input"]}
-                  for e in exc.errors]
+    @app.exception_handler(InvalidInput)
+    async def _invalid_input(request, exc):
+        # a loc relative to what was validated (a config, a grid, a definition) is inside the request's body
+        detail = [{"type": e.get("type", "value_error"), "loc": e["loc"] if e["loc"][:1] in REQUEST_PARTS else ["body", *e["loc"]],
+                   "msg": e["msg"], "input": e["input"]} for e in exc.errors]
         return JSONResponse({"detail": detail, "message": str(exc)}, status_code=422)
 
     @app.exception_handler(OperationalError)

@@ -10,16 +10,15 @@ import math
 from typing import Any
 
 from jobs.config import TrainConfig
-from jobs.validation import InvalidJobConfig, validate_train_config
+from jobs.validation import InvalidInput, validate_train_config
 from jobs.vocabulary import GRID_KEYS
 
 
-class GridError(ValueError):
-    """A grid that cannot be expanded: ``loc`` names the key (relative to the grid), ``input`` the value."""
+class GridError(InvalidInput):
+    """A grid that cannot be expanded: ``loc`` names the key (relative to the grid)."""
 
     def __init__(self, loc: list, message: str, value: Any) -> None:
-        super().__init__(message)
-        self.loc, self.input = loc, value
+        super().__init__(message, [{"loc": list(loc), "msg": message, "input": value}])
 
 
 def grid_size(grid: dict[str, list]) -> int:
@@ -29,7 +28,7 @@ def grid_size(grid: dict[str, list]) -> int:
 def expand_grid(base: dict[str, Any], grid: dict[str, list], max_runs: int, *, limit_name: str) -> list[TrainConfig]:
     """Every combination of ``grid`` over ``base``, each validated (all or nothing). ``GridError`` for an
     unknown key, an empty list, a key in both, or more than ``max_runs`` runs (``limit_name``: the setting
-    that sets it, for the message); ``InvalidJobConfig`` naming the combination for an invalid run."""
+    that sets it, for the message); ``InvalidInput`` naming the combination for an invalid run."""
     for key, values in grid.items():
         if key not in GRID_KEYS:
             raise GridError([key], f"grid keys must be among {list(GRID_KEYS)} (got {key!r})", key)
@@ -46,6 +45,6 @@ def expand_grid(base: dict[str, Any], grid: dict[str, list], max_runs: int, *, l
         config = {**base, **dict(zip(keys, combo))}
         try:
             out.append(validate_train_config(config))
-        except InvalidJobConfig as exc:
-            raise InvalidJobConfig(f"grid run {i} ({dict(zip(keys, combo))}): {exc}", exc.errors) from None
+        except InvalidInput as exc:
+            raise InvalidInput(f"grid run {i} ({dict(zip(keys, combo))}): {exc}", exc.errors) from None
     return out

@@ -18,7 +18,7 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from jobs.config import TrainConfig
-from jobs.validation import InvalidJobConfig
+from jobs.validation import InvalidInput
 from jobs.evaluation import EvaluationConfig
 from jobs.grid import GridError, expand_grid
 from jobs.oracle_steps import cap_note
@@ -90,13 +90,9 @@ class StudySpec(_Strict):
     max_attempts: int = Field(default=DEFAULT_MAX_ATTEMPTS, ge=1, le=100)
 
 
-class StudyError(ValueError):
-    """A definition or overrides that cannot make a study: ``errors`` as ``InvalidJobConfig``'s (``loc``
-    relative to the definition: ``grid.seed``, ``evaluations.peg_offset.episodes``, ...)."""
-
-    def __init__(self, message: str, errors: list[dict[str, Any]]) -> None:
-        super().__init__(message)
-        self.errors = errors
+class StudyError(InvalidInput):
+    """A definition or overrides that cannot make a study (``loc`` relative to the definition: ``grid.seed``,
+    ``evaluations.peg_offset.episodes``, ...)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -180,8 +176,8 @@ def plan_from_data(data: dict[str, Any], *, max_runs: int) -> StudyPlan:
     try:
         runs = expand_grid({"preset": spec.preset, **spec.run}, spec.grid, max_runs, limit_name="DUALARM_MAX_SWEEP_RUNS")
     except GridError as exc:
-        raise _error(["grid", *exc.loc], str(exc), exc.input) from None
-    except InvalidJobConfig as exc:
+        raise _error(["grid", *exc.errors[0]["loc"]], str(exc), exc.errors[0]["input"]) from None
+    except InvalidInput as exc:
         raise StudyError(f"invalid study: {exc}", [{**e, "loc": ["run", *e["loc"]]} for e in exc.errors]) from None
     if spec.name in CAPPED_STUDIES:
         _check_caps(spec, runs)

@@ -9,7 +9,7 @@ from typing import Any
 
 from jobs.config import TrainConfig
 from jobs.evaluation import EvaluationConfig
-from jobs.validation import InvalidJobConfig, total_timesteps, validate_evaluation_config, validate_train_config
+from jobs.validation import InvalidInput, total_timesteps, validate_evaluation_config, validate_train_config
 from jobs.vocabulary import DEFAULT_MAX_ATTEMPTS
 from storage.db import Database
 from storage.idempotency import KeyClaim
@@ -38,10 +38,10 @@ def enqueue_evaluation(
     try:
         run = get_job(db, cfg.run_id)
     except JobNotFound:
-        raise InvalidJobConfig(f"invalid evaluation config: run_id: no training run {cfg.run_id}",
+        raise InvalidInput(f"invalid evaluation config: run_id: no training run {cfg.run_id}",
                                [{"loc": ["run_id"], "msg": "no such training run", "input": cfg.run_id}]) from None
     if run.kind != "train":
-        raise InvalidJobConfig(f"invalid evaluation config: run_id: job {cfg.run_id} is a {run.kind} job, not a training run",
+        raise InvalidInput(f"invalid evaluation config: run_id: job {cfg.run_id} is a {run.kind} job, not a training run",
                                [{"loc": ["run_id"], "msg": "not a training run", "input": cfg.run_id}])
     return enqueue(
         db, "evaluate", cfg.model_dump(mode="json"), priority=priority, max_attempts=max_attempts,

@@ -5,8 +5,9 @@ from fastapi import APIRouter
 from app.deps import READ, WRITE, IdempotencyKey, JobId, Svc
 from app.errors import responses
 from app.schemas import EvaluationCreate, EvaluationOut
-from app.services.errors import BadRequest
+
 from app.services.evaluations import evaluation_out
+from jobs.validation import InvalidInput
 
 router = APIRouter(tags=["evaluations"])
 
@@ -15,7 +16,7 @@ router = APIRouter(tags=["evaluations"])
              responses=responses(401, 404))
 def create_evaluation(run_id: JobId, body: EvaluationCreate, svc: Svc, key: IdempotencyKey = None):
     if body.run_id is not None and body.run_id != run_id:
-        raise BadRequest(["body", "run_id"], f"run_id must match the path's run ({run_id}) or be left out", body.run_id)
+        raise InvalidInput.one(["body", "run_id"], f"run_id must match the path's run ({run_id}) or be left out", body.run_id)
 
     def create(claim):
         return svc.evaluations.create(run_id, body.evaluation_config(), priority=body.priority,

@@ -9,8 +9,9 @@ from starlette.concurrency import run_in_threadpool
 from app.deps import READ, Flights, JobId, Svc, small_read
 from app.errors import responses
 from app.schemas import MetricName, MetricSeries
-from app.services.errors import BadRequest
+
 from jobs.vocabulary import XAxis
+from jobs.validation import InvalidInput
 
 router = APIRouter(prefix="/api/runs/{run_id}", tags=["metrics"])
 
@@ -34,7 +35,7 @@ async def metrics(
         return StreamingResponse(chunks, media_type="text/csv",
                                  headers={"Content-Disposition": f'attachment; filename="run{run_id}_metrics.csv"'})
     if not name:
-        raise BadRequest(["query", "name"], "name is required for the JSON series (see /api/runs/{id}/metric-names)")
+        raise InvalidInput.one(["query", "name"], "name is required for the JSON series (see /api/runs/{id}/metric-names)")
     body, key = await small_read(svc, svc.metrics.cached_series, run_id, name, max_points=max_points, x=x)
     if body is None:
         body = await flights.run(key, svc.metrics.series_json, run_id, name, max_points=max_points, x=x)

@@ -6,10 +6,10 @@ from typing import Any, Callable
 
 from sqlalchemy.exc import IntegrityError
 
-from app.services.errors import BadRequest
 from storage import idempotency
 from storage.db import Database
 from storage.idempotency import KeyClaim
+from jobs.validation import InvalidInput
 
 
 def idempotent(db: Database, scope: str, key: str | None, request: Any, create: Callable[[KeyClaim | None], dict],
@@ -32,7 +32,7 @@ def idempotent(db: Database, scope: str, key: str | None, request: Any, create: 
             idempotency.save_response(db, claim, response)
             return response
     if existing.request_hash != claim.request_hash:
-        raise BadRequest(["header", "Idempotency-Key"],
+        raise InvalidInput.one(["header", "Idempotency-Key"],
                          f"Idempotency-Key {key!r} was already used with another request (kept "
                          f"{idempotency.KEY_TTL.total_seconds() / 3600:g} h from its first use); send a new key for a new request", key)
     return existing.response if existing.response is not None else replay(existing.resource_id)

@@ -10,9 +10,10 @@ from sqlalchemy import and_, func, select
 
 from app.services.cache import LruCache
 from app.services.curves import csv_chunks, downsample
-from app.services.errors import BadRequest
+
 from app.services.runs import RunService
 from jobs.vocabulary import XAxis
+from jobs.validation import InvalidInput
 from storage.db import Database
 from storage.models import Job, MetricPoint
 
@@ -51,7 +52,7 @@ class MetricService:
             return matches[0]
         if not names:
             return name  # no points yet: an empty series
-        raise BadRequest(["query", "name"], f"name must be one of {names} (got {name!r})", name)
+        raise InvalidInput.one(["query", "name"], f"name must be one of {names} (got {name!r})", name)
 
     def cached_series(self, run_id: int, name: str, *, max_points: int, x: XAxis) -> tuple[bytes | None, tuple]:
         """(``series_json``'s body if the cache holds it for the run's current state, else None; the cache key

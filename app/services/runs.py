@@ -9,11 +9,12 @@ from sqlalchemy import and_, asc, desc, func, select
 
 from app.schemas import RunConfigOut, RunOut
 from app.services.cache import LruCache
-from app.services.errors import BadRequest, Conflict, NotFound
+from app.services.errors import Conflict, NotFound
 from jobs.artifacts import evaluation_prefix, model_candidates, run_artifact_key, run_prefix
 from jobs.config import TrainConfig, load_preset, run_name
 from storage.enqueue import enqueue_training
 from jobs.vocabulary import FINISHED, RUN_SORT_COLUMNS, UNFINISHED, Checkpoint, JobKind, JobStatus
+from jobs.validation import InvalidInput
 from storage import queue, results
 from storage.artifacts import LocalArtifactStore
 from storage.db import Database
@@ -37,7 +38,7 @@ def run_out(job: Job) -> RunOut:
 def _sort_column(sort: str) -> str:
     column = sort.lstrip("-")
     if column not in RUN_SORT_COLUMNS:
-        raise BadRequest(["query", "sort"], f"sort must be one of {list(RUN_SORT_COLUMNS)}, optionally prefixed by '-' (got {sort!r})", sort)
+        raise InvalidInput.one(["query", "sort"], f"sort must be one of {list(RUN_SORT_COLUMNS)}, optionally prefixed by '-' (got {sort!r})", sort)
     return column
 
 

@@ -16,11 +16,11 @@ from app.services.study_report import (
     q_desired_panel, transfer_panel,
 )
 from app.services.curves import csv_chunks
-from app.services.errors import BadRequest, NotFound
+from app.services.errors import NotFound
 from app.services.metrics import MetricService
 from app.services.runs import RunService
 from envs.recording import EpisodeRecording
-from jobs.validation import InvalidJobConfig, validate_train_config
+from jobs.validation import InvalidInput, validate_train_config
 from jobs.artifacts import reference_key
 from jobs.study import ReportSettings, StudyError, applies, plan
 from jobs.vocabulary import FINISHED, STUDY_PANELS, JobStatus, StudyStatus
@@ -47,7 +47,7 @@ class StudyService:
         try:
             p = plan(definition, overrides, max_runs=self.max_runs)
         except StudyError as exc:
-            raise InvalidJobConfig(str(exc), [{**e, "loc": ["overrides", *e["loc"]]} for e in exc.errors]) from None
+            raise exc.under("overrides") from None
         evaluations = [{"panel": e.panel, "config": e.config, "only": e.only, "episodes": e.episodes} for e in p.evaluations]
         with self.db.transaction() as s:
             study = create_study(s, name=name, definition=definition, spec=p.spec.model_dump(mode="json"), evaluations=evaluations)
@@ -176,7 +176,7 @@ class StudyService:
 
     def csv(self, study_id: int, panel: str) -> Iterator[str]:
         if panel not in STUDY_PANELS:
-            raise BadRequest(["path", "panel"], f"panel must be one of {list(STUDY_PANELS)}", panel)
+            raise InvalidInput.one(["path", "panel"], f"panel must be one of {list(STUDY_PANELS)}", panel)
         data = self.report(study_id)
         jobs = {j.id: j for j in self._jobs(study_id)}
         code_of = {i: (j.provenance or {}).get("code") for i, j in jobs.items()}
@@ -186,7 +186,7 @@ class StudyService:
     def _series(self, run: Job, x: str) -> tuple[np.ndarray, np.ndarray]:
         try:
             metric = self.metrics.resolve(run.id, LEARNING_METRIC, run)
-        except BadRequest:  # no evaluation yet
+        except InvalidInput:  # no evaluation yet
             return np.zeros(0), np.zeros(0)
         return self.metrics.curve(run, metric, x)
 

@@ -9,12 +9,13 @@ import numpy as np
 
 from app.schemas import SweepOut
 from app.services.curves import mean_std_on_grid
-from app.services.errors import BadRequest, NotFound
+from app.services.errors import NotFound
 from app.services.metrics import MetricService
 from app.services.runs import RunService
 from jobs.config import TrainConfig
 from jobs.grid import GridError, expand_grid
 from jobs.vocabulary import XAxis
+from jobs.validation import InvalidInput
 from storage.db import Database
 from storage.idempotency import KeyClaim
 from storage.idempotency import record as record_key
@@ -26,7 +27,7 @@ def grid_configs(base: dict[str, Any], grid: dict[str, list], max_runs: int) -> 
     try:
         return expand_grid(base, grid, max_runs, limit_name="DUALARM_MAX_SWEEP_RUNS")
     except GridError as exc:
-        raise BadRequest(["body", "grid", *exc.loc], str(exc), exc.input) from None
+        raise exc.under("body", "grid") from None
 
 
 class SweepService:
@@ -82,6 +83,6 @@ class SweepService:
     def _series(self, run: Job, name: str, x: XAxis) -> tuple[np.ndarray, np.ndarray]:
         try:
             metric = self.metrics.resolve(run.id, name, run)
-        except BadRequest:  # a run that has points, but none of this series yet: an empty series
+        except InvalidInput:  # a run that has points, but none of this series yet: an empty series
             return np.zeros(0), np.zeros(0)
         return self.metrics.curve(run, metric, x)

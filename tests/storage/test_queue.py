@@ -15,7 +15,7 @@ from storage import queue
 from storage.db import Database, downgrade, upgrade
 from storage.models import Job, MetricPoint, utcnow
 from worker.db_sink import DatabaseMetricSink
-from jobs.validation import InvalidJobConfig
+from jobs.validation import InvalidInput
 from storage.enqueue import enqueue_evaluation, enqueue_training
 from worker.training.sinks import MetricPoint as Point
 
@@ -206,13 +206,13 @@ def test_requeue_gives_the_job_back_without_spending_an_attempt(db):
 
 
 def test_invalid_training_config_is_rejected_before_it_is_queued(db):
-    with pytest.raises(InvalidJobConfig) as err:
+    with pytest.raises(InvalidInput) as err:
         enqueue_training(db, {**SMOKE, "action_space": "telekinesis"})
     assert "action_space" in str(err.value) and "joint_position" in str(err.value) and "telekinesis" in str(err.value)
     assert err.value.errors[0]["loc"] == ["action_space"]
-    with pytest.raises(InvalidJobConfig, match="clearance_mm"):
+    with pytest.raises(InvalidInput, match="clearance_mm"):
         enqueue_training(db, {**SMOKE, "clearance_mm": -1})
-    with pytest.raises(InvalidJobConfig, match="overrides.learning_rat"):
+    with pytest.raises(InvalidInput, match="overrides.learning_rat"):
         enqueue_training(db, {**SMOKE, "overrides": {"learning_rat": 1e-3}})
     with db.read() as s:
         assert s.scalar(select(func.count()).select_from(Job)) == 0
@@ -222,13 +222,13 @@ def test_invalid_training_config_is_rejected_before_it_is_queued(db):
 
 def test_invalid_evaluation_config_is_rejected(db):
     run = enqueue_training(db, SMOKE)
-    with pytest.raises(InvalidJobConfig, match="settings"):
+    with pytest.raises(InvalidInput, match="settings"):
         enqueue_evaluation(db, {"run_id": run.id, "kind": "disturbance"})
-    with pytest.raises(InvalidJobConfig, match="settings must be empty"):
+    with pytest.raises(InvalidInput, match="settings must be empty"):
         enqueue_evaluation(db, {"run_id": run.id, "kind": "standard", "settings": [1]})
-    with pytest.raises(InvalidJobConfig, match="kind"):
+    with pytest.raises(InvalidInput, match="kind"):
         enqueue_evaluation(db, {"run_id": run.id, "kind": "earthquake"})
-    with pytest.raises(InvalidJobConfig, match="no training run 77"):
+    with pytest.raises(InvalidInput, match="no training run 77"):
         enqueue_evaluation(db, {"run_id": 77, "kind": "standard"})
     job = enqueue_evaluation(db, {"run_id": run.id, "kind": "peg_offset", "settings": [0, 2, 4], "episodes": 5})
     assert job.run_id == run.id and job.total_timesteps == 15
