@@ -25,7 +25,9 @@ class RunOut(_Out):
     id: int
     name: str
     status: JobStatusName
-    config: dict[str, Any]
+    config: TrainConfig | dict[str, Any] = Field(
+        description="the run's training config (TrainConfig, every field); a config stored by an older version "
+                    "that today's model refuses comes as it was stored")
     action_space: str | None
     clearance_mm: float | None
     seed: int | None

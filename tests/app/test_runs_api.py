@@ -158,6 +158,25 @@ def test_a_runs_config_in_effect_marks_what_differs_from_the_defaults(fresh):
     assert fresh.get("/api/runs/424242/config").status_code == 404
 
 
+def test_a_runs_config_is_typed_and_an_old_one_still_lists(fresh):
+    from jobs.config import TrainConfig
+    from storage import queue
+    from storage.db import Database
+
+    run = fresh.post("/api/runs", json=SMOKE).json()
+    assert set(run["config"]) == set(TrainConfig.model_fields)  # every field, defaults too
+    schema = fresh.get("/openapi.json").json()["components"]["schemas"]["RunOut"]["properties"]["config"]
+    assert {"$ref": "#/components/schemas/TrainConfig"} in schema["anyOf"]
+    db = Database(db_url_of(fresh))
+    try:  # a row as an older version stored it: a field today's model does not know
+        old = queue.enqueue(db, "train", {**SMOKE, "retired_option": 1}, labels={"action_space": SMOKE["action_space"]}).id
+    finally:
+        db.dispose()
+    got = fresh.get(f"/api/runs/{old}")
+    assert got.status_code == 200 and got.json()["config"]["retired_option"] == 1
+    assert old in [r["id"] for r in fresh.get("/api/runs").json()["items"]]
+
+
 def test_100k_points_are_downsampled_keeping_peaks(fresh):
     from storage.db import Database
 
