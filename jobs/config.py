@@ -7,6 +7,7 @@ the value and what is allowed.
 
 from __future__ import annotations
 
+import json
 import tomllib
 from functools import lru_cache
 from pathlib import Path
@@ -237,27 +238,10 @@ class TrainConfig(_Strict):
                 )
 
     def resolved_preset(self) -> Preset:
-        """The preset with this run's budget and overrides applied, validated as a whole."""
-        base = load_preset(self.preset)
-        data = base.model_dump()
-        ov = self.overrides.set_fields()
-        env_keys = {"max_episode_steps"}
-        for key, value in ov.items():
-            if key in env_keys:
-                data["env"][key] = value
-            elif key == "eval_every_epochs":
-                data["eval"]["every_epochs"] = value
-            elif key == "eval_episodes":
-                data["eval"]["episodes"] = value
-            elif key == "checkpoint_every_epochs":
-                data["checkpoint_every_epochs"] = value
-            else:
-                data["sac"][key] = value
-        if self.total_timesteps is not None:
-            data["budget"] = {"total_timesteps": self.total_timesteps}
-        elif self.epochs is not None:
-            data["budget"] = {"epochs": self.epochs}
-        return Preset.model_validate(data)
+        """The preset with this run's budget and overrides applied, validated as a whole; computed once per
+        distinct (preset, overrides, budget) in a process (a ``Preset`` is frozen, so one object serves all)."""
+        overrides = json.dumps(self.overrides.set_fields(), sort_keys=True)
+        return _resolve_preset(self.preset, overrides, self.total_timesteps, self.epochs)
 
     def env_options(self) -> dict:
         preset = self.resolved_preset()
@@ -271,6 +255,31 @@ class TrainConfig(_Strict):
             "joint_target": self.joint_target,
             "terminate_on_success": preset.env.terminate_on_success,
         }
+
+
+@lru_cache(maxsize=1024)
+def _resolve_preset(name: str, overrides_json: str, total_timesteps: int | None, epochs: int | None) -> Preset:
+    """``TrainConfig.resolved_preset``'s work, keyed by what it depends on (the overrides as sorted JSON)."""
+    base = load_preset(name)
+    data = base.model_dump()
+    ov = json.loads(overrides_json)
+    env_keys = {"max_episode_steps"}
+    for key, value in ov.items():
+        if key in env_keys:
+            data["env"][key] = value
+        elif key == "eval_every_epochs":
+            data["eval"]["every_epochs"] = value
+        elif key == "eval_episodes":
+            data["eval"]["episodes"] = value
+        elif key == "checkpoint_every_epochs":
+            data["checkpoint_every_epochs"] = value
+        else:
+            data["sac"][key] = value
+    if total_timesteps is not None:
+        data["budget"] = {"total_timesteps": total_timesteps}
+    elif epochs is not None:
+        data["budget"] = {"epochs": epochs}
+    return Preset.model_validate(data)
 
 
 @lru_cache(maxsize=None)
