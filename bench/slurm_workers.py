@@ -61,7 +61,7 @@ def main() -> int:
                "DUALARM_ARTIFACTS_DIR": str(tmp / "shared"), "DUALARM_POLL_S": "0.2", "DUALARM_HEARTBEAT_S": "1"}
         submitted_at = dt.datetime.now(dt.timezone.utc)
         t0 = time.monotonic()
-        proc = subprocess.run([sys.executable, "-m", "dualarm.cli", "workers", "slurm", "--count", str(args.workers),
+        proc = subprocess.run([sys.executable, "-m", "dualarm.cli", "workers", "slurm", "--local-database", "--count", str(args.workers),
                                "--cpus-per-task", str(args.cpus_per_task), "--time", "00:30:00", "--idle-exit-s", "5",
                                "--log-dir", str(tmp / "logs")], env=env, capture_output=True, text=True)
         submit_s = time.monotonic() - t0

@@ -36,7 +36,7 @@ def bare(config: TrainConfig) -> tuple[float, float, int, int]:
     model.learn(total_timesteps=preset.budget.total_timesteps)
     elapsed = time.perf_counter() - start
     env.close()
-    return elapsed, elapsed, model.num_timesteps, int(model._n_updates)
+    return elapsed, elapsed, model.num_timesteps, int(model.gradient_steps_done)  # CountingSAC / DemoSAC: every recipe
 
 
 def project(config: TrainConfig) -> tuple[float, float, int, int]:

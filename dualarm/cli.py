@@ -201,10 +201,10 @@ def _workers_slurm(args: argparse.Namespace) -> int:
             count=args.count, database_url=settings.resolved_database_url, artifacts_dir=settings.resolved_artifacts_dir,
             log_dir=(args.log_dir or settings.data_dir / "slurm").resolve(), time=args.time, partition=args.partition,
             account=args.account, cpus_per_task=args.cpus_per_task, gpus=args.gpus, mem=args.mem,
-            idle_exit_s=args.idle_exit_s, signal_lead_s=args.signal_lead_s,
+            idle_exit_s=args.idle_exit_s, signal_lead_s=args.signal_lead_s, local_database=args.local_database,
         )
         if args.dry_run:
-            print(batch_script(request, hide_password=True), end="")
+            print(batch_script(request), end="")
             return 0
         array, tasks = submit(request)
     except SlurmError as exc:
@@ -287,7 +287,9 @@ def _add_workers_slurm(sub) -> None:
     sl.add_argument("--signal-lead-s", type=int, default=120,
                     help="SIGTERM this many seconds before the time limit, for a warm stop (default 120)")
     sl.add_argument("--log-dir", type=Path, help="the workers' Slurm output files (default $DUALARM_DATA_DIR/slurm; on a shared disk)")
-    sl.add_argument("--dry-run", action="store_true", help="print the batch script (password hidden) and submit nothing")
+    sl.add_argument("--dry-run", action="store_true", help="print the batch script and submit nothing")
+    sl.add_argument("--local-database", action="store_true",
+                    help="allow a database on this machine's own address: the cluster is this machine alone (scripts/slurm_local.sh)")
     sl.set_defaults(func=_workers_slurm)
 
 

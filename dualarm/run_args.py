@@ -23,7 +23,8 @@ def _add_field(group, name: str, field) -> None:
     annotation, help_ = field.annotation, field.description
     if annotation is bool:  # a switch away from its default
         if field.default:
-            group.add_argument(f"--no-{name.replace('_', '-')}", dest=name, action="store_false", help=f"not: {help_}")
+            group.add_argument(f"--no-{name.replace('_', '-')}", dest=name, action="store_false",
+                               help=f"switch off (on by default): {help_}")
         else:
             group.add_argument(_flag(name), action="store_true", help=help_)
         return

@@ -23,7 +23,9 @@ from pathlib import Path
 
 from sqlalchemy.engine import make_url
 
-_TIME = re.compile(r"^(\d+-)?\d{1,2}(:\d{2}){0,2}$")  # Slurm's forms: MM, MM:SS, HH:MM:SS, D-HH, D-HH:MM(:SS)
+# Slurm's forms: minutes, MM:SS, HH:MM:SS, D-HH, D-HH:MM, D-HH:MM:SS, UNLIMITED
+_TIME = re.compile(r"^(\d+(:\d{1,2}){0,2}|\d+-\d{1,2}(:\d{1,2}){0,2}|UNLIMITED|INFINITE)$")
+_LOCAL_HOSTS = ("localhost", "::1", "")
 _NAME = re.compile(r"^[A-Za-z0-9_.,-]+$")
 _MEM = re.compile(r"^\d+[KMGT]?$")
 
@@ -48,6 +50,7 @@ class SlurmWorkers:
     signal_lead_s: int = 120
     python: str = sys.executable
     job_name: str = "dualarm-worker"
+    local_database: bool = False  # the cluster is this machine alone (scripts/slurm_local.sh): a local address is fine
 
     def __post_init__(self) -> None:
         if self.count < 1:
@@ -67,7 +70,19 @@ class SlurmWorkers:
             raise SlurmError(f"--idle-exit-s must be > 0 (got {self.idle_exit_s:g})")
         if self.signal_lead_s < 1:
             raise SlurmError(f"--signal-lead-s must be >= 1 (got {self.signal_lead_s})")
-        backend = make_url(self.database_url).get_backend_name()
+        if any(c.isspace() for c in str(self.log_dir)):
+            raise SlurmError(f"--log-dir must be a path without spaces (Slurm's #SBATCH --output takes no quoting; got {str(self.log_dir)!r})")
+        try:
+            url = make_url(self.database_url)
+        except Exception as exc:  # noqa: BLE001 - SQLAlchemy's ArgumentError for a malformed URL
+            raise SlurmError(f"DUALARM_DATABASE_URL is not a database URL (got {self.database_url!r}: {exc})") from None
+        backend = url.get_backend_name()
+        host = url.host or ""
+        if backend != "sqlite" and not self.local_database and (host in _LOCAL_HOSTS or host.startswith("127.")):
+            raise SlurmError(
+                f"Slurm workers run on other nodes, and DUALARM_DATABASE_URL names this machine's own address "
+                f"({url.host or 'a local socket'}): give the database server's hostname, e.g. "
+                "postgresql+psycopg://user@dbhost:5432/dualarm (or --local-database on a one-node cluster on this machine)")
         if backend == "sqlite":
             raise SlurmError(
                 f"Slurm workers need a database every node can reach, and DUALARM_DATABASE_URL is a SQLite file "
@@ -79,9 +94,9 @@ class SlurmWorkers:
         return "cuda" if self.gpus else "cpu"
 
 
-def batch_script(w: SlurmWorkers, *, hide_password: bool = False) -> str:
-    """The sbatch script for ``w``: a job array of ``w.count`` tasks, one worker each."""
-    url = make_url(w.database_url).render_as_string(hide_password=hide_password)
+def batch_script(w: SlurmWorkers) -> str:
+    """The sbatch script for ``w``: a job array of ``w.count`` tasks, one worker each. It holds no database URL
+    (``submit`` passes it in the job's environment)."""
     lines = [
         "#!/bin/bash",
         f"#SBATCH --job-name={w.job_name}",
@@ -106,7 +121,9 @@ def batch_script(w: SlurmWorkers, *, hide_password: bool = False) -> str:
     lines += [
         "",
         "# The service's database and artifact store: every node must reach both (PostgreSQL, a shared directory).",
-        f"export DUALARM_DATABASE_URL={shlex.quote(url)}",
+        "# DUALARM_DATABASE_URL comes with the job's environment (sbatch --export=ALL), not in this script: Slurm",
+        "# keeps a job's script (scontrol write batch_script, accounting), and the URL may hold a password.",
+        ': "${DUALARM_DATABASE_URL:?not set: submit with dualarm workers slurm}"',
         f"export DUALARM_ARTIFACTS_DIR={shlex.quote(str(w.artifacts_dir))}",
         f"export DUALARM_DEVICE={w.device}",
         f"export DUALARM_TORCH_THREADS={w.cpus_per_task}",
@@ -125,9 +142,13 @@ def submit(w: SlurmWorkers, sbatch: str = "sbatch") -> tuple[str, list[str]]:
     """Submit ``w``'s batch script; returns the array's job id and its tasks' ids (``<id>_<i>``)."""
     if shutil.which(sbatch) is None:
         raise SlurmError(f"{sbatch} is not on PATH: run this on a machine that can submit Slurm jobs (a login node)")
-    w.log_dir.mkdir(parents=True, exist_ok=True)
-    proc = subprocess.run([sbatch, "--parsable"], input=batch_script(w), text=True, capture_output=True,
-                          env={k: v for k, v in os.environ.items() if k != "DUALARM_SUPERVISOR_PID"})
+    try:
+        w.log_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise SlurmError(f"--log-dir {w.log_dir} cannot be made: {exc}") from None
+    env = {k: v for k, v in os.environ.items() if k != "DUALARM_SUPERVISOR_PID"}
+    env["DUALARM_DATABASE_URL"] = w.database_url  # the resolved URL, to every task through --export=ALL
+    proc = subprocess.run([sbatch, "--parsable", "--export=ALL"], input=batch_script(w), text=True, capture_output=True, env=env)
     if proc.returncode != 0:
         raise SlurmError(f"sbatch refused the workers (exit code {proc.returncode}): {proc.stderr.strip() or proc.stdout.strip()}")
     job_id = proc.stdout.strip().split(";")[0]  # "<id>" or "<id>;<cluster>"

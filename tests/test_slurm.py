@@ -62,7 +62,8 @@ def cluster(slurm, tmp_path):
         logs = tmp_path / "slurm-logs"
 
         def workers(self, *args: str, dry_run: bool = False) -> subprocess.CompletedProcess:
-            cmd = [sys.executable, "-m", "dualarm.cli", "workers", "slurm", "--log-dir", str(self.logs), *args]
+            # --local-database: this one-node cluster is this machine, and PostgreSQL listens on 127.0.0.1
+            cmd = [sys.executable, "-m", "dualarm.cli", "workers", "slurm", "--local-database", "--log-dir", str(self.logs), *args]
             proc = subprocess.run(cmd + (["--dry-run"] if dry_run else []), env=env, capture_output=True, text=True, timeout=60)
             if not dry_run and proc.returncode == 0:
                 submitted.append(proc.stdout.split("array ")[1].split(":")[0])
@@ -166,6 +167,7 @@ def test_the_dry_run_script_is_what_was_submitted(cluster):
     stored = subprocess.run(["scontrol", "write", "batch_script", tasks[0], "-"], capture_output=True, text=True)
     assert stored.returncode == 0, stored.stderr
     assert stored.stdout == dry.stdout
+    assert "postgresql" not in stored.stdout  # the database URL (a password, elsewhere) goes in the environment, not the kept script
     # an empty queue: each worker exits after its idle time, and its Slurm job with it
     wait_for(lambda: not _in_queue(tasks[0].split("_")[0]), 120, "the idle workers to exit")
     assert all("nothing to claim for 2 s: exiting" in cluster.log(t) for t in tasks), [cluster.log(t) for t in tasks]

@@ -35,16 +35,15 @@ def test_the_script_is_an_array_of_worker_steps_with_the_services_settings():
     assert d["array"] == "0-2" and d["cpus-per-task"] == "4" and d["time"] == "12:00:00" and d["signal"] == "TERM@120"
     assert d["partition"] == "cpu" and d["account"] == "lab" and d["mem"] == "8G" and "gpus" not in d
     assert d["output"] == "/shared/logs/%x-%A_%a.out"
-    assert f"export DUALARM_DATABASE_URL={PG}" in script  # what the workers connect with, password included
+    assert "DUALARM_DATABASE_URL=" not in script and "s3cret" not in script  # the URL comes in the environment
     assert "export DUALARM_ARTIFACTS_DIR=/shared/artifacts" in script and "export DUALARM_DEVICE=cpu" in script
     assert "export DUALARM_TORCH_THREADS=4" in script and "unset DUALARM_SUPERVISOR_PID" in script
     assert script.rstrip().splitlines()[-1] == f"exec srun --ntasks=1 --cpus-per-task=4 {sys.executable} -m dualarm worker --idle-exit-s 60"
 
 
-def test_gpus_set_the_device_to_cuda_and_the_dry_run_hides_the_password():
-    script = batch_script(request(gpus=2), hide_password=True)
+def test_gpus_set_the_device_to_cuda():
+    script = batch_script(request(gpus=2))
     assert directives(script)["gpus"] == "2" and "export DUALARM_DEVICE=cuda" in script
-    assert "s3cret" not in script and "alice:***@dbhost" in script
 
 
 @pytest.mark.parametrize("field, value, words", [
@@ -52,15 +51,30 @@ def test_gpus_set_the_device_to_cuda_and_the_dry_run_hides_the_password():
     ("cpus_per_task", 0, "--cpus-per-task must be >= 1 (got 0)"),
     ("gpus", -1, "--gpus must be >= 0 (got -1)"),
     ("time", "tomorrow", "--time must be a Slurm time limit"),
+    ("time", "1:2:3:4", "--time must be a Slurm time limit"),
     ("partition", "cpu; rm -rf /", "--partition must be a Slurm name"),
     ("mem", "lots", "--mem must be a size such as 8G"),
     ("idle_exit_s", 0, "--idle-exit-s must be > 0 (got 0)"),
     ("signal_lead_s", 0, "--signal-lead-s must be >= 1 (got 0)"),
+    ("log_dir", Path("/shared/my logs"), "--log-dir must be a path without spaces"),
+    ("database_url", "postgresql+psycopg://u@localhost/d", "names this machine's own address (localhost)"),
+    ("database_url", "postgresql+psycopg://u@127.0.0.1:5432/d", "names this machine's own address (127.0.0.1)"),
+    ("database_url", "not a url", "is not a database URL"),
 ])
 def test_each_bad_option_is_refused_by_name_and_value(field, value, words):
     with pytest.raises(SlurmError) as err:
         request(**{field: value})
-    assert words in str(err.value) and repr(value)[:4].strip("'") in str(err.value)
+    named = str(value) if field != "database_url" or "://" not in str(value) else str(value).split("@")[1].split(":")[0].split("/")[0]
+    assert words in str(err.value) and named in str(err.value), str(err.value)
+
+
+@pytest.mark.parametrize("limit", ["240", "90:00", "1-12", "2-00:30:00", "UNLIMITED"])
+def test_slurms_time_forms_are_taken(limit):
+    assert directives(batch_script(request(time=limit)))["time"] == limit
+
+
+def test_a_local_database_is_taken_for_a_one_node_cluster_on_this_machine():
+    assert request(database_url="postgresql+psycopg://u@127.0.0.1:5432/d", local_database=True).count == 3
 
 
 def test_a_sqlite_database_is_refused_with_what_to_set():
