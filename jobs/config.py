@@ -137,8 +137,8 @@ class TrainConfig(_Strict):
     clearance_mm: float = Field(gt=0.0, le=CLEARANCE_MM_MAX, description="hole minus peg diameter, mm")
     seed: int = Field(ge=0, le=2**31 - 1, description="the run's seed: its networks, training starts and demonstrations")
     preset: PresetName = Field(default="fast", description="the training preset, jobs/presets/<name>.toml")
-    total_timesteps: int | None = Field(default=None, ge=1, le=1_000_000_000, description="env steps")
-    epochs: int | None = Field(default=None, ge=1, le=10_000_000, description="training episodes")
+    total_timesteps: int | None = Field(default=None, ge=1, le=1_000_000_000, description="env steps (default: the preset's budget)")
+    epochs: int | None = Field(default=None, ge=1, le=10_000_000, description="training episodes (default: the preset's budget)")
     initial_offset: float = Field(default=0.10, ge=0.0, le=INITIAL_OFFSET_MAX, description="start-pose noise, fraction of each joint's value")
     disturbance_n: float = Field(default=0.0, ge=0.0, le=DISTURBANCE_N_MAX, description="training-time disturbance force, N")
     peg_offset_mm: float = Field(default=0.0, ge=0.0, le=PEG_OFFSET_MM_MAX, description="training-time peg offset, mm")
@@ -160,22 +160,22 @@ class TrainConfig(_Strict):
     # The demonstration recipe (worker.training.demo_sac; docs/TRAINING.md "Demonstrations"). Each off by default.
     demo_batch_share: float = Field(
         default=0.0, ge=0.0, le=DEMO_BATCH_SHARE_MAX,
-        description="fraction of every gradient batch drawn from the demonstrations' own HER buffer (0: they share the policy's buffer)",
+        description="fraction of every gradient batch drawn from the demonstrations' own HER buffer (0: they share the policy's buffer; needs demonstrations)",
     )
     bc_weight: float = Field(
         default=0.0, ge=0.0, le=1000.0,
-        description="weight of the behaviour-cloning term on demonstration samples, Q-filtered (0: none)",
+        description="weight of the behaviour-cloning term on demonstration samples, Q-filtered (0: none; needs demo_batch_share)",
     )
     q_filter: bool = Field(
         default=True, description="clone a demonstrated action only where the critic rates it above the policy's (Nair et al. 2018)",
     )
     bc_pretrain_steps: int = Field(
         default=0, ge=0, le=200_000,
-        description="gradient steps of behaviour cloning on the demonstrations before the first online step (0: none)",
+        description="gradient steps of behaviour cloning on the demonstrations before the first online step (0: none; needs demo_batch_share)",
     )
     demo_starts: float = Field(
         default=0.0, ge=0.0, le=1.0,
-        description="fraction of training episodes started from a demonstration's state k steps before it inserted (reverse curriculum)",
+        description="fraction of training episodes started from a demonstration's state k steps before it inserted (reverse curriculum; needs demonstrations)",
     )
     critic_layer_norm: bool = Field(default=False, description="LayerNorm after every hidden layer of the critics (RLPD)")
     normalize_observations: bool = Field(

@@ -88,7 +88,6 @@ export async function render(root, { query: p }) {
   return () => stop(root);
 }
 
-// "clone and edit": the form filled with a run's options (its overrides as JSON), to change and queue as a new run
 // The training config's defaults come from the server (GET /api/meta: run_defaults, from TrainConfig): none typed in here.
 function setDefaults(form, defaults) {
   for (const [name, value] of Object.entries(defaults)) {
@@ -111,6 +110,7 @@ function runBody(form) {
   return body;
 }
 
+// "clone and edit": the form filled with a run's options (its overrides as JSON), to change and queue as a new run
 async function fillFrom(form, runId) {
   const { config } = await api.get(`/api/runs/${runId}/config`);
   for (const el of form.querySelectorAll("[name]")) {
