@@ -7,7 +7,10 @@ insertion, or the step limit where it never inserts. ``episodes`` disturbances x
 setting (the paper: 60 x 3), every one from its own start.
 
 The kinds and what their settings mean are described with the evaluation function,
-``worker.training.evaluation``; this module only validates (the API process uses it).
+``worker.training.evaluation``; this module only validates (the API process uses it) and declares the one
+record every evaluation episode has, ``EpisodeResult``: the worker produces it, ``storage.models.EvaluationEpisode``
+stores it (tests/test_records.py checks the columns against its fields) and the API serves it
+(``app.schemas.EvaluationEpisodeOut`` is it plus the recording's id).
 """
 
 from __future__ import annotations
@@ -81,3 +84,29 @@ class EvaluationConfig(BaseModel):
     @property
     def record_per_setting(self) -> int:
         return min(self.record, self.episodes_per_setting)
+
+
+class EpisodeResult(BaseModel):
+    """One finished evaluation episode, in one setting: the record declared once (module docstring)."""
+
+    model_config = ConfigDict(frozen=True, from_attributes=True)
+
+    setting: float = Field(description="the setting's value: the force in N, the offset in mm, 0 for standard/transfer")
+    episode: int = Field(description="the episode's index in its setting (episodes x cycles)")
+    seed: int = Field(description="the episode's reset seed (the evaluation's seed + episode)")
+    success: bool = Field(description="inserted at the episode's last step")
+    episode_length: int = Field(description="policy steps the episode ran")
+    first_success_step: int | None = Field(description="the step of its first insertion; null if it never inserted")
+    final_goal_distance_mm: float = Field(description="the goal distance at the last step")
+    ee_offset_mm: float | None = Field(
+        description="disturbance kinds: the largest distance the push moved the peg arm's end-effector from the "
+                    "undisturbed episode's path")
+    physical_success: bool | None = Field(
+        None, description="inserted at the last step with no contact deeper than half the clearance while inserted "
+                          "(the success that counts); null on rows stored before it")
+    max_penetration_mm: float | None = Field(None, description="the episode's deepest contact penetration")
+    max_penetration_inserted_mm: float | None = Field(None, description="the deepest while the peg was inserted")
+    disturbance_n: float | None = Field(
+        None, description="the push's force, N (disturbance kinds; disturbance_recovery draws it per episode)")
+    reference_success: bool | None = Field(
+        None, description="disturbance kinds: the same start without the push ended in a physical insertion")

@@ -1,6 +1,7 @@
 """Each record is declared once and the rest derived from it: a training config's fields (``jobs.config.TrainConfig``)
 arrive in the command line's options, the API's schemas, the sweep grid's keys, ``/api/meta``'s defaults and the
-UI's run form. A field added to the model and forgotten in one of them fails here."""
+UI's run form; an evaluation episode's fields (``jobs.evaluation.EpisodeResult``) are the stored columns, the API's
+episode schema and the run page's episode table. A field added to the model and forgotten in one of them fails here."""
 
 import argparse
 import re
@@ -12,6 +13,7 @@ from app.routes.service import run_defaults
 from app.schemas import RunCreate
 from dualarm.run_args import add_run_config_args, run_config_from_args
 from jobs.config import TrainConfig
+from jobs.evaluation import EpisodeResult
 from jobs.vocabulary import GRID_KEYS
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -82,3 +84,38 @@ def test_the_ui_run_form_has_an_input_for_every_field():
     # epochs: the form offers the env-step budget only
     assert FIELDS - {"epochs"} <= names, sorted(FIELDS - {"epochs"} - names)
     assert not re.search(r'name="(?!clearance_mm|seed|priority)[a-z_]+"[^>]*\bvalue="', form), "defaults come from /api/meta"
+
+
+EPISODE_FIELDS = set(EpisodeResult.model_fields)
+
+
+def test_every_episode_field_is_a_stored_column_of_the_same_nullability():
+    from storage.models import EvaluationEpisode
+
+    columns = {c.name: c for c in EvaluationEpisode.__table__.columns}
+    assert set(columns) - {"id", "job_id", "recorded_episode_id"} == EPISODE_FIELDS
+    for name, field in EpisodeResult.model_fields.items():
+        optional = type(None) in getattr(field.annotation, "__args__", ())
+        assert columns[name].nullable == optional, f"{name}: the column's nullability differs from the record's"
+
+
+def test_a_stored_row_reads_back_as_the_record_and_the_api_serves_every_field():
+    from app.schemas import EvaluationEpisodeOut
+    from storage.models import EvaluationEpisode
+
+    result = EpisodeResult(setting=20.0, episode=3, seed=5000003, success=True, episode_length=120, first_success_step=97,
+                           final_goal_distance_mm=0.4, ee_offset_mm=12.5, physical_success=True, max_penetration_mm=0.2,
+                           max_penetration_inserted_mm=0.1, disturbance_n=14.2, reference_success=False)
+    assert set(result.model_dump()) == EPISODE_FIELDS and None not in result.model_dump().values(), "give the new field a value"
+    row = EvaluationEpisode(**result.model_dump(), job_id=1, recorded_episode_id=9)
+    assert EpisodeResult.model_validate(row) == result
+    served = EvaluationEpisodeOut.model_validate(row).model_dump()
+    assert served == {**result.model_dump(), "recorded_episode_id": 9}
+
+
+def test_the_run_pages_episode_table_shows_every_episode_field():
+    js = (ROOT / "static" / "js" / "views" / "run.js").read_text()
+    row = js[js.index('class="evaluation-episode"'):]
+    row = row[:row.index("</tr>")]
+    shown = set(re.findall(r"\bx\.([a-z_]+)", row))
+    assert EPISODE_FIELDS <= shown, sorted(EPISODE_FIELDS - shown)

@@ -174,7 +174,8 @@ def run_evaluation(db: Database, store: LocalArtifactStore, args: ChildArgs, sto
     from stable_baselines3 import SAC
 
     from jobs.validation import validate_evaluation_config, validate_train_config
-    from worker.training.evaluation import EpisodeResult, evaluate, make_eval_env, summarize
+    from jobs.evaluation import EpisodeResult
+    from worker.training.evaluation import evaluate, make_eval_env, summarize
     from worker.training.policy import FastPolicy
     from worker.training.train import resolve_device
 
@@ -189,7 +190,7 @@ def run_evaluation(db: Database, store: LocalArtifactStore, args: ChildArgs, sto
         train_config = validate_train_config(run.config)
         run_result = dict(run.result or {})
         done_rows = s.scalars(select(EvaluationEpisode).where(EvaluationEpisode.job_id == args.job_id)).all()
-        done = [_row_result(r) for r in done_rows]
+        done = [EpisodeResult.model_validate(r) for r in done_rows]
     preset = train_config.resolved_preset()
     env = make_eval_env({**train_config.env_options(), "disturbance_n": 0.0, "peg_offset_mm": 0.0}, preset.env.max_episode_steps,
                         config)
@@ -212,7 +213,7 @@ def run_evaluation(db: Database, store: LocalArtifactStore, args: ChildArgs, sto
                         "physical_success": result.physical_success, "max_penetration_mm": result.max_penetration_mm}
                 stored = (key, size, recording.n_steps, meta)
             with db.transaction() as s:
-                results.record_episode(s, args.job_id, config.run_id, dataclasses.asdict(result),
+                results.record_episode(s, args.job_id, config.run_id, result.model_dump(),
                                        episodes_done=len(results_so_far), recording=stored)
 
         finished = evaluate(FastPolicy(model), env, config, done=[(r.setting, r.episode) for r in done],
@@ -254,15 +255,3 @@ def export_replay(store: LocalArtifactStore, key: str, recording) -> None:
         store.put_bytes(viser_key(key), export_viser(recording))
     except Exception as exc:  # noqa: BLE001 - e.g. viser missing or a full disk: the recording itself is stored
         print(f"could not make the replay of {key} ({type(exc).__name__}: {exc}); the API will make it when asked", file=sys.stderr)
-
-
-def _row_result(row: EvaluationEpisode):
-    from worker.training.evaluation import EpisodeResult
-
-    return EpisodeResult(
-        setting=row.setting, episode=row.episode, seed=row.seed, success=row.success, episode_length=row.episode_length,
-        first_success_step=row.first_success_step, final_goal_distance_mm=row.final_goal_distance_mm,
-        ee_offset_mm=row.ee_offset_mm, physical_success=row.physical_success, max_penetration_mm=row.max_penetration_mm,
-        max_penetration_inserted_mm=row.max_penetration_inserted_mm, disturbance_n=row.disturbance_n,
-        reference_success=row.reference_success,
-    )

@@ -8,7 +8,7 @@ from typing import Any
 from pydantic import Field
 
 from app.schemas.common import MaxAttempts, PROVENANCE, Priority, _Out
-from jobs.evaluation import EvaluationConfig
+from jobs.evaluation import EpisodeResult, EvaluationConfig
 from jobs.vocabulary import JobStatusName
 
 
@@ -22,23 +22,10 @@ class EvaluationCreate(EvaluationConfig):
     def evaluation_config(self) -> dict[str, Any]:
         return self.model_dump(exclude={"priority", "max_attempts", "run_id"})
 
-class EvaluationEpisodeOut(_Out):
-    setting: float
-    episode: int
-    seed: int
-    success: bool
-    episode_length: int
-    first_success_step: int | None
-    final_goal_distance_mm: float
-    ee_offset_mm: float | None
-    physical_success: bool | None = Field(
-        None, description="inserted at the last step with no contact deeper than half the clearance while inserted")
-    max_penetration_mm: float | None = Field(None, description="the episode's deepest contact penetration")
-    max_penetration_inserted_mm: float | None = Field(None, description="the deepest while the peg was inserted")
-    disturbance_n: float | None = Field(None, description="the push's force, N (disturbance kinds; disturbance_recovery draws it per episode)")
-    reference_success: bool | None = Field(
-        None, description="disturbance kinds: the same start without the push ended in a physical insertion")
-    recorded_episode_id: int | None
+class EvaluationEpisodeOut(EpisodeResult):
+    """An evaluation episode as stored: its record (``jobs.evaluation.EpisodeResult``) and its recording."""
+
+    recorded_episode_id: int | None = Field(description="the episode's recording (GET /api/episodes/{id}); null if not recorded")
 
 class EvaluationOut(_Out):
     id: int

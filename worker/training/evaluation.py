@@ -22,7 +22,6 @@ so settings differ only in the setting.
 
 from __future__ import annotations
 
-import dataclasses
 from typing import Callable, Iterable
 
 import gymnasium as gym
@@ -30,31 +29,10 @@ import numpy as np
 import envs
 from envs.recording import EpisodeRecording
 from envs.task import DISTURBANCE_STEPS
-from jobs.evaluation import EvaluationConfig
+from jobs.evaluation import EpisodeResult, EvaluationConfig
 
 TRANSFER_INITIAL_OFFSET = 0.05  # the paper's 5% initial joint deviation for the transfer study
 OFFSET_MARGIN_STEPS = 20  # the end-effector offset is measured over the push and this many steps after it
-
-
-@dataclasses.dataclass(frozen=True)
-class EpisodeResult:
-    setting: float
-    episode: int
-    seed: int
-    success: bool  # inserted at the episode's last step
-    episode_length: int
-    first_success_step: int | None
-    final_goal_distance_mm: float
-    ee_offset_mm: float | None  # disturbance kinds only
-    # Inserted at the last step, and no contact sank deeper than half the clearance while inserted (the
-    # success that counts; at 2 mm nearly always the same as ``success``). None on rows stored before it.
-    physical_success: bool | None = None
-    max_penetration_mm: float | None = None  # the deepest contact of the episode
-    max_penetration_inserted_mm: float | None = None  # ... while the peg was inserted
-    disturbance_n: float | None = None  # the force's magnitude (disturbance kinds)
-    # disturbance kinds: whether the same start without the force ended in a physical insertion (what recovery
-    # is judged against); None on other kinds and on rows stored before it
-    reference_success: bool | None = None
 
 
 def disturbance_magnitude(setting: float, seed: int) -> float:
