@@ -9,11 +9,16 @@ import functools
 import hmac
 from typing import Annotated
 
+from typing import Protocol
+
 from fastapi import Depends, Header, HTTPException, Path as PathParam, Request
+from pydantic import BaseModel
 from starlette.concurrency import run_in_threadpool
 
 from app.flights import SingleFlight
 from app.services import Services
+from app.services.idempotent import idempotent
+from storage.idempotency import KeyClaim
 
 
 async def services(request: Request) -> Services:
@@ -69,3 +74,32 @@ IdempotencyKey = Annotated[str | None, Header(
     description="any unique string per intended create (a UUID): a retry with the same key and request returns the "
                 "first response and creates nothing; the same key with another request is a 422; keys are kept 24 h",
 )]
+
+
+class Submits(Protocol):
+    """What a resource's service offers its create route: queue the body, and answer a resource as its schema."""
+
+    def submit(self, body, *, idempotency: KeyClaim | None = None) -> BaseModel: ...
+
+    def out(self, resource_id: int) -> BaseModel: ...
+
+
+class Creates:
+    """The one way every create route runs: ``service.submit(body)`` once per ``Idempotency-Key`` (the key is
+    recorded in the create's own transaction, ``app.services.idempotent``); a retry with the same key and body
+    gets the first response, one with another body a 422 naming the header."""
+
+    def __init__(self, svc: Services, key: str | None) -> None:
+        self.svc, self.key = svc, key
+
+    def __call__(self, scope: str, service: Submits, body: BaseModel) -> dict:
+        return idempotent(self.svc.db, scope, self.key, body.model_dump(mode="json"),
+                          create=lambda claim: service.submit(body, idempotency=claim).model_dump(mode="json"),
+                          replay=lambda resource_id: service.out(resource_id).model_dump(mode="json"))
+
+
+async def creates(svc: Svc, key: IdempotencyKey = None) -> Creates:
+    return Creates(svc, key)
+
+
+Create = Annotated[Creates, Depends(creates)]

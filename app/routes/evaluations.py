@@ -2,7 +2,7 @@
 
 from fastapi import APIRouter
 
-from app.deps import READ, WRITE, IdempotencyKey, JobId, Svc
+from app.deps import READ, WRITE, Create, JobId, Svc
 from app.errors import responses
 from app.schemas import EvaluationCreate, EvaluationOut
 
@@ -14,16 +14,10 @@ router = APIRouter(tags=["evaluations"])
 
 @router.post("/api/runs/{run_id}/evaluations", status_code=201, response_model=EvaluationOut, dependencies=WRITE,
              responses=responses(401, 404))
-def create_evaluation(run_id: JobId, body: EvaluationCreate, svc: Svc, key: IdempotencyKey = None):
+def create_evaluation(run_id: JobId, body: EvaluationCreate, svc: Svc, create: Create):
     if body.run_id is not None and body.run_id != run_id:
         raise InvalidInput.one(["body", "run_id"], f"run_id must match the path's run ({run_id}) or be left out", body.run_id)
-
-    def create(claim):
-        return svc.evaluations.create(run_id, body.evaluation_config(), priority=body.priority,
-                                      max_attempts=body.max_attempts, idempotency=claim).model_dump(mode="json")
-
-    return svc.idempotent("evaluations", key, {"run_id": run_id, "body": body.model_dump(mode="json")}, create=create,
-                          replay=lambda evaluation_id: svc.evaluations.get(evaluation_id).model_dump(mode="json"))
+    return create("evaluations", svc.evaluations, body.model_copy(update={"run_id": run_id}))
 
 
 @router.get("/api/runs/{run_id}/evaluations", response_model=list[EvaluationOut], dependencies=READ, responses=responses(401, 404))

@@ -5,7 +5,7 @@ from typing import Annotated
 from fastapi import APIRouter, Query, Response
 from fastapi.responses import FileResponse
 
-from app.deps import READ, WRITE, Flights, IdempotencyKey, JobId, Svc, small_read
+from app.deps import READ, WRITE, Create, Flights, JobId, Svc, small_read
 from app.errors import responses
 from app.schemas import Page, RunConfigOut, RunCreate, RunOut
 from app.services.runs import run_out
@@ -16,13 +16,8 @@ router = APIRouter(prefix="/api/runs", tags=["runs"])
 
 
 @router.post("", status_code=201, response_model=RunOut, dependencies=WRITE, responses=responses(401))
-def create_run(body: RunCreate, svc: Svc, key: IdempotencyKey = None):
-    def create(claim):
-        job = svc.runs.create(body.train_config(), priority=body.priority, max_attempts=body.max_attempts, idempotency=claim)
-        return run_out(job).model_dump(mode="json")
-
-    return svc.idempotent("runs", key, body.model_dump(mode="json"), create=create,
-                          replay=lambda run_id: run_out(svc.runs.get(run_id)).model_dump(mode="json"))
+def create_run(body: RunCreate, svc: Svc, create: Create):
+    return create("runs", svc.runs, body)
 
 
 @router.get("", response_model=Page[RunOut], dependencies=READ, responses=responses(401))

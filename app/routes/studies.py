@@ -4,7 +4,7 @@ from fastapi import APIRouter
 from fastapi.responses import StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
-from app.deps import READ, WRITE, IdempotencyKey, JobId, Svc
+from app.deps import READ, WRITE, Create, JobId, Svc
 from app.errors import responses
 from app.schemas import StudyCreate, StudyOut, StudyReport
 from jobs.vocabulary import StudyPanel
@@ -13,13 +13,8 @@ router = APIRouter(prefix="/api/studies", tags=["studies"])
 
 
 @router.post("", status_code=201, response_model=StudyOut, dependencies=WRITE, responses=responses(401))
-def create_study(body: StudyCreate, svc: Svc, key: IdempotencyKey = None):
-    def create(claim):
-        return StudyOut.model_validate(svc.studies.create(body.study, name=body.name, overrides=body.overrides,
-                                                          priority=body.priority, idempotency=claim)).model_dump(mode="json")
-
-    return svc.idempotent("studies", key, body.model_dump(mode="json"), create=create,
-                          replay=lambda study_id: StudyOut.model_validate(svc.studies.get(study_id)).model_dump(mode="json"))
+def create_study(body: StudyCreate, svc: Svc, create: Create):
+    return create("studies", svc.studies, body)
 
 
 @router.get("", response_model=list[StudyOut], dependencies=READ, responses=responses(401))

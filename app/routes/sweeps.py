@@ -4,7 +4,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query
 
-from app.deps import READ, WRITE, IdempotencyKey, JobId, Svc
+from app.deps import READ, WRITE, Create, JobId, Svc
 from app.errors import responses
 from app.schemas import SweepCreate, SweepOut
 from jobs.vocabulary import XAxis
@@ -13,13 +13,8 @@ router = APIRouter(prefix="/api/sweeps", tags=["sweeps"])
 
 
 @router.post("", status_code=201, response_model=SweepOut, dependencies=WRITE, responses=responses(401))
-def create_sweep(body: SweepCreate, svc: Svc, key: IdempotencyKey = None):
-    def create(claim):
-        return svc.sweeps.create(body.base, body.grid, name=body.name, priority=body.priority,
-                                 max_attempts=body.max_attempts, idempotency=claim).model_dump(mode="json")
-
-    return svc.idempotent("sweeps", key, body.model_dump(mode="json"), create=create,
-                          replay=lambda sweep_id: svc.sweeps.get(sweep_id).model_dump(mode="json"))
+def create_sweep(body: SweepCreate, svc: Svc, create: Create):
+    return create("sweeps", svc.sweeps, body)
 
 
 @router.get("/{sweep_id}", response_model=SweepOut, dependencies=READ, responses=responses(401, 404))

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 from app.services.episodes import EpisodeService
 from app.services.evaluations import EvaluationService
-from app.services.idempotent import idempotent
 from app.services.metrics import MetricService
 from app.services.runs import Jobs, RunService
 from app.services.studies import StudyService
@@ -29,8 +28,4 @@ class Services:
         self.sweeps = SweepService(db, self.runs, self.metrics, max_runs=max_sweep_runs)
         self.studies = StudyService(db, store, self.runs, self.metrics, max_runs=max_sweep_runs)
         self.workers = WorkerService(db, alive_s=worker_alive_s)
-
-    def idempotent(self, scope: str, key: str | None, request, create, replay) -> dict:
-        """``create`` once per ``Idempotency-Key`` (``app.services.idempotent``)."""
-        return idempotent(self.db, scope, key, request, create, replay)
 

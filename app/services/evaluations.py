@@ -6,7 +6,7 @@ from typing import Any
 
 from sqlalchemy import select
 
-from app.schemas import EvaluationEpisodeOut, EvaluationOut
+from app.schemas import EvaluationCreate, EvaluationEpisodeOut, EvaluationOut
 from app.services.runs import Jobs
 from storage.enqueue import enqueue_evaluation
 from storage.db import Database
@@ -35,6 +35,15 @@ class EvaluationService:
         job = enqueue_evaluation(self.db, {**body, "run_id": run_id}, priority=priority, max_attempts=max_attempts,
                                  idempotency=idempotency)
         return evaluation_out(job)
+
+    def submit(self, body: EvaluationCreate, *, idempotency: KeyClaim | None = None) -> EvaluationOut:
+        """The create route's call (``app.deps.Creates``); ``body.run_id`` is the path's run."""
+        assert body.run_id is not None, "the route sets the path's run"
+        return self.create(body.run_id, body.evaluation_config(), priority=body.priority, max_attempts=body.max_attempts,
+                           idempotency=idempotency)
+
+    def out(self, evaluation_id: int) -> EvaluationOut:
+        return self.get(evaluation_id)
 
     def get(self, evaluation_id: int, *, with_episodes: bool = False) -> EvaluationOut:
         job = self.jobs.get(evaluation_id, "evaluate")

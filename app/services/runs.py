@@ -7,7 +7,7 @@ from typing import Any
 import orjson
 from sqlalchemy import and_, asc, desc, func, select
 
-from app.schemas import RunConfigOut, RunOut
+from app.schemas import RunConfigOut, RunCreate, RunOut
 from app.services.cache import LruCache
 from app.services.errors import Conflict, NotFound
 from jobs.artifacts import evaluation_prefix, model_candidates, run_artifact_key, run_prefix
@@ -76,6 +76,14 @@ class RunService:
 
     def get(self, run_id: int) -> Job:
         return self.jobs.get(run_id, "train")
+
+    def submit(self, body: RunCreate, *, idempotency: KeyClaim | None = None) -> RunOut:
+        """The create route's call (``app.deps.Creates``): the body queued, answered as the public schema."""
+        return run_out(self.create(body.train_config(), priority=body.priority, max_attempts=body.max_attempts,
+                                   idempotency=idempotency))
+
+    def out(self, run_id: int) -> RunOut:
+        return run_out(self.get(run_id))
 
     def list(self, *, status=None, action_space=None, clearance_mm=None, preset=None, sweep_id=None,
              sort="-id", limit=50, offset=0) -> tuple[list[Job], int]:

@@ -11,6 +11,7 @@ from typing import Any, Iterator
 import numpy as np
 from sqlalchemy import select, update
 
+from app.schemas import StudyCreate, StudyOut
 from app.services.study_report import (
     EvalInfo, RunInfo, disturbance_panel, judge_runs, learning_panel, missing_evaluations, panel_rows, peg_offset_panel,
     q_desired_panel, transfer_panel,
@@ -43,7 +44,7 @@ class StudyService:
     # --- create, read, cancel --------------------------------------------------------------------
 
     def create(self, definition: str, *, name: str | None, overrides: dict[str, Any], priority: int,
-               idempotency: KeyClaim | None = None) -> dict:
+               idempotency: KeyClaim | None = None) -> StudyOut:
         try:
             p = plan(definition, overrides, max_runs=self.max_runs)
         except StudyError as exc:
@@ -58,6 +59,14 @@ class StudyService:
             self.runs.create(config, priority=priority, max_attempts=p.spec.max_attempts, study_id=study_id)
         return self.get(study_id)
 
+    def submit(self, body: StudyCreate, *, idempotency: KeyClaim | None = None) -> StudyOut:
+        """The create route's call (``app.deps.Creates``)."""
+        return self.create(body.study, name=body.name, overrides=body.overrides, priority=body.priority,
+                           idempotency=idempotency)
+
+    def out(self, study_id: int) -> StudyOut:
+        return self.get(study_id)
+
     def row(self, study_id: int) -> Study:
         with self.db.read() as s:
             study = s.get(Study, study_id)
@@ -69,16 +78,16 @@ class StudyService:
         with self.db.read() as s:
             return list(s.scalars(select(Job).where(Job.study_id == study_id).order_by(Job.id)))
 
-    def list(self, limit: int = 100) -> list[dict]:
+    def list(self, limit: int = 100) -> list[StudyOut]:
         with self.db.read() as s:
             studies = list(s.scalars(select(Study).order_by(Study.id.desc()).limit(limit)))
         return [self._out(study, self._jobs(study.id)) for study in studies]
 
-    def get(self, study_id: int) -> dict:
+    def get(self, study_id: int) -> StudyOut:
         study = self.row(study_id)
         return self._out(study, self._jobs(study_id))
 
-    def _out(self, study: Study, jobs: list[Job]) -> dict:
+    def _out(self, study: Study, jobs: list[Job]) -> StudyOut:
         runs = [j for j in jobs if j.kind == "train"]
         evals = [j for j in jobs if j.kind == "evaluate"]
         # A run that failed or was cancelled gets no evaluations: they are not planned any more.
@@ -98,7 +107,7 @@ class StudyService:
             status = StudyStatus.RUNNING
         else:
             status = StudyStatus.QUEUED
-        return {
+        return StudyOut(**{
             "id": study.id, "name": study.name, "definition": study.definition, "spec": study.spec,
             "created_at": study.created_at, "cancelled_at": study.cancelled_at, "status": status,
             "runs": dict(collections.Counter(r.status for r in runs)),
@@ -106,9 +115,9 @@ class StudyService:
             "evaluations_planned": planned, "run_ids": [r.id for r in runs], "evaluation_ids": [e.id for e in evals],
             "jobs_total": total, "jobs_finished": sum(1 for j in jobs if j.status in FINISHED),
             "progress": (done / total) if total else 1.0,
-        }
+        })
 
-    def cancel(self, study_id: int) -> dict:
+    def cancel(self, study_id: int) -> StudyOut:
         """Stop a study: nothing more is queued for it, and each of its unfinished jobs is cancelled (a running
         one stops at its next check and keeps what it wrote)."""
         self.row(study_id)

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from app.schemas import SweepOut
+from app.schemas import SweepCreate, SweepOut
 from app.services.curves import mean_std_on_grid
 from app.services.errors import NotFound
 from app.services.metrics import MetricService
@@ -46,6 +46,14 @@ class SweepService:
                 record_key(s, idempotency, sweep_id)  # the runs follow: a retry of a sweep cut short returns it as it is
         for config in configs:
             self.runs.create(config, priority=priority, max_attempts=max_attempts, sweep_id=sweep_id)
+        return self.get(sweep_id)
+
+    def submit(self, body: SweepCreate, *, idempotency: KeyClaim | None = None) -> SweepOut:
+        """The create route's call (``app.deps.Creates``)."""
+        return self.create(body.base, body.grid, name=body.name, priority=body.priority, max_attempts=body.max_attempts,
+                           idempotency=idempotency)
+
+    def out(self, sweep_id: int) -> SweepOut:
         return self.get(sweep_id)
 
     def row(self, sweep_id: int) -> Sweep:

@@ -27,24 +27,24 @@ def _claim(db, kind):
 def test_a_study_with_a_failed_run_finishes(services):
     db = services.db
     study = services.studies.create("smoke", name="f", overrides={"grid": {"action_space": ["joint_position"]}}, priority=0)
-    assert study["evaluations_planned"] == 5 and study["status"] == "queued" and study["progress"] == 0.0  # 3 at 2 mm, 2 at 0.5 mm
+    assert study.evaluations_planned == 5 and study.status == "queued" and study.progress == 0.0  # 3 at 2 mm, 2 at 0.5 mm
     first = _claim(db, "train")
     assert queue.fail(db, first.id, "w", "boom", retry=False) == "failed"
     second = _claim(db, "train")
     assert queue.complete(db, second.id, "w")
-    study = services.studies.get(study["id"])
-    assert study["runs"] == {"failed": 1, "succeeded": 1} and study["status"] == "queued"
-    assert study["evaluations_planned"] == len(study["evaluation_ids"]) == (3 if second.clearance_mm == 2.0 else 2)
-    assert study["progress"] == pytest.approx(2 / (2 + study["evaluations_planned"]))
-    report = services.studies.report(study["id"])
+    study = services.studies.get(study.id)
+    assert study.runs == {"failed": 1, "succeeded": 1} and study.status == "queued"
+    assert study.evaluations_planned == len(study.evaluation_ids) == (3 if second.clearance_mm == 2.0 else 2)
+    assert study.progress == pytest.approx(2 / (2 + study.evaluations_planned))
+    report = services.studies.report(study.id)
     assert report["panels"]["learning"]["verdict"] == "pending"
     assert any(f"run {first.id}" in m and "failed" in m for m in report["panels"]["learning"]["missing"])
     while (job := queue.claim(db, "w", lease_s=60, kinds=["evaluate"])) is not None:
         assert queue.complete(db, job.id, "w")
-    study = services.studies.get(study["id"])
-    assert study["status"] == "finished" and study["progress"] == 1.0
+    study = services.studies.get(study.id)
+    assert study.status == "finished" and study.progress == 1.0
     # cancelling a finished study changes no job
-    assert services.studies.cancel(study["id"])["runs"] == {"failed": 1, "succeeded": 1}
+    assert services.studies.cancel(study.id).runs == {"failed": 1, "succeeded": 1}
 
 
 def test_the_q_desired_panel_shows_the_largest_recorded_push(services, make_env):
@@ -76,7 +76,7 @@ def test_the_q_desired_panel_shows_the_largest_recorded_push(services, make_env)
         with db.transaction() as s:
             results.record_episode(s, evaluation.id, run.id, row, episodes_done=episode + 1, recording=(key, size, 20, {}))
     assert queue.complete(db, evaluation.id, "w")
-    panel = services.studies.report(study["id"])["panels"]["q_desired"]
+    panel = services.studies.report(study.id)["panels"]["q_desired"]
     assert panel["data"]["disturbance_n"] == 30.0  # the largest of the three
     assert len(panel["data"]["steps"]) == 20 and panel["data"]["window"] == [10, 20]
     # the same (zero) action with and without the push: q_desired never departs from the reference's, and the
