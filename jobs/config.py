@@ -169,6 +169,11 @@ class TrainConfig(_Strict):
     q_filter: bool = Field(
         default=True, description="clone a demonstrated action only where the critic rates it above the policy's (Nair et al. 2018)",
     )
+    bc_on_samples: bool = Field(
+        default=False,
+        description="clone the actor's sampled action, not its mean, so that the cloning also narrows its exploration "
+                    "noise on demonstration states (needs bc_weight or bc_pretrain_steps)",
+    )
     bc_pretrain_steps: int = Field(
         default=0, ge=0, le=200_000,
         description="gradient steps of behaviour cloning on the demonstrations before the first online step (0: none; needs demo_batch_share)",
@@ -226,6 +231,8 @@ class TrainConfig(_Strict):
             value = getattr(self, name)
             if value and not self.demo_batch_share:
                 raise ValueError(f"{name}={value} needs demo_batch_share > 0 (the demonstrations' own buffer; got 0)")
+        if self.bc_on_samples and not (self.bc_weight or self.bc_pretrain_steps):
+            raise ValueError("bc_on_samples=True needs bc_weight > 0 or bc_pretrain_steps > 0 (it changes the cloning term; got neither)")
         if self.demonstrations:
             # The oracle's episodes must fit the buffer they go into with room to spare.
             demo_steps = self.demonstrations * preset.env.max_episode_steps
@@ -311,6 +318,7 @@ _NAME_MARKS = {
     "curriculum": lambda v: f"curr-{v}",
     "demo_batch_share": lambda v: f"share{v:g}",
     "bc_weight": lambda v: f"bc{v:g}",
+    "bc_on_samples": lambda v: "bcsample",
     "bc_pretrain_steps": lambda v: f"pre{v}",
     "demo_starts": lambda v: f"dstarts{v:g}",
     "critic_layer_norm": lambda v: "ln",

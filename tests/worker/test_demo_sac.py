@@ -76,7 +76,7 @@ def test_the_bc_gradient_is_zero_where_the_q_filter_rejects(sign, accepted):
     try:
         batch, n_demo = model.sample_batch(32)
         model.critic = _FixedCritic(sign)  # a stand-in critic: only the filter's decision is under test
-        logs = {"q_filter_accept": [], "q_demo": [], "q_pi_demo": [], "bc_loss": []}
+        logs = {"q_filter_accept": [], "q_demo": [], "q_pi_demo": [], "bc_loss": [], "policy_log_std": []}
         model.actor.optimizer.zero_grad()
         model._bc_term(batch, n_demo, logs).backward()
         grad = sum(float(p.grad.abs().sum()) for p in model.actor.parameters() if p.grad is not None)
@@ -100,6 +100,28 @@ def test_bc_pretraining_moves_the_actor_onto_the_demonstrations():
         model.pretrain_bc(200, 32)
         after = error()
         assert after < 0.1 * before
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("on_samples", [False, True])
+def test_cloning_the_sampled_action_narrows_the_noise_and_cloning_the_mean_does_not(on_samples):
+    model, env = _model_with_buffers(dict(demonstrations=1, demo_batch_share=0.5, bc_pretrain_steps=1,
+                                          bc_on_samples=on_samples))
+    try:
+        obs = {k: th.as_tensor(v[:30, 0]) for k, v in model.demo_buffer.observations.items()}
+
+        def log_std():
+            with th.no_grad():
+                return float(model.actor.get_action_dist_params(obs)[1].mean())
+
+        before = log_std()
+        model.pretrain_bc(200, 32)
+        # the mean reaches the demonstrations either way; only the sampled action's error reaches the noise's scale
+        with th.no_grad():
+            assert float(((model.actor(obs, deterministic=True) - DEMO_ACTION) ** 2).mean()) < 0.05
+        # (the mean's cloning moves the noise only through the layers the two heads share, up or down a little)
+        assert (log_std() < before - 0.5) == on_samples
     finally:
         env.close()
 
@@ -202,6 +224,7 @@ def test_resume_of_a_demonstration_run_remakes_its_demonstrations_and_continues(
     (dict(demonstrations=2, bc_pretrain_steps=10), "bc_pretrain_steps=10 needs demo_batch_share"),
     (dict(demonstrations=2, demo_starts=1.5), "demo_starts"),
     (dict(demonstrations=2, bc_weight=-1.0, demo_batch_share=0.5), "bc_weight"),
+    (dict(demonstrations=2, demo_batch_share=0.5, bc_on_samples=True), "bc_on_samples=True needs bc_weight > 0 or bc_pretrain_steps > 0"),
     (dict(demonstrations=200), "demonstrations=200 of up to 30 steps (6000 transitions) do not fit the replay buffer of 5000"),
 ])
 def test_bad_recipe_options_name_the_field_the_value_and_what_is_allowed(overrides, field):

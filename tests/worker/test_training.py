@@ -23,7 +23,7 @@ SMOKE = dict(action_space="cartesian_impedance", clearance_mm=2.0, seed=0, prese
 def test_the_best_model_is_saved_only_by_an_evaluation_that_inserted_and_beat_the_last_best():
     from types import SimpleNamespace
 
-    from worker.training.callbacks import EvalOutcome, TrainingHooks
+    from worker.training.callbacks import EvalOutcome, PeriodicEvaluation, RunState
 
     rates = iter([0.0, 0.0, 0.4, 0.3, 0.4, 0.6])
     saved = []
@@ -32,17 +32,34 @@ def test_the_best_model_is_saved_only_by_an_evaluation_that_inserted_and_beat_th
         r = next(rates)
         return EvalOutcome(success_rate=r, mean_episode_length=1.0, physical_success_rate=r, max_penetration_mm=0.0)
 
-    hooks = TrainingHooks(
-        sink=ListSink(), counters=Counters(), total_timesteps=None, total_epochs=10, eval_every_epochs=1, checkpoint_every_epochs=100,
-        evaluate=evaluate,
-        save_checkpoint=lambda m, c, best: saved.append((c.epoch, c.best_success_rate, best)), stop_requested=lambda: False,
-    )
+    state = RunState(ListSink(), Counters())
+    hooks = PeriodicEvaluation(state, every_epochs=1, evaluate=evaluate,
+                               save_checkpoint=lambda m, c, best: saved.append((c.epoch, c.best_success_rate, best)))
     hooks.model = SimpleNamespace(num_timesteps=0, gradient_steps_done=0)
     for epoch in range(6):
-        hooks.counters.epoch = epoch
+        state.counters.epoch = epoch
         hooks.run_evaluation()
     # epochs 0 and 1 inserted nothing: no best; then 0.4 (epoch 2), not 0.3 or 0.4 again, then 0.6
     assert saved == [(2, 0.4, True), (5, 0.6, True)]
+
+
+def test_episode_metrics_count_the_episodes_of_every_env_of_a_vec_env():
+    from types import SimpleNamespace
+
+    from worker.training.callbacks import EpisodeMetrics, RunState
+
+    sink, progress = ListSink(), []
+    state = RunState(sink, Counters())
+    cb = EpisodeMetrics(state, total_timesteps=None, total_epochs=3, on_progress=lambda *a: progress.append(a))
+    cb.init_callback(SimpleNamespace(num_timesteps=0, gradient_steps_done=0, get_env=lambda: None))
+    # two envs: env 1 ends after 2 steps, env 0 after 3, env 1 again after 1 more (the third epoch: the budget)
+    steps = [([False, False], [{}, {}]), ([False, True], [{}, {"is_success": True}]),
+             ([True, False], [{"is_success": False}, {}]), ([False, True], [{}, {"is_success": False}])]
+    going = [cb.update_locals({"dones": dones, "infos": infos}) or cb.on_step() for dones, infos in steps]
+    assert going == [True, True, True, False] and state.counters.epoch == 3
+    lengths = [p.value for p in sink.points if p.name == "train/episode_length"]
+    successes = [p.value for p in sink.points if p.name == "train/episode_success"]
+    assert lengths == [2, 3, 2] and successes == [1.0, 0.0, 0.0] and [a[2] for a in progress] == [1, 2, 3]
 
 
 def test_smoke_run_writes_metrics_checkpoints_and_a_plain_loadable_model(tmp_path):

@@ -1,4 +1,5 @@
-"""The hooks into SB3 training, as callbacks: metrics, evaluation, checkpoints, progress and stopping.
+"""The hooks into SB3 training, a list of small callbacks sharing one ``RunState``: episode metrics and
+progress, the stop request, evaluation, checkpoints.
 
 Counting: an *epoch* is one finished training episode (the paper: one episode, then its gradient steps).
 Evaluation and checkpoints are scheduled in epochs and happen at the start of the next rollout, i.e. after
@@ -15,7 +16,7 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
 from worker.training.sinks import MetricPoint, MetricSink
 
@@ -42,129 +43,164 @@ class Counters:
         return cls(**json.loads(path.read_text()))
 
 
-class TrainingHooks(BaseCallback):
-    """One callback for all hooks, so their order is fixed and they share the counters.
+class RunState:
+    """What a run's callbacks share: its counters, its metric sink, its wall clock (continued across
+    resumes), and how the learning ended (a stop request; the last evaluation's success)."""
 
-    ``evaluate(model) -> EvalOutcome``; ``save_checkpoint(model, counters, best)``;
-    ``stop_requested()`` is asked every step; ``on_progress(env_steps, total)`` after every episode.
-    """
-
-    def __init__(
-        self,
-        *,
-        sink: MetricSink,
-        counters: Counters,
-        total_timesteps: int | None,
-        total_epochs: int | None,
-        eval_every_epochs: int,
-        checkpoint_every_epochs: int,
-        evaluate: Callable,
-        save_checkpoint: Callable,
-        stop_requested: Callable[[], bool],
-        on_progress: Callable[[int, int | None, int], None] | None = None,
-        extra_metrics: Callable[[], dict[str, float]] | None = None,
-    ) -> None:
-        super().__init__(verbose=0)
-        self.sink = sink
-        self.counters = counters
-        self.total_timesteps = total_timesteps
-        self.total_epochs = total_epochs
-        self.eval_every = eval_every_epochs
-        self.checkpoint_every = checkpoint_every_epochs
-        self.evaluate = evaluate
-        self.save_checkpoint = save_checkpoint
-        self.stop_requested = stop_requested
-        self.on_progress = on_progress
-        self.extra_metrics = extra_metrics
-        self._start = time.monotonic()
-        self._wall_offset = counters.wall_time_s
-        self._episode_length = 0
+    def __init__(self, sink: MetricSink, counters: Counters) -> None:
+        self.sink, self.counters = sink, counters
+        self._start, self._wall_offset = time.monotonic(), counters.wall_time_s
         self.stopped_by_request = False
         self.last_success_rate: float | None = None
 
     def wall_time(self) -> float:
         return self._wall_offset + time.monotonic() - self._start
 
-    def _point(self, name: str, value: float) -> MetricPoint:
-        return MetricPoint(name, float(value), self.model.num_timesteps, self.counters.epoch, round(self.wall_time(), 3))
+    def point(self, model, name: str, value: float) -> MetricPoint:
+        return MetricPoint(name, float(value), model.num_timesteps, self.counters.epoch, round(self.wall_time(), 3))
 
-    def _sync_counters(self) -> None:
+    def sync(self, model) -> None:
         c = self.counters
-        c.env_steps = self.model.num_timesteps
-        c.gradient_steps = int(self.model.gradient_steps_done)
+        c.env_steps = model.num_timesteps
+        c.gradient_steps = int(model.gradient_steps_done)
         c.wall_time_s = self.wall_time()
 
+
+class EpisodeMetrics(BaseCallback):
+    """Every finished training episode (of any of the vec env's envs) is an epoch: its metrics, the progress
+    report (``on_progress(env_steps, total, epoch)``), and the end of an epoch budget."""
+
+    def __init__(self, state: RunState, *, total_timesteps: int | None, total_epochs: int | None,
+                 on_progress: Callable[[int, int | None, int], None] | None = None) -> None:
+        super().__init__(verbose=0)
+        self.state, self.total_timesteps, self.total_epochs, self.on_progress = state, total_timesteps, total_epochs, on_progress
+        self._lengths: np.ndarray | None = None
+
     def _on_step(self) -> bool:
-        self._episode_length += 1
-        done = bool(self.locals["dones"][0])
-        if done:
-            info = self.locals["infos"][0]
-            self.counters.epoch += 1
-            points = [
-                self._point("train/episode_success", float(info.get("is_success", False))),
-                self._point("train/episode_length", self._episode_length),
-            ]
-            if "goal_distance_mm" in info:  # how close the episode ended: progress before the first success
-                points.append(self._point("train/final_goal_distance_mm", info["goal_distance_mm"]))
-            if "curriculum_initial_offset" in info:
-                points.append(self._point("train/curriculum_initial_offset", info["curriculum_initial_offset"]))
-            if "demo_start_k" in info:
-                points.append(self._point("train/demo_start_k", info["demo_start_k"]))
-                points.append(self._point("train/demo_start", float(info["demo_start"])))
-            self.sink.write(points)
-            self._episode_length = 0
-            if self.on_progress is not None:
-                self.on_progress(self.num_timesteps, self.total_timesteps, self.counters.epoch)
-            if self.total_epochs is not None and self.counters.epoch >= self.total_epochs:
-                return False
+        dones = np.asarray(self.locals["dones"], dtype=bool)
+        if self._lengths is None:
+            self._lengths = np.zeros(len(dones), dtype=int)
+        self._lengths += 1
+        for i in np.flatnonzero(dones):
+            self._episode_end(self.locals["infos"][i], int(self._lengths[i]))
+            self._lengths[i] = 0
+        return not (self.total_epochs is not None and self.state.counters.epoch >= self.total_epochs)
+
+    def _episode_end(self, info: dict, length: int) -> None:
+        state = self.state
+        state.counters.epoch += 1
+        point = lambda name, value: state.point(self.model, name, value)  # noqa: E731
+        points = [point("train/episode_success", float(info.get("is_success", False))), point("train/episode_length", length)]
+        if "goal_distance_mm" in info:  # how close the episode ended: progress before the first success
+            points.append(point("train/final_goal_distance_mm", info["goal_distance_mm"]))
+        if "curriculum_initial_offset" in info:
+            points.append(point("train/curriculum_initial_offset", info["curriculum_initial_offset"]))
+        if "demo_start_k" in info:
+            points += [point("train/demo_start_k", info["demo_start_k"]), point("train/demo_start", float(info["demo_start"]))]
+        state.sink.write(points)
+        if self.on_progress is not None:
+            self.on_progress(self.num_timesteps, self.total_timesteps, state.counters.epoch)
+
+
+class StopOnRequest(BaseCallback):
+    """Ends the learning at the first step where ``stop_requested()`` says so (a warm stop, a cancel)."""
+
+    def __init__(self, state: RunState, stop_requested: Callable[[], bool]) -> None:
+        super().__init__(verbose=0)
+        self.state, self.stop_requested = state, stop_requested
+
+    def _on_step(self) -> bool:
         if self.stop_requested():
-            self.stopped_by_request = True
+            self.state.stopped_by_request = True
             return False
         return True
 
+
+class PeriodicEvaluation(BaseCallback):
+    """Every ``every_epochs`` epochs (at the next rollout's start, after the episode's gradient steps):
+    ``evaluate(model) -> EvalOutcome``, its metrics with ``extra_metrics()``'s, and the best checkpoint
+    (``save_checkpoint(model, counters, best=True)``) when it beat the last best."""
+
+    def __init__(self, state: RunState, *, every_epochs: int, evaluate: Callable, save_checkpoint: Callable,
+                 extra_metrics: Callable[[], dict[str, float]] | None = None) -> None:
+        super().__init__(verbose=0)
+        self.state, self.every, self.evaluate, self.save_checkpoint = state, every_epochs, evaluate, save_checkpoint
+        self.extra_metrics = extra_metrics
+
+    def _on_step(self) -> bool:
+        return True
+
     def _on_rollout_start(self) -> None:
-        c = self.counters
-        if c.epoch == 0:
-            return
-        if c.epoch - c.last_eval_epoch >= self.eval_every:
+        c = self.state.counters
+        if c.epoch > 0 and c.epoch - c.last_eval_epoch >= self.every:
             self.run_evaluation()
-        if c.epoch - c.last_checkpoint_epoch >= self.checkpoint_every:
-            self.checkpoint()
 
     def run_evaluation(self) -> None:
-        c = self.counters
+        state, c = self.state, self.state.counters
         outcome: EvalOutcome = self.evaluate(self.model)
-        self.last_success_rate = outcome.success_rate
+        state.last_success_rate = outcome.success_rate
         c.last_eval_epoch = c.epoch
-        self._sync_counters()
-        self.sink.write(
-            [
-                self._point("eval/success_rate", outcome.success_rate),
-                self._point("eval/physical_success_rate", outcome.physical_success_rate),
-                self._point("eval/max_penetration_mm", outcome.max_penetration_mm),
-                self._point("eval/mean_episode_length", outcome.mean_episode_length),
-                self._point("train/gradient_steps", c.gradient_steps),
-                # what the demonstration terms did over the last training phase (DemoSAC.demo_stats)
-                *(self._point(f"train/{k}", v) for k, v in (self.extra_metrics() if self.extra_metrics else {}).items()),
-            ]
-        )
+        state.sync(self.model)
+        extra = self.extra_metrics() if self.extra_metrics else {}
+        state.sink.write([
+            state.point(self.model, "eval/success_rate", outcome.success_rate),
+            state.point(self.model, "eval/physical_success_rate", outcome.physical_success_rate),
+            state.point(self.model, "eval/max_penetration_mm", outcome.max_penetration_mm),
+            state.point(self.model, "eval/mean_episode_length", outcome.mean_episode_length),
+            state.point(self.model, "train/gradient_steps", c.gradient_steps),
+            # what the demonstration terms did over the last training phase (DemoSAC.demo_stats)
+            *(state.point(self.model, f"train/{k}", v) for k, v in extra.items()),
+        ])
         # The best checkpoint is the best by the success that counts: inserted, held and physical. A run that
         # never inserted in an evaluation has none (an evaluation of its "best" uses its final model instead).
         if outcome.physical_success_rate > max(c.best_success_rate, 0.0):
             c.best_success_rate = outcome.physical_success_rate
             self.save_checkpoint(self.model, c, best=True)
 
+
+class PeriodicCheckpoint(BaseCallback):
+    """Every ``every_epochs`` epochs (at the next rollout's start, after the evaluation if one is due):
+    ``save_checkpoint(model, counters, best=False)``; at the training's end the counters and the sink made
+    current."""
+
+    def __init__(self, state: RunState, *, every_epochs: int, save_checkpoint: Callable) -> None:
+        super().__init__(verbose=0)
+        self.state, self.every, self.save_checkpoint = state, every_epochs, save_checkpoint
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_start(self) -> None:
+        c = self.state.counters
+        if c.epoch > 0 and c.epoch - c.last_checkpoint_epoch >= self.every:
+            self.checkpoint()
+
     def checkpoint(self) -> None:
         # Points up to the checkpoint must be stored before it is: a resumed run drops the points after its
         # checkpoint and makes them again, so a point still buffered in the sink at a crash would be lost.
-        self.sink.flush()
-        self.counters.last_checkpoint_epoch = self.counters.epoch
-        self._sync_counters()
-        self.save_checkpoint(self.model, self.counters, best=False)
+        self.state.sink.flush()
+        self.state.counters.last_checkpoint_epoch = self.state.counters.epoch
+        self.state.sync(self.model)
+        self.save_checkpoint(self.model, self.state.counters, best=False)
 
     def _on_training_end(self) -> None:
-        self._sync_counters()
-        self.sink.flush()
+        self.state.sync(self.model)
+        self.state.sink.flush()
+
+
+@dataclasses.dataclass
+class TrainingCallbacks:
+    """A run's callbacks, in the order SB3 calls them (``callbacks()``): episode metrics, the stop request,
+    the evaluation, then the checkpoint; the evaluation and the checkpoint also run once more after ``learn``."""
+
+    state: RunState
+    episodes: EpisodeMetrics
+    stop: StopOnRequest
+    evaluation: PeriodicEvaluation
+    checkpoints: PeriodicCheckpoint
+
+    def callbacks(self) -> CallbackList:
+        return CallbackList([self.episodes, self.stop, self.evaluation, self.checkpoints])
 
 
 @dataclasses.dataclass(frozen=True)

@@ -9,6 +9,11 @@
   critic prefers the demonstrated action, ``min Q(s, a_demo) > min Q(s, pi(s))``. With BC on, SAC's own actor term
   is divided by the batch's mean |Q| (detached, at least 1; TD3+BC, Fujimoto and Gu 2021), so that ``bc_weight``
   is a ratio that does not change with the reward scale or gamma.
+- **Cloning the sampled action** (``bc_on_samples``): the cloning term on the actor's sampled (reparameterised)
+  action instead of its mean, so that its squared error also counts the policy's noise (its expectation is the
+  mean's error plus the noise's variance) and the cloning narrows the exploration noise on demonstration states
+  too. With the mean alone the noise is free there: measured on a variable-impedance run (24 actions) at 10k env
+  steps, the pre-tanh standard deviation was 0.4-7 per action dimension, i.e. saturated, bang-bang exploration.
 - **BC pretraining** (``bc_pretrain_steps``): that many gradient steps of the cloning term alone on demonstration
   batches before the first online step, so that the first episodes are the cloned policy's.
 - **LayerNorm in the critics** (``critic_layer_norm``; RLPD) and **observation standardisation**
@@ -174,8 +179,9 @@ class DemoSAC(CountingSAC):
     """
 
     def __init__(self, *args: Any, demo_batch_share: float = 0.0, bc_weight: float = 0.0, q_filter: bool = True,
-                 bc_pretrain_steps: int = 0, **kwargs: Any) -> None:
+                 bc_pretrain_steps: int = 0, bc_on_samples: bool = False, **kwargs: Any) -> None:
         self.demo_batch_share = float(demo_batch_share)
+        self.bc_on_samples = bool(bc_on_samples)
         self.bc_weight = float(bc_weight)
         self.q_filter = bool(q_filter)
         self.bc_pretrain_steps = int(bc_pretrain_steps)
@@ -216,9 +222,16 @@ class DemoSAC(CountingSAC):
 
     # --- behaviour cloning ----------------------------------------------------------------------
 
-    def _bc_error(self, observations: dict[str, th.Tensor], actions: th.Tensor) -> th.Tensor:
-        """Per-row squared error (summed over the action's components) of the actor's deterministic action."""
-        return ((self.actor(observations, deterministic=True) - actions) ** 2).sum(dim=1)
+    def _bc_error(self, observations: dict[str, th.Tensor], actions: th.Tensor,
+                  logs: dict[str, list[float]] | None = None) -> th.Tensor:
+        """Per-row squared error (summed over the action's components) of the actor's action: its mean, or with
+        ``bc_on_samples`` a reparameterised sample (``tanh(mean + std * noise)``, SB3's squashed Gaussian), whose
+        gradient reaches the noise's scale too. ``logs``: the noise's mean pre-tanh log std on these rows."""
+        mean, log_std, _ = self.actor.get_action_dist_params(observations)
+        if logs is not None:
+            logs["policy_log_std"].append(log_std.mean().item())
+        u = mean + log_std.exp() * th.randn_like(mean) if self.bc_on_samples else mean
+        return ((th.tanh(u) - actions) ** 2).sum(dim=1)
 
     def pretrain_bc(self, steps: int, batch_size: int) -> float:
         """``steps`` gradient steps of the cloning term alone on demonstration batches; returns the last loss."""
@@ -250,7 +263,7 @@ class DemoSAC(CountingSAC):
         self._update_learning_rate(optimizers)
 
         normalize = bool(self.normalizers())
-        logs: dict[str, list[float]] = {k: [] for k in ("ent_coef", "actor_loss", "critic_loss", "bc_loss",
+        logs: dict[str, list[float]] = {k: [] for k in ("ent_coef", "actor_loss", "critic_loss", "bc_loss", "policy_log_std",
                                                        "q_filter_accept", "q_demo", "q_pi_demo")}
         for gradient_step in range(gradient_steps):
             data, n_demo = self.sample_batch(batch_size)
@@ -332,6 +345,6 @@ class DemoSAC(CountingSAC):
         logs["q_filter_accept"].append(preferred.mean().item())  # what the filter keeps (or would, with it off)
         logs["q_demo"].append(q_demo.mean().item())
         logs["q_pi_demo"].append(q_pi.mean().item())
-        loss = (accept * ((pi_actions - demo_actions) ** 2).sum(dim=1)).mean()
+        loss = (accept * self._bc_error(obs, demo_actions, logs)).mean()
         logs["bc_loss"].append(loss.item())
         return loss

@@ -29,7 +29,10 @@ import envs
 from worker.training import replay_buffer
 from jobs.artifacts import RunLayout
 from jobs.seeds import EVAL_SEED_OFFSET, SEED_STRIDE
-from worker.training.callbacks import Counters, TrainingHooks, evaluate_policy_success
+from worker.training.callbacks import (
+    Counters, EpisodeMetrics, PeriodicCheckpoint, PeriodicEvaluation, RunState, StopOnRequest, TrainingCallbacks,
+    evaluate_policy_success,
+)
 from jobs.config import Preset, TrainConfig
 from worker.training.curriculum import StartSpreadCurriculum
 from worker.training.demo_sac import CountingSAC, DemoPolicy, DemoSAC, NormalizingExtractor
@@ -80,7 +83,7 @@ def build_model(config: TrainConfig, preset: Preset, env: gym.Env, device: str) 
         if config.normalize_observations:
             policy_kwargs["features_extractor_class"] = NormalizingExtractor
         extra = {"demo_batch_share": config.demo_batch_share, "bc_weight": config.bc_weight, "q_filter": config.q_filter,
-                 "bc_pretrain_steps": config.bc_pretrain_steps}
+                 "bc_pretrain_steps": config.bc_pretrain_steps, "bc_on_samples": config.bc_on_samples}
     return algorithm_class(config)(
         policy,
         env,
@@ -174,7 +177,8 @@ def train(
     try:
         model, counters, resumed = _start(config, preset, envs, RunLayout(run_dir).latest, sink, device, resume)
         hooks = _hooks(config, preset, run_dir, model, counters, envs, sink, stop_requested, on_progress)
-        hooks.init_callback(model)  # also when nothing is left to learn (a finished run resumed)
+        callbacks = hooks.callbacks()
+        callbacks.init_callback(model)  # also when nothing is left to learn (a finished run resumed)
         budget = preset.budget
         if budget.total_timesteps is not None:
             remaining = max(0, budget.total_timesteps - model.num_timesteps)
@@ -183,7 +187,7 @@ def train(
             remaining = (budget.epochs - counters.epoch) * preset.env.max_episode_steps + 1
         learn_start = time.perf_counter()
         if remaining > 0 and not _budget_done(counters, budget):
-            model.learn(total_timesteps=remaining, callback=hooks, reset_num_timesteps=not resumed, progress_bar=progress_bar)
+            model.learn(total_timesteps=remaining, callback=callbacks, reset_num_timesteps=not resumed, progress_bar=progress_bar)
         return _finish(run_dir, model, counters, hooks, learn_wall=time.perf_counter() - learn_start)
     finally:
         envs.close()
@@ -250,8 +254,8 @@ def _start(config: TrainConfig, preset: Preset, envs: _RunEnvs, latest: Path, si
 
 def _hooks(config: TrainConfig, preset: Preset, run_dir: Path, model: SAC, counters: Counters, envs: _RunEnvs,
            sink: MetricSink, stop_requested: Callable[[], bool],
-           on_progress: Callable[[int, int | None, int], None] | None) -> TrainingHooks:
-    """The callback that evaluates, checkpoints, writes metrics and stops the run."""
+           on_progress: Callable[[int, int | None, int], None] | None) -> TrainingCallbacks:
+    """The callbacks that write metrics, stop the run, evaluate and checkpoint."""
     eval_seed = EVAL_SEED_OFFSET + SEED_STRIDE * config.seed
 
     def evaluate(m):
@@ -264,31 +268,34 @@ def _hooks(config: TrainConfig, preset: Preset, run_dir: Path, model: SAC, count
             c.demo_start_k = envs.demo_starts.k
         _save_checkpoint(run_dir, m, c, best)
 
-    return TrainingHooks(
-        sink=sink, counters=counters, total_timesteps=preset.budget.total_timesteps, total_epochs=preset.budget.epochs,
-        eval_every_epochs=preset.eval.every_epochs, checkpoint_every_epochs=preset.checkpoint_every_epochs,
-        evaluate=evaluate, save_checkpoint=save_checkpoint, stop_requested=stop_requested, on_progress=on_progress,
-        extra_metrics=(lambda: getattr(model, "demo_stats", {})),
+    state = RunState(sink, counters)
+    return TrainingCallbacks(
+        state=state,
+        episodes=EpisodeMetrics(state, total_timesteps=preset.budget.total_timesteps, total_epochs=preset.budget.epochs,
+                                on_progress=on_progress),
+        stop=StopOnRequest(state, stop_requested),
+        evaluation=PeriodicEvaluation(state, every_epochs=preset.eval.every_epochs, evaluate=evaluate,
+                                      save_checkpoint=save_checkpoint, extra_metrics=lambda: getattr(model, "demo_stats", {})),
+        checkpoints=PeriodicCheckpoint(state, every_epochs=preset.checkpoint_every_epochs, save_checkpoint=save_checkpoint),
     )
 
 
-def _finish(run_dir: Path, model: SAC, counters: Counters, hooks: TrainingHooks, learn_wall: float) -> TrainResult:
+def _finish(run_dir: Path, model: SAC, counters: Counters, hooks: TrainingCallbacks, learn_wall: float) -> TrainResult:
     """After ``learn``: the last evaluation (unless stopped), the last checkpoint, the plain model's export."""
-    final_rate = None
-    if not hooks.stopped_by_request and counters.epoch > counters.last_eval_epoch:
-        hooks.run_evaluation()
-    if not hooks.stopped_by_request:
-        final_rate = hooks.last_success_rate
-    hooks.checkpoint()  # the end (or the stop) is a checkpoint too: resume continues from here
+    stopped = hooks.state.stopped_by_request
+    if not stopped and counters.epoch > counters.last_eval_epoch:
+        hooks.evaluation.run_evaluation()
+    final_rate = None if stopped else hooks.state.last_success_rate
+    hooks.checkpoints.checkpoint()  # the end (or the stop) is a checkpoint too: resume continues from here
     model_path = None
-    if not hooks.stopped_by_request:
+    if not stopped:
         model_path = RunLayout(run_dir).model
         export_plain_model(model, model_path)
     return TrainResult(
         run_dir=run_dir, env_steps=model.num_timesteps, epochs=counters.epoch,
         gradient_steps=int(model.gradient_steps_done), wall_time_s=counters.wall_time_s,
         best_success_rate=counters.best_success_rate, final_success_rate=final_rate, model_path=model_path,
-        stopped=hooks.stopped_by_request, learn_wall_time_s=learn_wall,
+        stopped=stopped, learn_wall_time_s=learn_wall,
     )
 
 

@@ -26,6 +26,7 @@ export async function render(root, { query: p }) {
       <label>demo batch share (0-0.9) <input name="demo_batch_share" type="number" step="any" min="0" max="0.9"></label>
       <label>BC weight (Q-filtered) <input name="bc_weight" type="number" step="any" min="0"></label>
       <label>Q-filter on BC <input name="q_filter" type="checkbox"></label>
+      <label>BC on sampled actions <input name="bc_on_samples" type="checkbox"></label>
       <label>BC pretraining steps <input name="bc_pretrain_steps" type="number" min="0"></label>
       <label>demo starts (fraction) <input name="demo_starts" type="number" step="any" min="0" max="1"></label>
       <label>critic LayerNorm <input name="critic_layer_norm" type="checkbox"></label>
