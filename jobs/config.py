@@ -7,13 +7,14 @@ the value and what is allowed.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import tomllib
 from functools import lru_cache
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator, model_validator
 
 from envs import EnvConfig
 from envs.config import (
@@ -193,24 +194,22 @@ class TrainConfig(_Strict):
                     "q_desired. Ignored by the Cartesian spaces (as joint_target is)",
     )
     overrides: SacOverrides = SacOverrides()
+    _env: EnvConfig = PrivateAttr()  # built once, by the validation that checks it
 
     @model_validator(mode="after")
     def _validate(self):
         if self.total_timesteps is not None and self.epochs is not None:
             raise ValueError("give at most one of total_timesteps or epochs (the preset's budget applies otherwise)")
-        # The env's own rules and messages (clearance range, offsets, forces).
-        EnvConfig(
-            action_space=self.action_space,
-            clearance_mm=self.clearance_mm,
-            initial_offset=self.initial_offset,
-            disturbance_n=self.disturbance_n,
-            peg_offset_mm=self.peg_offset_mm,
-            cartesian_orientation=self.cartesian_orientation,
-            joint_target=self.joint_target,
-        )
         preset = self.resolved_preset()  # the overrides must make a valid preset
+        # The env's own rules and messages (clearance range, offsets, forces), from the fields both models declare.
+        self._env = EnvConfig(**{name: getattr(self, name) for name in RUN_ENV_FIELDS},
+                              terminate_on_success=preset.env.terminate_on_success)
         self._check_demo_options(preset)
         return self
+
+    def env_config(self) -> EnvConfig:
+        """The run's env: its own options and the preset's episode rule (built by the validation)."""
+        return self._env
 
     def applies_joint_residual(self) -> bool:
         return self.joint_residual and self.action_space == "joint_position"
@@ -251,17 +250,13 @@ class TrainConfig(_Strict):
         return _resolve_preset(self.preset, overrides, self.total_timesteps, self.epochs)
 
     def env_options(self) -> dict:
-        preset = self.resolved_preset()
-        return {
-            "action_space": self.action_space,
-            "clearance_mm": self.clearance_mm,
-            "initial_offset": self.initial_offset,
-            "disturbance_n": self.disturbance_n,
-            "peg_offset_mm": self.peg_offset_mm,
-            "cartesian_orientation": self.cartesian_orientation,
-            "joint_target": self.joint_target,
-            "terminate_on_success": preset.env.terminate_on_success,
-        }
+        """``gym.make``'s keyword arguments for the run's env (``env_config()`` as a dict, the scene's options)."""
+        return {name: getattr(self._env, name) for name in (*RUN_ENV_FIELDS, "terminate_on_success")}
+
+
+# The run options that are the env's own: EnvConfig's fields that TrainConfig declares too (by name; the rest of
+# EnvConfig, controller_profile and record, belong to evaluations and recordings, terminate_on_success to the preset).
+RUN_ENV_FIELDS = tuple(f.name for f in dataclasses.fields(EnvConfig) if f.name in TrainConfig.model_fields)
 
 
 @lru_cache(maxsize=1024)

@@ -119,3 +119,18 @@ def test_the_run_pages_episode_table_shows_every_episode_field():
     row = row[:row.index("</tr>")]
     shown = set(re.findall(r"\bx\.([a-z_]+)", row))
     assert EPISODE_FIELDS <= shown, sorted(EPISODE_FIELDS - shown)
+
+
+def test_every_env_option_but_the_evaluations_is_a_run_option_and_reaches_the_env():
+    import dataclasses
+
+    from envs import EnvConfig
+    from jobs.config import RUN_ENV_FIELDS
+
+    env_fields = {f.name for f in dataclasses.fields(EnvConfig)}
+    # controller_profile and record are the evaluations' and recordings'; terminate_on_success the preset's
+    assert set(RUN_ENV_FIELDS) == env_fields - {"controller_profile", "record", "terminate_on_success"}
+    config = TrainConfig(action_space="variable_impedance", clearance_mm=0.5, seed=0, preset="demos", initial_offset=0.05,
+                         disturbance_n=3.0, peg_offset_mm=1.0, cartesian_orientation="fixed", joint_target="delta")
+    assert config.env_options() == {**{n: getattr(config, n) for n in RUN_ENV_FIELDS}, "terminate_on_success": False}
+    assert config.env_config() == EnvConfig(**config.env_options())
