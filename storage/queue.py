@@ -20,7 +20,7 @@ from sqlalchemy.orm import Session
 from storage.db import Database
 from storage.idempotency import KeyClaim
 from storage.idempotency import record as record_key
-from jobs.vocabulary import DEFAULT_MAX_ATTEMPTS, FINISHED, JobStatus
+from jobs.vocabulary import FINISHED, JobStatus
 from storage.job_rows import add_job
 from storage.models import Job, Revision, Worker, utcnow
 from storage.studies import queue_evaluations
@@ -53,26 +53,13 @@ class Lease:
     cancel_requested: bool
 
 
-def enqueue(
-    db: Database,
-    kind: str,
-    config: dict[str, Any],
-    *,
-    priority: int = 0,
-    max_attempts: int = DEFAULT_MAX_ATTEMPTS,
-    run_id: int | None = None,
-    sweep_id: int | None = None,
-    study_id: int | None = None,
-    total_timesteps: int | None = None,
-    labels: dict[str, Any] | None = None,
-    idempotency: KeyClaim | None = None,
-) -> Job:
-    """Queue one job (``storage.job_rows.add_job``: ``config`` already validated by its job kind, see
-    ``jobs.validation``; ``labels``: a training run's filter columns); ``idempotency``: the request's key,
-    recorded in the same transaction (``storage/idempotency.py``; IntegrityError if taken)."""
+def enqueue(db: Database, kind: str, config: dict[str, Any], *, idempotency: KeyClaim | None = None, **fields: Any) -> Job:
+    """Queue one job: ``storage.job_rows.add_job(kind, config, **fields)`` (its keywords: priority, max_attempts,
+    run_id, sweep_id, study_id, total_timesteps, labels; ``config`` already validated by its job kind, see
+    ``jobs.validation``) in a transaction of its own; ``idempotency``: the request's key, recorded in the same
+    transaction (``storage/idempotency.py``; IntegrityError if taken)."""
     with db.transaction() as s:
-        job = add_job(s, _now(db), kind, config, priority=priority, max_attempts=max_attempts, run_id=run_id,
-                      sweep_id=sweep_id, study_id=study_id, total_timesteps=total_timesteps, labels=labels)
+        job = add_job(s, _now(db), kind, config, **fields)
         if idempotency is not None:
             record_key(s, idempotency, job.id)
         s.refresh(job)
