@@ -22,9 +22,11 @@ def enqueue_training(
     max_attempts: int = DEFAULT_MAX_ATTEMPTS, sweep_id: int | None = None, study_id: int | None = None,
     idempotency: KeyClaim | None = None,
 ) -> Job:
+    """Queue a training run: ``config`` a validated TrainConfig (or a subclass such as the API's create body:
+    only TrainConfig's fields are stored) or a dict, validated here."""
     cfg = config if isinstance(config, TrainConfig) else validate_train_config(config)
     return enqueue(
-        db, "train", cfg.model_dump(mode="json"), priority=priority, max_attempts=max_attempts,
+        db, "train", cfg.model_dump(mode="json", include=set(TrainConfig.model_fields)), priority=priority, max_attempts=max_attempts,
         sweep_id=sweep_id, study_id=study_id, total_timesteps=total_timesteps(cfg), idempotency=idempotency,
         labels={"action_space": cfg.action_space, "clearance_mm": cfg.clearance_mm, "seed": cfg.seed, "preset": cfg.preset},
     )

@@ -13,13 +13,11 @@ from jobs.vocabulary import JobStatusName, XAxis
 
 
 class RunCreate(TrainConfig):
-    """A training run: the training config (docs/TRAINING.md) plus its place in the queue."""
+    """A training run: the training config (docs/TRAINING.md) plus its place in the queue. Validated once, here:
+    the queue takes it as the TrainConfig it is (``storage.enqueue.enqueue_training`` stores its config fields)."""
 
     priority: int = Priority
     max_attempts: int = MaxAttempts
-
-    def train_config(self) -> dict[str, Any]:
-        return self.model_dump(exclude={"priority", "max_attempts"})
 
 class RunOut(_Out):
     id: int

@@ -79,7 +79,7 @@ class RunService:
 
     def submit(self, body: RunCreate, *, idempotency: KeyClaim | None = None) -> RunOut:
         """The create route's call (``app.deps.Creates``): the body queued, answered as the public schema."""
-        return run_out(self.create(body.train_config(), priority=body.priority, max_attempts=body.max_attempts,
+        return run_out(self.create(body, priority=body.priority, max_attempts=body.max_attempts,
                                    idempotency=idempotency))
 
     def out(self, run_id: int) -> RunOut:

@@ -9,6 +9,7 @@ from fastapi.testclient import TestClient
 from sqlalchemy import insert
 
 from app.main import create_app
+from jobs.config import TrainConfig
 from storage.models import Job, MetricPoint
 
 from tests.app.conftest import SMOKE, db_url_of, make_settings
@@ -20,6 +21,8 @@ def test_create_get_list_filter_sort_page(fresh):
     assert all(m["status"] == "queued" and m["progress"] == 0.0 for m in made)
     one = fresh.get(f"/api/runs/{made[0]['id']}").json()
     assert one["config"]["preset"] == "smoke" and one["total_timesteps"] == 300 and one["name"] == "joint_position-2mm-smoke-seed0"
+    # the stored config is the training config's fields, not the queue's (priority, max_attempts)
+    assert set(one["config"]) == set(TrainConfig.model_fields)
     page = fresh.get("/api/runs", params={"limit": 2, "offset": 1, "sort": "id"}).json()
     assert page["total"] == 6 and [r["id"] for r in page["items"]] == [made[1]["id"], made[2]["id"]]
     jp = fresh.get("/api/runs", params={"action_space": "joint_position", "sort": "-seed"}).json()
