@@ -72,7 +72,7 @@ class ReplayServer:
         def on_eval(_=None):
             ev_id = _leading_id(eval_dd.value)
             run_id = _leading_id(run_dd.value)
-            eps = [e for e in self.services.episodes.list(run_id) if e.job_id == ev_id] if run_id and ev_id else []
+            eps = [e for e in self.services.episodes.list(run_id) if e.evaluation_id == ev_id] if run_id and ev_id else []
             ep_dd.options = [f"{e.id}: setting {e.setting:g}, episode {e.episode}" for e in eps] or ["(none)"]
             on_episode()
 

@@ -6,7 +6,6 @@ from fastapi.responses import HTMLResponse, RedirectResponse
 from app.deps import READ, JobId, Svc
 from app.errors import responses
 from app.schemas import EpisodeOut
-from app.services.episodes import episode_out
 from replay.client_page import viser_client_html
 
 router = APIRouter(tags=["episodes"])
@@ -14,7 +13,7 @@ router = APIRouter(tags=["episodes"])
 
 @router.get("/api/runs/{run_id}/episodes", response_model=list[EpisodeOut], dependencies=READ, responses=responses(401, 404))
 def list_episodes(run_id: JobId, svc: Svc):
-    return [episode_out(e) for e in svc.episodes.list(run_id)]
+    return svc.episodes.list(run_id)
 
 
 @router.get("/api/episodes/{episode_id}", response_model=EpisodeOut, dependencies=READ, responses=responses(401, 404))

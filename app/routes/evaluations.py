@@ -6,7 +6,6 @@ from app.deps import READ, WRITE, Create, JobId, Svc
 from app.errors import responses
 from app.schemas import EvaluationCreate, EvaluationOut
 
-from app.services.evaluations import evaluation_out
 from jobs.validation import InvalidInput
 
 router = APIRouter(tags=["evaluations"])
@@ -22,7 +21,7 @@ def create_evaluation(run_id: JobId, body: EvaluationCreate, svc: Svc, create: C
 
 @router.get("/api/runs/{run_id}/evaluations", response_model=list[EvaluationOut], dependencies=READ, responses=responses(401, 404))
 def list_evaluations(run_id: JobId, svc: Svc):
-    return [evaluation_out(j) for j in svc.evaluations.list(run_id)]
+    return svc.evaluations.list(run_id)
 
 
 @router.get("/api/evaluations/{evaluation_id}", response_model=EvaluationOut, dependencies=READ, responses=responses(401, 404))

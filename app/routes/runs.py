@@ -8,7 +8,6 @@ from fastapi.responses import FileResponse
 from app.deps import READ, WRITE, Create, Flights, JobId, Svc, small_read
 from app.errors import responses
 from app.schemas import Page, RunConfigOut, RunCreate, RunOut
-from app.services.runs import run_out
 from envs.config import CLEARANCE_MM_MAX, ActionSpace
 from jobs.vocabulary import Checkpoint, JobStatusName, PresetName, RunSort
 
@@ -45,7 +44,7 @@ async def list_runs(
 
 @router.get("/{run_id}", response_model=RunOut, dependencies=READ, responses=responses(401, 404))
 def get_run(run_id: JobId, svc: Svc):
-    return run_out(svc.runs.get(run_id))
+    return svc.runs.out(run_id)
 
 
 @router.get("/{run_id}/config", response_model=RunConfigOut, dependencies=READ, responses=responses(401, 404))
@@ -56,7 +55,7 @@ def run_config(run_id: JobId, svc: Svc):
 
 @router.post("/{run_id}/cancel", status_code=202, response_model=RunOut, dependencies=WRITE, responses=responses(401, 404, 409))
 def cancel_run(run_id: JobId, svc: Svc):
-    return run_out(svc.runs.cancel(run_id))
+    return svc.runs.cancel(run_id)
 
 
 @router.delete("/{run_id}", status_code=204, dependencies=WRITE, responses=responses(401, 404, 409))

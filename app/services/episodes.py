@@ -28,10 +28,11 @@ class EpisodeService:
         self.db, self.store, self.jobs = db, store, jobs
         self._viser_lock = threading.Lock()
 
-    def list(self, run_id: int) -> list[RecordedEpisode]:
+    def list(self, run_id: int) -> list[EpisodeOut]:
         self.jobs.get(run_id, "train")
         with self.db.read() as s:
-            return list(s.scalars(select(RecordedEpisode).where(RecordedEpisode.run_id == run_id).order_by(RecordedEpisode.id)))
+            rows = list(s.scalars(select(RecordedEpisode).where(RecordedEpisode.run_id == run_id).order_by(RecordedEpisode.id)))
+        return [episode_out(e) for e in rows]
 
     def row(self, episode_id: int) -> RecordedEpisode:
         with self.db.read() as s:

@@ -49,10 +49,11 @@ class EvaluationService:
         job = self.jobs.get(evaluation_id, "evaluate")
         return evaluation_out(job, self.episodes(evaluation_id) if with_episodes else None)
 
-    def list(self, run_id: int) -> list[Job]:
+    def list(self, run_id: int) -> list[EvaluationOut]:
         self.jobs.get(run_id, "train")
         with self.db.read() as s:
-            return list(s.scalars(select(Job).where(Job.kind == "evaluate", Job.run_id == run_id).order_by(Job.id)))
+            jobs = list(s.scalars(select(Job).where(Job.kind == "evaluate", Job.run_id == run_id).order_by(Job.id)))
+        return [evaluation_out(j) for j in jobs]
 
     def episodes(self, evaluation_id: int) -> list[EvaluationEpisode]:
         with self.db.read() as s:

@@ -83,6 +83,7 @@ class RunService:
                                    idempotency=idempotency))
 
     def out(self, run_id: int) -> RunOut:
+        """The run as the API serves it (``get`` is the row, for the other services)."""
         return run_out(self.get(run_id))
 
     def list(self, *, status=None, action_space=None, clearance_mm=None, preset=None, sweep_id=None,
@@ -144,8 +145,8 @@ class RunService:
                 items[i] = {**items[i], "duration_s": (now - started_at).total_seconds()}
         return orjson.dumps({"items": items, "total": total, "limit": query["limit"], "offset": query["offset"]})
 
-    def cancel(self, run_id: int) -> Job:
-        return self.jobs.cancel(run_id, "train")
+    def cancel(self, run_id: int) -> RunOut:
+        return run_out(self.jobs.cancel(run_id, "train"))
 
     def delete(self, run_id: int) -> None:
         """Delete a finished run with its evaluations, their rows and their files."""
