@@ -110,7 +110,8 @@ def recipe(cfg: dict) -> str:
     if cfg.get("demo_batch_share"):
         parts.append(f"own buffer {cfg['demo_batch_share']:g}")
     if cfg.get("bc_weight"):
-        parts.append(f"BC {cfg['bc_weight']:g}" + ("" if cfg.get("q_filter", True) else " no Q-filter"))
+        parts.append(f"BC {cfg['bc_weight']:g}" + ("" if cfg.get("q_filter", True) else " no Q-filter")
+                     + (" on sampled actions" if cfg.get("bc_on_samples") else ""))
     if cfg.get("bc_pretrain_steps"):
         parts.append(f"BC pretraining {cfg['bc_pretrain_steps']}")
     if cfg.get("demo_starts"):
@@ -120,6 +121,9 @@ def recipe(cfg: dict) -> str:
             parts.append(label)
     if cfg.get("joint_residual") and cfg.get("action_space") == "joint_position":
         parts.append("residual joint actor")
+    overrides = {k: v for k, v in (cfg.get("overrides") or {}).items() if v is not None}
+    if overrides:
+        parts.append(", ".join(f"{k} {v}" for k, v in sorted(overrides.items())))
     return " + ".join(parts) or "plain"
 
 
