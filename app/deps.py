@@ -1,4 +1,5 @@
-"""What routes depend on: the services of this process, and the token checks for reads and writes.
+"""What routes depend on: the services of this process, the token checks for reads and writes, and the one
+way a create runs (``Create``: idempotent per ``Idempotency-Key``).
 
 Dependencies are ``async def``: a plain ``def`` one would cost each request a trip through the thread pool.
 """
@@ -7,9 +8,7 @@ from __future__ import annotations
 
 import functools
 import hmac
-from typing import Annotated
-
-from typing import Protocol
+from typing import Annotated, Protocol
 
 from fastapi import Depends, Header, HTTPException, Path as PathParam, Request
 from pydantic import BaseModel
