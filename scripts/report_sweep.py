@@ -22,6 +22,7 @@ import argparse
 import csv
 import io
 import json
+import textwrap
 import urllib.request
 from collections import defaultdict
 from pathlib import Path
@@ -169,7 +170,8 @@ def plot(groups: dict, out: Path, target: float) -> None:
                 curves[i, : len(inside)] = np.interp(inside, xs, ys)
             mean, std = np.nanmean(curves, axis=0), np.nanstd(curves, axis=0)
             x = np.array(grid) / 1000.0
-            label = f"{space}, {how} ({len(runs)} seed{'s' if len(runs) > 1 else ''})"
+            # wrapped: a long recipe on one line would widen the legend past the axes and squeeze them
+            label = textwrap.fill(f"{space}, {how} ({len(runs)} seed{'s' if len(runs) > 1 else ''})", 60)
             line = ax.plot(x, mean, label=label, ls="-" if how == "plain" else "--")[0]
             ax.fill_between(x, mean - std, mean + std, color=line.get_color(), alpha=0.2)
         ax.axhline(target, color="grey", lw=0.8, ls="--")
