@@ -85,6 +85,11 @@ class DualArmPegInHoleEnv(gym.Env):
         self.home_poses = self._home_poses()
         arm_dim = arm_action_dim(self.config.action_space, self.config.cartesian_orientation == "fixed")
         self._arm_action_dim = arm_dim
+        # Variable impedance: each arm's action is its pose lead, then as many stiffness components.
+        self.stiffness_action_indices = (
+            np.concatenate([np.arange(arm * arm_dim + arm_dim // 2, (arm + 1) * arm_dim) for arm in range(2)])
+            if self.config.action_space == "variable_impedance" else np.zeros(0, dtype=int)
+        )
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2 * arm_dim,), dtype=np.float32)
         goal_box = spaces.Box(-GOAL_BOUND_M, GOAL_BOUND_M, shape=(6,), dtype=np.float32)
         obs_high = np.concatenate([self._arm_obs_high(arm) for arm in self.arms])

@@ -2,8 +2,13 @@
 
     .venv/bin/python scripts/evaluate_model.py RUN_DIR [--checkpoint best|latest|final] [--episodes 50]
         [--seed 5000000] [--set option=value ...]   (env options, e.g. --set controller_profile=real_safe)
+        [--stiffness policy|nominal|oracle]           (variable impedance: whose stiffness actions to apply)
 
 The env options come from the run's config.json; ``--set`` changes any of them for this evaluation.
+``--stiffness`` is a probe of a variable-impedance policy: ``nominal`` replaces its stiffness actions by 0
+(the Cartesian-impedance gains), ``oracle`` by the scripted oracle's schedule in the same state (nominal
+while approaching, softer in translation while inserting); the pose actions stay the policy's. It also prints
+how far the policy's own stiffness actions are from the oracle's.
 """
 
 from __future__ import annotations
@@ -18,6 +23,8 @@ import torch
 from stable_baselines3 import SAC
 
 import envs
+from app.services.study_report import wilson
+from envs.oracle import InsertionOracle
 from jobs.artifacts import RunLayout
 
 
@@ -28,6 +35,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=50)
     parser.add_argument("--seed", type=int, default=5_000_000, help="first episode seed (training and eval seeds differ)")
     parser.add_argument("--set", action="append", default=[], metavar="OPTION=VALUE")
+    parser.add_argument("--stiffness", default="policy", choices=["policy", "nominal", "oracle"])
     args = parser.parse_args()
     torch.set_num_threads(1)
     layout = RunLayout(args.run)
@@ -45,13 +53,26 @@ def main() -> None:
     # Checkpoints name a HER buffer and would need an env to load; the policy alone is what is evaluated.
     model = SAC.load(path, device="cpu", custom_objects={"replay_buffer_class": None, "replay_buffer_kwargs": {}, "buffer_size": 1})
     env = gym.make(envs.ENV_ID, max_episode_steps=preset["env"]["max_episode_steps"], **options)
-    held, first, final = [], [], []
+    stiffness = env.unwrapped.stiffness_action_indices
+    if args.stiffness != "policy" and not len(stiffness):
+        parser.error(f"--stiffness {args.stiffness}: only a variable_impedance run has stiffness actions "
+                     f"(this run: {options['action_space']})")
+    oracle = InsertionOracle(env) if len(stiffness) else None
+    held, first, final, stiffness_gap = [], [], [], []
     for i in range(args.episodes):
         obs, info = env.reset(seed=args.seed + i)
+        if oracle is not None:
+            oracle.reset()
         first_success = None
         terminated = truncated = False
         while not (terminated or truncated):
             action, _ = model.predict(obs, deterministic=True)
+            if oracle is not None:
+                oracle_action = oracle.act()  # every step: the oracle's insertion phase follows the state
+                stiffness_gap.append(np.abs(action[stiffness] - oracle_action[stiffness]))
+                if args.stiffness != "policy":
+                    action = action.copy()
+                    action[stiffness] = 0.0 if args.stiffness == "nominal" else oracle_action[stiffness]
             obs, _, terminated, truncated, info = env.step(action)
             if info["is_success"] and first_success is None:
                 first_success = info["step"]
@@ -59,9 +80,15 @@ def main() -> None:
         first.append(first_success)
         final.append(info["goal_distance_mm"])
     reached = [f for f in first if f is not None]
-    print(f"model {path} ({model.num_timesteps} env steps), env {options}")
+    low, high = wilson(int(np.sum(held)), args.episodes)
+    print(f"model {path} ({model.num_timesteps} env steps), env {options}, stiffness actions: {args.stiffness}")
+    if stiffness_gap:
+        gap = np.mean(stiffness_gap, axis=0)
+        print("policy's stiffness actions vs the oracle's, mean |difference| per component (action units, [-1, 1]): "
+              + " ".join(f"{g:.2f}" for g in gap))
     print(
-        f"{args.episodes} episodes: inserted at the end {np.mean(held):.0%}, inserted at some step {len(reached) / args.episodes:.0%}, "
+        f"{args.episodes} episodes: inserted at the end {int(np.sum(held))}/{args.episodes} (Wilson 95% {low:.2f}-{high:.2f}), "
+        f"inserted at some step {len(reached) / args.episodes:.0%}, "
         f"first insertion at step median {np.median(reached) if reached else float('nan'):.0f} "
         f"(min {min(reached) if reached else '-'}, max {max(reached) if reached else '-'}), "
         f"final goal distance median {np.median(final):.1f} mm"

@@ -330,3 +330,18 @@ def test_a_bad_start_state_is_an_error_that_names_it(make_env, start_state, mess
     env = make_env(action_space="joint_position")
     with pytest.raises(ValueError, match=re.escape(message)):
         env.reset(seed=0, options={"start_state": start_state})
+
+
+@pytest.mark.parametrize("orientation", ["action", "fixed"])
+def test_stiffness_action_indices_select_each_arms_stiffness(make_env, orientation):
+    env = make_env(action_space="variable_impedance", cartesian_orientation=orientation).unwrapped
+    env.reset(seed=0)
+    pose_dim = env.controllers[0].pose_dim
+    action = np.zeros(env.action_space.shape, dtype=np.float32)
+    action[env.stiffness_action_indices] = -1.0  # the softest gains, the pose leads untouched
+    env.step(action)
+    for ctrl in env.controllers:
+        assert np.allclose(ctrl.kp[:3], ctrl.kp_pos_range[0])
+        assert np.allclose(ctrl.kp[3:], ctrl.kp_ori_range[0] if pose_dim == 6 else ctrl.kp_ori)  # fixed: nominal
+    assert len(env.stiffness_action_indices) == 2 * pose_dim
+    assert len(make_env(action_space="cartesian_impedance").unwrapped.stiffness_action_indices) == 0

@@ -38,7 +38,7 @@ def test_the_best_model_is_saved_only_by_an_evaluation_that_inserted_and_beat_th
     hooks.model = SimpleNamespace(num_timesteps=0, gradient_steps_done=0)
     for epoch in range(6):
         state.counters.epoch = epoch
-        hooks.run_evaluation()
+        hooks.run()
     # epochs 0 and 1 inserted nothing: no best; then 0.4 (epoch 2), not 0.3 or 0.4 again, then 0.6
     assert saved == [(2, 0.4, True), (5, 0.6, True)]
 

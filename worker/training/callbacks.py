@@ -116,26 +116,41 @@ class StopOnRequest(BaseCallback):
         return True
 
 
-class PeriodicEvaluation(BaseCallback):
-    """Every ``every_epochs`` epochs (at the next rollout's start, after the episode's gradient steps):
-    ``evaluate(model) -> EvalOutcome``, its metrics with ``extra_metrics()``'s, and the best checkpoint
-    (``save_checkpoint(model, counters, best=True)``) when it beat the last best."""
+class _EveryEpochs(BaseCallback):
+    """Calls ``run()`` at a rollout's start once ``every_epochs`` epochs have passed since the epoch the
+    counters' ``last_epoch_field`` holds (``run()`` sets it)."""
 
-    def __init__(self, state: RunState, *, every_epochs: int, evaluate: Callable, save_checkpoint: Callable,
-                 extra_metrics: Callable[[], dict[str, float]] | None = None) -> None:
+    last_epoch_field: str
+
+    def __init__(self, state: RunState, every_epochs: int) -> None:
         super().__init__(verbose=0)
-        self.state, self.every, self.evaluate, self.save_checkpoint = state, every_epochs, evaluate, save_checkpoint
-        self.extra_metrics = extra_metrics
+        self.state, self.every = state, every_epochs
 
     def _on_step(self) -> bool:
         return True
 
     def _on_rollout_start(self) -> None:
         c = self.state.counters
-        if c.epoch > 0 and c.epoch - c.last_eval_epoch >= self.every:
-            self.run_evaluation()
+        if c.epoch > 0 and c.epoch - getattr(c, self.last_epoch_field) >= self.every:
+            self.run()
 
-    def run_evaluation(self) -> None:
+    def run(self) -> None:
+        raise NotImplementedError
+
+
+class PeriodicEvaluation(_EveryEpochs):
+    """Every ``every_epochs`` epochs (at the next rollout's start, after the episode's gradient steps):
+    ``evaluate(model) -> EvalOutcome``, its metrics with ``extra_metrics()``'s, and the best checkpoint
+    (``save_checkpoint(model, counters, best=True)``) when it beat the last best."""
+
+    last_epoch_field = "last_eval_epoch"
+
+    def __init__(self, state: RunState, *, every_epochs: int, evaluate: Callable, save_checkpoint: Callable,
+                 extra_metrics: Callable[[], dict[str, float]] | None = None) -> None:
+        super().__init__(state, every_epochs)
+        self.evaluate, self.save_checkpoint, self.extra_metrics = evaluate, save_checkpoint, extra_metrics
+
+    def run(self) -> None:
         state, c = self.state, self.state.counters
         outcome: EvalOutcome = self.evaluate(self.model)
         state.last_success_rate = outcome.success_rate
@@ -158,24 +173,18 @@ class PeriodicEvaluation(BaseCallback):
             self.save_checkpoint(self.model, c, best=True)
 
 
-class PeriodicCheckpoint(BaseCallback):
+class PeriodicCheckpoint(_EveryEpochs):
     """Every ``every_epochs`` epochs (at the next rollout's start, after the evaluation if one is due):
     ``save_checkpoint(model, counters, best=False)``; at the training's end the counters and the sink made
     current."""
 
+    last_epoch_field = "last_checkpoint_epoch"
+
     def __init__(self, state: RunState, *, every_epochs: int, save_checkpoint: Callable) -> None:
-        super().__init__(verbose=0)
-        self.state, self.every, self.save_checkpoint = state, every_epochs, save_checkpoint
+        super().__init__(state, every_epochs)
+        self.save_checkpoint = save_checkpoint
 
-    def _on_step(self) -> bool:
-        return True
-
-    def _on_rollout_start(self) -> None:
-        c = self.state.counters
-        if c.epoch > 0 and c.epoch - c.last_checkpoint_epoch >= self.every:
-            self.checkpoint()
-
-    def checkpoint(self) -> None:
+    def run(self) -> None:
         # Points up to the checkpoint must be stored before it is: a resumed run drops the points after its
         # checkpoint and makes them again, so a point still buffered in the sink at a crash would be lost.
         self.state.sink.flush()

@@ -222,12 +222,12 @@ class DemoSAC(CountingSAC):
 
     # --- behaviour cloning ----------------------------------------------------------------------
 
-    def _bc_error(self, observations: dict[str, th.Tensor], actions: th.Tensor,
+    def _bc_error(self, mean: th.Tensor, log_std: th.Tensor, actions: th.Tensor,
                   logs: dict[str, list[float]] | None = None) -> th.Tensor:
-        """Per-row squared error (summed over the action's components) of the actor's action: its mean, or with
-        ``bc_on_samples`` a reparameterised sample (``tanh(mean + std * noise)``, SB3's squashed Gaussian), whose
-        gradient reaches the noise's scale too. ``logs``: the noise's mean pre-tanh log std on these rows."""
-        mean, log_std, _ = self.actor.get_action_dist_params(observations)
+        """Per-row squared error (summed over the action's components) of the actor's action, from its pre-tanh
+        ``mean`` and ``log_std`` (``actor.get_action_dist_params``): the mean's, or with ``bc_on_samples`` a
+        reparameterised sample's (``tanh(mean + std * noise)``, SB3's squashed Gaussian), whose gradient reaches
+        the noise's scale too. ``logs``: the noise's mean pre-tanh log std on these rows."""
         if logs is not None:
             logs["policy_log_std"].append(log_std.mean().item())
         u = mean + log_std.exp() * th.randn_like(mean) if self.bc_on_samples else mean
@@ -241,7 +241,8 @@ class DemoSAC(CountingSAC):
             data = self.demo_buffer.sample(batch_size)
             if self.normalizers():
                 self._update_normalizers(data.observations)
-            loss = self._bc_error(data.observations, data.actions).mean()
+            mean, log_std, _ = self.actor.get_action_dist_params(data.observations)
+            loss = self._bc_error(mean, log_std, data.actions).mean()
             self.actor.optimizer.zero_grad()
             loss.backward()
             self.actor.optimizer.step()
@@ -336,7 +337,8 @@ class DemoSAC(CountingSAC):
         unless ``q_filter`` is off (``q_filter_accept`` is then the share the filter would have kept)."""
         obs = {k: v[:n_demo] for k, v in data.observations.items()}
         demo_actions = data.actions[:n_demo]
-        pi_actions = self.actor(obs, deterministic=True)
+        mean, log_std, _ = self.actor.get_action_dist_params(obs)
+        pi_actions = th.tanh(mean)  # the deterministic action (SB3's squashed Gaussian's mode)
         with th.no_grad():
             q_demo = th.min(th.cat(self.critic(obs, demo_actions), dim=1), dim=1).values
             q_pi = th.min(th.cat(self.critic(obs, pi_actions.detach()), dim=1), dim=1).values
@@ -345,6 +347,6 @@ class DemoSAC(CountingSAC):
         logs["q_filter_accept"].append(preferred.mean().item())  # what the filter keeps (or would, with it off)
         logs["q_demo"].append(q_demo.mean().item())
         logs["q_pi_demo"].append(q_pi.mean().item())
-        loss = (accept * self._bc_error(obs, demo_actions, logs)).mean()
+        loss = (accept * self._bc_error(mean, log_std, demo_actions, logs)).mean()
         logs["bc_loss"].append(loss.item())
         return loss

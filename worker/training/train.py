@@ -284,9 +284,9 @@ def _finish(run_dir: Path, model: SAC, counters: Counters, hooks: TrainingCallba
     """After ``learn``: the last evaluation (unless stopped), the last checkpoint, the plain model's export."""
     stopped = hooks.state.stopped_by_request
     if not stopped and counters.epoch > counters.last_eval_epoch:
-        hooks.evaluation.run_evaluation()
+        hooks.evaluation.run()
     final_rate = None if stopped else hooks.state.last_success_rate
-    hooks.checkpoints.checkpoint()  # the end (or the stop) is a checkpoint too: resume continues from here
+    hooks.checkpoints.run()  # the end (or the stop) is a checkpoint too: resume continues from here
     model_path = None
     if not stopped:
         model_path = RunLayout(run_dir).model
