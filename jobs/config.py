@@ -12,7 +12,7 @@ import json
 import tomllib
 from functools import lru_cache
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator, model_validator
 
@@ -210,6 +210,13 @@ class TrainConfig(_Strict):
     def env_config(self) -> EnvConfig:
         """The run's env: its own options and the preset's episode rule (built by the validation)."""
         return self._env
+
+    def model_copy(self, *, update: dict[str, Any] | None = None, deep: bool = False):
+        """A copy; with ``update``, validated again: pydantic's copy does not validate, so the changed fields
+        would pass unchecked and the env config built by the validation would be the old one."""
+        if update:
+            return type(self).model_validate({**self.model_dump(), **update})
+        return super().model_copy(deep=deep)
 
     def applies_joint_residual(self) -> bool:
         return self.joint_residual and self.action_space == "joint_position"

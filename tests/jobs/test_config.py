@@ -22,3 +22,13 @@ def test_run_names_mark_every_option_away_from_its_default(changes, name):
     config = TrainConfig(**{**BASE, **changes}).model_dump(mode="json")  # as stored
     assert run_name(config) == name
     assert run_name({**BASE, **changes}) == name  # a partial dict: the defaults are implied
+
+
+def test_a_copy_with_changes_is_validated_and_its_env_config_follows():
+    config = TrainConfig(**BASE)
+    wider = config.model_copy(update={"clearance_mm": 0.5, "initial_offset": 0.05})
+    assert (wider.env_config().clearance_mm, wider.env_config().initial_offset) == (0.5, 0.05)
+    assert config.env_config().clearance_mm == 2.0  # the original is untouched
+    with pytest.raises(ValueError, match="clearance_mm"):
+        config.model_copy(update={"clearance_mm": -1.0})
+    assert config.model_copy() == config
