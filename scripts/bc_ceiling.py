@@ -7,7 +7,7 @@ number is read against). Two fits from the same demonstrations, side by side: on
 ``bc_pretrain_steps`` sees in a run, 4 relabelled goals per real one) and on the demonstrations' own goals only.
 
     .venv/bin/python scripts/bc_ceiling.py --action-space cartesian_impedance [--demonstrations 100] [--steps 10000]
-        [--episodes 50] [--normalize/--no-normalize] [--joint-residual]
+        [--episodes 50] [--normalize/--no-normalize] [--joint-residual] [--joint-target absolute|delta]
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ import time
 import numpy as np
 import torch
 
+from envs.config import JOINT_TARGETS
 from envs.oracle import INSERTIONS, JOINT_LEADS, MEETINGS
 from jobs.config import TrainConfig
 from worker.training.demonstrations import add_oracle_demonstrations
@@ -59,6 +60,8 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=5_000_000)
     parser.add_argument("--normalize", action=argparse.BooleanOptionalAction, default=True)
     parser.add_argument("--joint-residual", action="store_true")
+    parser.add_argument("--joint-target", default="absolute", choices=JOINT_TARGETS,
+                        help="joint position's action: the target itself (the paper's) or a change of it")
     parser.add_argument("--meeting", default="start", choices=MEETINGS, help="the oracle's meeting pose (envs.oracle)")
     parser.add_argument("--joint-lead", default="rate", choices=JOINT_LEADS, help="the oracle's joint-position lead (envs.oracle)")
     parser.add_argument("--demo-noise", type=float, default=0.0, help="DART noise on the demonstrations' executed actions")
@@ -67,7 +70,7 @@ def main() -> None:
     torch.set_num_threads(1)
     options = dict(action_space=args.action_space, clearance_mm=args.clearance_mm, seed=0, preset="demos",
                    demonstrations=args.demonstrations, demo_batch_share=0.5, normalize_observations=args.normalize,
-                   joint_residual=args.joint_residual)
+                   joint_residual=args.joint_residual, joint_target=args.joint_target)
     config = TrainConfig(**options)
     preset = config.resolved_preset()
     env = make_env(config, preset)
@@ -84,7 +87,7 @@ def main() -> None:
                                       noise=args.demo_noise)
     print(f"{args.action_space}, {args.clearance_mm:g} mm: {stats.successes}/{stats.episodes} demonstrations inserted "
           f"({stats.env_steps} env steps, {time.perf_counter() - start:.0f} s); standardised inputs: {args.normalize}; "
-          f"joint_residual: {args.joint_residual}; meeting: {args.meeting}; joint lead: {args.joint_lead}; "
+          f"joint_residual: {args.joint_residual}; joint target: {args.joint_target}; meeting: {args.meeting}; joint lead: {args.joint_lead}; "
           f"demo noise: {args.demo_noise:g}; insertion: {args.insertion}")
     for label, (model, _) in fits.items():
         start = time.perf_counter()

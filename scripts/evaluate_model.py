@@ -58,7 +58,7 @@ def main() -> None:
         parser.error(f"--stiffness {args.stiffness}: only a variable_impedance run has stiffness actions "
                      f"(this run: {options['action_space']})")
     oracle = InsertionOracle(env) if len(stiffness) else None
-    held, first, final, stiffness_gap = [], [], [], []
+    held, first, final, stiffness_gap, stiffness_own = [], [], [], [], []
     for i in range(args.episodes):
         obs, info = env.reset(seed=args.seed + i)
         if oracle is not None:
@@ -70,6 +70,7 @@ def main() -> None:
             if oracle is not None:
                 oracle_action = oracle.act()  # every step: the oracle's insertion phase follows the state
                 stiffness_gap.append(np.abs(action[stiffness] - oracle_action[stiffness]))
+                stiffness_own.append(action[stiffness].copy())
                 if args.stiffness != "policy":
                     action = action.copy()
                     action[stiffness] = 0.0 if args.stiffness == "nominal" else oracle_action[stiffness]
@@ -86,6 +87,8 @@ def main() -> None:
         gap = np.mean(stiffness_gap, axis=0)
         print("policy's stiffness actions vs the oracle's, mean |difference| per component (action units, [-1, 1]): "
               + " ".join(f"{g:.2f}" for g in gap))
+        print("policy's own stiffness actions, mean per component (0: nominal, -1/+1: the softest/stiffest): "
+              + " ".join(f"{g:+.2f}" for g in np.mean(stiffness_own, axis=0)))
     print(
         f"{args.episodes} episodes: inserted at the end {int(np.sum(held))}/{args.episodes} (Wilson 95% {low:.2f}-{high:.2f}), "
         f"inserted at some step {len(reached) / args.episodes:.0%}, "
