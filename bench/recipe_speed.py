@@ -31,6 +31,7 @@ VARIANTS = {
     "+ BC, no Q-filter": {**RECIPE, "bc_weight": 5.0, "q_filter": False},
     "+ LayerNorm critics": {**RECIPE, "bc_weight": 5.0, "critic_layer_norm": True},
     "+ standardised inputs": {**RECIPE, "bc_weight": 5.0, "normalize_observations": True},
+    "+ BC on the sampled action": {**RECIPE, "bc_weight": 5.0, "q_filter": False, "bc_on_samples": True},
     "all (+ residual actor for JP)": {**RECIPE, "bc_weight": 5.0, "q_filter": False, "critic_layer_norm": True,
                                       "normalize_observations": True, "joint_residual": True},
 }
