@@ -8,6 +8,12 @@ number is read against). Two fits from the same demonstrations, side by side: on
 
     .venv/bin/python scripts/bc_ceiling.py --action-space cartesian_impedance [--demonstrations 100] [--steps 10000]
         [--episodes 50] [--normalize/--no-normalize] [--joint-residual] [--joint-target absolute|delta]
+        [--hide velocity,torque]
+
+``--hide`` zeroes those parts of both arms' observation (joint velocities, applied torques) in the
+demonstrations and in the evaluation alike: a probe of causal confusion (de Haan et al. 2019): the applied
+torque of a position controller encodes the previous target, so a clone can predict the next action from it
+and fail in closed loop, where that target is its own.
 """
 
 from __future__ import annotations
@@ -15,6 +21,7 @@ from __future__ import annotations
 import argparse
 import time
 
+import gymnasium as gym
 import numpy as np
 import torch
 
@@ -24,6 +31,25 @@ from jobs.config import TrainConfig
 from worker.training.demonstrations import add_oracle_demonstrations
 from worker.training.policy import FastPolicy
 from worker.training.train import build_model, make_demo_buffer, make_env
+
+
+ARM_FEATURES = 28  # per arm: q (7), q_dot (7), applied torque (7), ee position (3), ee quaternion (4)
+HIDEABLE = {"velocity": slice(7, 14), "torque": slice(14, 21)}
+
+
+class HideFeatures(gym.ObservationWrapper):
+    """Zeroes the named parts of both arms' observation (the space is unchanged)."""
+
+    def __init__(self, env: gym.Env, parts: list[str]) -> None:
+        super().__init__(env)
+        self.mask = np.ones(2 * ARM_FEATURES, dtype=np.float32)
+        for part in parts:
+            for arm in range(2):
+                s = HIDEABLE[part]
+                self.mask[arm * ARM_FEATURES + s.start : arm * ARM_FEATURES + s.stop] = 0.0
+
+    def observation(self, obs: dict) -> dict:
+        return {**obs, "observation": obs["observation"] * self.mask}
 
 
 class _Tee:
@@ -66,7 +92,11 @@ def main() -> None:
     parser.add_argument("--joint-lead", default="rate", choices=JOINT_LEADS, help="the oracle's joint-position lead (envs.oracle)")
     parser.add_argument("--demo-noise", type=float, default=0.0, help="DART noise on the demonstrations' executed actions")
     parser.add_argument("--insertion", default="latch", choices=INSERTIONS, help="the oracle's insertion rule (envs.oracle)")
+    parser.add_argument("--hide", default="", help=f"comma-separated parts of the observation to zero: {', '.join(HIDEABLE)}")
     args = parser.parse_args()
+    hide = [p for p in args.hide.split(",") if p]
+    if unknown := [p for p in hide if p not in HIDEABLE]:
+        parser.error(f"--hide: {unknown} not among {list(HIDEABLE)}")
     torch.set_num_threads(1)
     options = dict(action_space=args.action_space, clearance_mm=args.clearance_mm, seed=0, preset="demos",
                    demonstrations=args.demonstrations, demo_batch_share=0.5, normalize_observations=args.normalize,
@@ -74,6 +104,8 @@ def main() -> None:
     config = TrainConfig(**options)
     preset = config.resolved_preset()
     env = make_env(config, preset)
+    if hide:
+        env = HideFeatures(env, hide)
     fits = {}
     for label, n_goals in (("HER-relabelled samples", preset.sac.n_sampled_goal), ("own goals only", 0)):
         model = build_model(config, preset, env, "cpu")
@@ -88,7 +120,7 @@ def main() -> None:
     print(f"{args.action_space}, {args.clearance_mm:g} mm: {stats.successes}/{stats.episodes} demonstrations inserted "
           f"({stats.env_steps} env steps, {time.perf_counter() - start:.0f} s); standardised inputs: {args.normalize}; "
           f"joint_residual: {args.joint_residual}; joint target: {args.joint_target}; meeting: {args.meeting}; joint lead: {args.joint_lead}; "
-          f"demo noise: {args.demo_noise:g}; insertion: {args.insertion}")
+          f"demo noise: {args.demo_noise:g}; insertion: {args.insertion}; hidden: {hide or 'none'}")
     for label, (model, _) in fits.items():
         start = time.perf_counter()
         loss = model.pretrain_bc(args.steps, preset.sac.batch_size)
