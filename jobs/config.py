@@ -38,6 +38,11 @@ class SacSettings(_Strict):
     """SAC and HER hyperparameters (SB3 names; units noted where they are not obvious)."""
 
     learning_rate: float = Field(gt=0.0, le=1.0)
+    learning_rate_final: float | None = Field(
+        default=None, gt=0.0, le=1.0,
+        description="anneal the learning rate linearly from learning_rate to this over the run's env-step budget "
+                    "(None: constant, SB3's default)",
+    )
     batch_size: int = Field(ge=1, le=65536)
     buffer_size: int = Field(ge=100, le=10_000_000, description="transitions")
     learning_starts: int = Field(ge=1, description="env steps before the first gradient step")
@@ -109,6 +114,7 @@ class SacOverrides(_Strict):
     """Optional per-run changes to the preset's SAC/HER settings; same fields and rules as ``SacSettings``."""
 
     learning_rate: float | None = None
+    learning_rate_final: float | None = None
     batch_size: int | None = None
     buffer_size: int | None = None
     learning_starts: int | None = None

@@ -140,6 +140,40 @@ def test_stop_then_resume_continues_counters_and_restores_the_replay_buffer(tmp_
     assert max(p.env_steps for p in points if p.name == "eval/success_rate") > 130
 
 
+def test_learning_rate_final_anneals_over_the_whole_budget_across_a_resume(tmp_path):
+    """``learning_rate_final``: the optimisers' rate falls linearly from ``learning_rate`` over the env-step
+    budget; a run stopped and resumed goes on from where the schedule was (not from its start), and the
+    final zip, schedule and all, loads with plain ``SAC.load``."""
+    from stable_baselines3 import SAC
+
+    def lrs(model):
+        return {group["lr"] for opt in (model.actor.optimizer, model.critic.optimizer, model.ent_coef_optimizer)
+                for group in opt.param_groups}
+
+    config = TrainConfig(**SMOKE, overrides={"learning_rate": 1e-3, "learning_rate_final": 1e-4})
+    run = tmp_path / "run"
+    calls = {"n": 0}
+
+    def stop_after_150_steps():
+        calls["n"] += 1
+        return calls["n"] >= 150
+
+    assert train(config, run, stop_requested=stop_after_150_steps).stopped
+    env = make_env(config, config.resolved_preset())  # SB3 loads a HER model only with an env
+    halfway = SAC.load(run / "checkpoints" / "latest" / "model.zip", env=env)
+    (lr,) = lrs(halfway)
+    assert lr == pytest.approx(1e-3 - 0.5 * 9e-4, rel=0.02)  # the last gradient phase, at ~150 of 300 env steps
+    assert train(config, run, resume=True).env_steps == 300
+    final = SAC.load(run / "model.zip", env=env)
+    (lr,) = lrs(final)
+    assert lr == pytest.approx(1e-4, rel=0.02)  # had the resume restarted the schedule: ~5.5e-4
+    assert final.lr_schedule(0.0) == pytest.approx(1e-4)
+
+    constant = SAC.load(train(TrainConfig(**SMOKE, epochs=3), tmp_path / "constant").model_path, env=env)
+    assert lrs(constant) == {1e-3}  # the preset's rate, unchanged, without the option
+    env.close()
+
+
 def test_epoch_budget_and_a_custom_sink(tmp_path):
     sink = ListSink()
     result = train(TrainConfig(**SMOKE, epochs=3), tmp_path / "run", sink=sink)
@@ -162,6 +196,8 @@ def test_epoch_budget_and_a_custom_sink(tmp_path):
         ({"overrides": {"lr": 0.1}}, "overrides.lr", "Extra inputs are not permitted"),
         ({"overrides": {"batch_size": 0}}, "batch_size", "greater than or equal to 1"),
         ({"overrides": {"learning_rate": "fast"}}, "overrides.learning_rate", "valid number"),
+        ({"overrides": {"learning_rate_final": 0.0}}, "learning_rate_final", "greater than 0"),
+        ({"overrides": {"learning_rate_final": 2.0}}, "learning_rate_final", "less than or equal to 1"),
         ({"overrides": {"learning_starts": 10}}, "", "learning_starts must be > max_episode_steps (30) (got 10)"),
         ({"overrides": {"goal_selection_strategy": "random"}}, "goal_selection_strategy", "'future', 'final' or 'episode'"),
     ],

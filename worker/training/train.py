@@ -24,6 +24,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 from stable_baselines3 import SAC, HerReplayBuffer
+from stable_baselines3.common.utils import LinearSchedule
 
 import envs
 from worker.training import replay_buffer
@@ -87,7 +88,7 @@ def build_model(config: TrainConfig, preset: Preset, env: gym.Env, device: str) 
     return algorithm_class(config)(
         policy,
         env,
-        learning_rate=s.learning_rate,
+        learning_rate=learning_rate_schedule(s),
         buffer_size=s.buffer_size,
         learning_starts=s.learning_starts,
         batch_size=s.batch_size,
@@ -104,6 +105,16 @@ def build_model(config: TrainConfig, preset: Preset, env: gym.Env, device: str) 
         verbose=0,
         **extra,
     )
+
+
+def learning_rate_schedule(s) -> float | LinearSchedule:
+    """The optimisers' learning rate: ``learning_rate`` throughout, or annealed linearly to
+    ``learning_rate_final`` over the budget (SB3 evaluates it at every gradient phase from the progress
+    ``1 - num_timesteps / total``, which a resumed run computes from the whole budget again). An SB3 class, so
+    that a zip that saved it loads with plain ``SAC.load``."""
+    if s.learning_rate_final is None:
+        return s.learning_rate
+    return LinearSchedule(s.learning_rate, s.learning_rate_final, 1.0)
 
 
 def joint_residual_spec() -> dict:
