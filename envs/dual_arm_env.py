@@ -47,7 +47,17 @@ GOAL_BOUND_M = 5.0  # the peg tip is never farther than ~2.8 m from the hole (tw
 
 PEG_ARM, HOLE_ARM = 0, 1
 ARM_NAMES = ("peg_arm", "hole_arm")
-ARM_OBS_DIM = 7 + 7 + 7 + 3 + 4  # q, q_dot, tau, ee_pos, ee_quat
+# Each arm's block of the observation, in order (peg arm first, then hole arm, ARM_OBS_DIM apart), in the
+# scaled units of ``_observation``: the one statement of the layout that the policy's structure
+# (``joint_residual``) and the probes (scripts/bc_ceiling.py ``--hide``) read.
+ARM_OBS_LAYOUT = {
+    "q": slice(0, 7),          # joint positions / Q_SCALE
+    "q_dot": slice(7, 14),     # joint velocities / the rated speeds
+    "torque": slice(14, 21),   # applied torques / the rated torques
+    "ee_pos": slice(21, 24),   # end-effector position, m (world frame)
+    "ee_quat": slice(24, 28),  # end-effector orientation, canonical unit quaternion (x, y, z, w)
+}
+ARM_OBS_DIM = max(s.stop for s in ARM_OBS_LAYOUT.values())
 
 
 class DualArmPegInHoleEnv(gym.Env):
@@ -246,7 +256,7 @@ class DualArmPegInHoleEnv(gym.Env):
             # Scaled by the arm's limits, so every entry is O(1): raw torques (tens of N m) would swamp
             # the millimetre differences of the goal in the networks' inputs.
             parts += [s.q / Q_SCALE, s.qd / PANDA_VELOCITY_LIMITS, arm.applied_torque / PANDA_TORQUE_LIMITS,
-                      s.ee_pos, canonical_quat(s.ee_quat)]
+                      s.ee_pos, canonical_quat(s.ee_quat)]  # ARM_OBS_LAYOUT's order
         return {
             "observation": np.concatenate(parts).astype(np.float32),
             "achieved_goal": self._achieved_goal().astype(np.float32),

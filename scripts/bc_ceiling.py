@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from envs.config import JOINT_TARGETS
+from envs.dual_arm_env import ARM_OBS_DIM, ARM_OBS_LAYOUT
 from envs.oracle import INSERTIONS, JOINT_LEADS, MEETINGS
 from jobs.config import TrainConfig
 from worker.training.demonstrations import add_oracle_demonstrations
@@ -33,8 +34,7 @@ from worker.training.policy import FastPolicy
 from worker.training.train import build_model, make_demo_buffer, make_env
 
 
-ARM_FEATURES = 28  # per arm: q (7), q_dot (7), applied torque (7), ee position (3), ee quaternion (4)
-HIDEABLE = {"velocity": slice(7, 14), "torque": slice(14, 21)}
+HIDEABLE = {"velocity": ARM_OBS_LAYOUT["q_dot"], "torque": ARM_OBS_LAYOUT["torque"]}
 
 
 class HideFeatures(gym.ObservationWrapper):
@@ -42,11 +42,11 @@ class HideFeatures(gym.ObservationWrapper):
 
     def __init__(self, env: gym.Env, parts: list[str]) -> None:
         super().__init__(env)
-        self.mask = np.ones(2 * ARM_FEATURES, dtype=np.float32)
+        self.mask = np.ones(2 * ARM_OBS_DIM, dtype=np.float32)
         for part in parts:
             for arm in range(2):
                 s = HIDEABLE[part]
-                self.mask[arm * ARM_FEATURES + s.start : arm * ARM_FEATURES + s.stop] = 0.0
+                self.mask[arm * ARM_OBS_DIM + s.start : arm * ARM_OBS_DIM + s.stop] = 0.0
 
     def observation(self, obs: dict) -> dict:
         return {**obs, "observation": obs["observation"] * self.mask}

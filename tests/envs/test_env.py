@@ -9,7 +9,7 @@ from gymnasium.utils.env_checker import check_env
 import envs
 from envs.assets import EE_LINK, TOOL_LINK
 from envs.controllers import CONTROLLER_LIMITS
-from envs.dual_arm_env import PROFILES, Q_HOME
+from envs.dual_arm_env import ARM_OBS_DIM, ARM_OBS_LAYOUT, PROFILES, Q_HOME, Q_SCALE
 
 
 @pytest.mark.parametrize("action_space", envs.ACTION_SPACES)
@@ -312,7 +312,7 @@ def test_a_reset_to_a_recorded_state_reproduces_it_and_what_follows(make_env, ac
     for a, b in zip(observations, replayed):
         # q, q_dot and the goal follow the same path (the applied torques start at 0 instead of the old step's)
         for arm in range(2):
-            block = slice(28 * arm, 28 * arm + 14)
+            block = slice(ARM_OBS_DIM * arm, ARM_OBS_DIM * arm + ARM_OBS_LAYOUT["q_dot"].stop)
             np.testing.assert_allclose(b["observation"][block], a["observation"][block], atol=2e-3)
         np.testing.assert_allclose(b["achieved_goal"], a["achieved_goal"], atol=5e-4)
 
@@ -345,3 +345,26 @@ def test_stiffness_action_indices_select_each_arms_stiffness(make_env, orientati
         assert np.allclose(ctrl.kp[3:], ctrl.kp_ori_range[0] if pose_dim == 6 else ctrl.kp_ori)  # fixed: nominal
     assert len(env.stiffness_action_indices) == 2 * pose_dim
     assert len(make_env(action_space="cartesian_impedance").unwrapped.stiffness_action_indices) == 0
+
+
+def test_the_observation_layout_names_each_arms_features(make_env):
+    """``ARM_OBS_LAYOUT`` (what joint_residual's actor and the probes index by) says where each quantity lies."""
+    from envs.robot import PANDA_TORQUE_LIMITS, PANDA_VELOCITY_LIMITS
+
+    env = make_env(action_space="joint_position")
+    env.reset(seed=3)
+    for _ in range(5):
+        obs, *_ = env.step(env.action_space.sample())
+    u = env.unwrapped
+    assert obs["observation"].shape == (2 * ARM_OBS_DIM,)
+    covered = sorted(i for s in ARM_OBS_LAYOUT.values() for i in range(s.start, s.stop))
+    assert covered == list(range(ARM_OBS_DIM))  # no gap, no overlap
+    state = u.joint_state()
+    for arm_index, arm in enumerate(u.arms):
+        block = obs["observation"][ARM_OBS_DIM * arm_index: ARM_OBS_DIM * (arm_index + 1)]
+        np.testing.assert_allclose(block[ARM_OBS_LAYOUT["q"]] * Q_SCALE, state["q"][arm_index], atol=1e-5)
+        np.testing.assert_allclose(block[ARM_OBS_LAYOUT["q_dot"]] * PANDA_VELOCITY_LIMITS, state["qd"][arm_index], atol=1e-4)
+        np.testing.assert_allclose(block[ARM_OBS_LAYOUT["torque"]] * PANDA_TORQUE_LIMITS, arm.applied_torque, atol=1e-3)
+        np.testing.assert_allclose(block[ARM_OBS_LAYOUT["ee_pos"]], u._states[arm_index].ee_pos, atol=1e-6)
+        assert np.linalg.norm(block[ARM_OBS_LAYOUT["ee_quat"]]) == pytest.approx(1.0, abs=1e-5)
+    assert np.abs(state["qd"]).max() > 1e-3 and np.abs(u.arms[0].applied_torque).max() > 1e-3  # not a trivial state

@@ -121,11 +121,12 @@ def joint_residual_spec() -> dict:
     """Where the actor of ``joint_residual`` finds q in the observation and how an absolute target is scaled
     (``envs.dual_arm_env``'s observation layout, ``JointPositionController``'s band and rate limit)."""
     from envs.controllers import JointPositionController
-    from envs.dual_arm_env import ARM_OBS_DIM, Q_HOME, Q_SCALE
+    from envs.dual_arm_env import ARM_OBS_DIM, ARM_OBS_LAYOUT, Q_HOME, Q_SCALE
 
     band = JointPositionController.target_band_rad
+    q = ARM_OBS_LAYOUT["q"]
     return {
-        "index": list(range(7)) + list(range(ARM_OBS_DIM, ARM_OBS_DIM + 7)),
+        "index": [arm * ARM_OBS_DIM + i for arm in range(2) for i in range(q.start, q.stop)],
         "q_scale": float(Q_SCALE),
         "q_home": np.concatenate(Q_HOME).tolist(),
         "band": float(band),
