@@ -1,0 +1,60 @@
+"""The probes under scripts/ whose figures docs/RESULTS.md quotes: the parts of them that a wrong index or a
+wrong action space would make silently wrong, on the real env and a real (smoke) run."""
+
+import importlib.util
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+import envs
+from envs.dual_arm_env import ARM_OBS_DIM, ARM_OBS_LAYOUT
+from jobs.config import TrainConfig
+from worker.training.train import train
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _script(name: str):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_bc_ceiling_hides_exactly_both_arms_velocities_and_torques():
+    bc_ceiling = _script("bc_ceiling")
+    env = gym.make(envs.ENV_ID, action_space="joint_position", max_episode_steps=30)
+    hidden = bc_ceiling.HideFeatures(gym.make(envs.ENV_ID, action_space="joint_position", max_episode_steps=30),
+                                     ["velocity", "torque"])
+    env.reset(seed=4)
+    hidden.reset(seed=4)
+    for _ in range(5):
+        action = env.action_space.sample()
+        plain, *_ = env.step(action)
+        masked, *_ = hidden.step(action)
+    zeroed = np.flatnonzero(masked["observation"] == 0.0)
+    expected = [arm * ARM_OBS_DIM + i for arm in range(2) for part in ("q_dot", "torque")
+                for i in range(ARM_OBS_LAYOUT[part].start, ARM_OBS_LAYOUT[part].stop)]
+    assert sorted(zeroed) == expected
+    assert np.all(plain["observation"][expected] != 0.0)  # they were there to hide
+    kept = np.setdiff1d(np.arange(2 * ARM_OBS_DIM), expected)
+    np.testing.assert_array_equal(masked["observation"][kept], plain["observation"][kept])
+    np.testing.assert_array_equal(masked["achieved_goal"], plain["achieved_goal"])
+    env.close()
+    hidden.close()
+
+
+def test_evaluate_model_reports_wilson_counts_and_refuses_a_stiffness_probe_without_stiffness(tmp_path):
+    run = tmp_path / "run"
+    train(TrainConfig(action_space="cartesian_impedance", clearance_mm=2.0, seed=0, preset="smoke", epochs=2), run)
+    command = [sys.executable, str(ROOT / "scripts" / "evaluate_model.py"), str(run), "--checkpoint", "final",
+               "--episodes", "2"]
+    out = subprocess.run(command, capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    assert "2 episodes: inserted at the end 0/2 (Wilson 95% 0.00-0.66)" in out.stdout
+    refused = subprocess.run([*command, "--stiffness", "nominal"], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert refused.returncode == 2
+    assert "--stiffness nominal: only a variable_impedance run has stiffness actions (this run: cartesian_impedance)" in refused.stderr
