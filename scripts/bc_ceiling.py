@@ -8,7 +8,7 @@ number is read against). Two fits from the same demonstrations, side by side: on
 
     .venv/bin/python scripts/bc_ceiling.py --action-space cartesian_impedance [--demonstrations 100] [--steps 10000]
         [--episodes 50] [--normalize/--no-normalize] [--joint-residual] [--joint-target absolute|delta]
-        [--hide velocity,torque]
+        [--hide velocity,torque] [--joint-action joint|cartesian]
 
 ``--hide`` zeroes those parts of both arms' observation (joint velocities, applied torques) in the
 demonstrations and in the evaluation alike: a probe of causal confusion (de Haan et al. 2019): the applied
@@ -27,7 +27,8 @@ import torch
 
 from envs.config import JOINT_TARGETS
 from envs.dual_arm_env import ARM_OBS_DIM, ARM_OBS_LAYOUT
-from envs.oracle import INSERTIONS, JOINT_LEADS, MEETINGS
+from envs.controllers import CartesianImpedanceController
+from envs.oracle import INSERTIONS, JOINT_LEADS, MEETINGS, InsertionOracle
 from jobs.config import TrainConfig
 from worker.training.demonstrations import add_oracle_demonstrations
 from worker.training.policy import FastPolicy
@@ -50,6 +51,42 @@ class HideFeatures(gym.ObservationWrapper):
 
     def observation(self, obs: dict) -> dict:
         return {**obs, "observation": obs["observation"] * self.mask}
+
+
+class CartesianJointAction(gym.Wrapper):
+    """Joint position's controller behind a Cartesian action: per arm a lead ``(dp_max a[:3], drot_max a[3:6])``
+    (Cartesian impedance's scale) made a joint target the way the oracle makes its own, ``J(q)^+ dx`` plus the
+    null-space pull toward home, at the set-point's rate limit. A probe of where joint position's clone fails:
+    in the map from the observation to ``J(q)^+ dx`` (then this clone inserts as a Cartesian one does) or in
+    the joint-position controller's closed loop (then it fails here too). Not the paper's action space."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (12,), np.float32)
+
+    def step(self, action):
+        u = self.env.unwrapped
+        joint = []
+        for arm_index in range(2):
+            a = np.asarray(action[6 * arm_index: 6 * arm_index + 6], dtype=np.float64)
+            dx = np.concatenate([CartesianImpedanceController.dp_max * a[:3], CartesianImpedanceController.drot_max * a[3:]])
+            joint.append(InsertionOracle._to_action(u.controllers[arm_index], u.arms[arm_index], u._states[arm_index],
+                                                    dx, compliant=False))
+        return self.env.step(np.concatenate(joint).astype(np.float32))
+
+
+class CartesianLabelOracle(InsertionOracle):
+    """The oracle labelling ``CartesianJointAction``'s actions: its pose errors as Cartesian impedance's."""
+
+    @staticmethod
+    def _to_action(ctrl, arm, state, dx, compliant, full_lead=False):
+        return np.concatenate([_unit(dx[:3] / CartesianImpedanceController.dp_max),
+                               _unit(dx[3:] / CartesianImpedanceController.drot_max)])
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    m = float(np.max(np.abs(v)))
+    return v / m if m > 1.0 else v
 
 
 class _Tee:
@@ -92,6 +129,9 @@ def main() -> None:
     parser.add_argument("--joint-lead", default="rate", choices=JOINT_LEADS, help="the oracle's joint-position lead (envs.oracle)")
     parser.add_argument("--demo-noise", type=float, default=0.0, help="DART noise on the demonstrations' executed actions")
     parser.add_argument("--insertion", default="latch", choices=INSERTIONS, help="the oracle's insertion rule (envs.oracle)")
+    parser.add_argument("--joint-action", default="joint", choices=["joint", "cartesian"],
+                        help="joint_position: the policy's action is the joint target (the paper's) or a Cartesian "
+                             "lead the env wrapper turns into one through J(q)^+ (a probe, CartesianJointAction)")
     parser.add_argument("--hide", default="", help=f"comma-separated parts of the observation to zero: {', '.join(HIDEABLE)}")
     args = parser.parse_args()
     hide = [p for p in args.hide.split(",") if p]
@@ -104,6 +144,11 @@ def main() -> None:
     config = TrainConfig(**options)
     preset = config.resolved_preset()
     env = make_env(config, preset)
+    cartesian = args.joint_action == "cartesian"
+    if cartesian:
+        if args.action_space != "joint_position" or args.joint_residual:
+            parser.error("--joint-action cartesian: joint_position only, without --joint-residual")
+        env = CartesianJointAction(env)
     if hide:
         env = HideFeatures(env, hide)
     fits = {}
@@ -116,11 +161,11 @@ def main() -> None:
     start = time.perf_counter()
     stats = add_oracle_demonstrations(next(iter(fits.values()))[0], env, args.demonstrations, seed=0,
                                       buffer=_Tee(*(b for _, b in fits.values())), meeting=args.meeting, joint_lead=args.joint_lead, insertion=args.insertion,
-                                      noise=args.demo_noise)
+                                      noise=args.demo_noise, oracle_class=CartesianLabelOracle if cartesian else InsertionOracle)
     print(f"{args.action_space}, {args.clearance_mm:g} mm: {stats.successes}/{stats.episodes} demonstrations inserted "
           f"({stats.env_steps} env steps, {time.perf_counter() - start:.0f} s); standardised inputs: {args.normalize}; "
           f"joint_residual: {args.joint_residual}; joint target: {args.joint_target}; meeting: {args.meeting}; joint lead: {args.joint_lead}; "
-          f"demo noise: {args.demo_noise:g}; insertion: {args.insertion}; hidden: {hide or 'none'}")
+          f"demo noise: {args.demo_noise:g}; insertion: {args.insertion}; hidden: {hide or 'none'}; joint action: {args.joint_action}")
     for label, (model, _) in fits.items():
         start = time.perf_counter()
         loss = model.pretrain_bc(args.steps, preset.sac.batch_size)

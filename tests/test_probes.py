@@ -58,3 +58,27 @@ def test_evaluate_model_reports_wilson_counts_and_refuses_a_stiffness_probe_with
     refused = subprocess.run([*command, "--stiffness", "nominal"], capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert refused.returncode == 2
     assert "--stiffness nominal: only a variable_impedance run has stiffness actions (this run: cartesian_impedance)" in refused.stderr
+
+
+def test_bc_ceiling_cartesian_joint_action_is_a_task_its_labelling_oracle_solves():
+    """The probe's wrapper (a Cartesian lead made a joint target through J(q)^+) with the oracle that labels its
+    actions: the demonstration it records inserts, and its stored actions are the wrapper's 12 Cartesian leads."""
+    from jobs.config import TrainConfig
+    from worker.training.demonstrations import add_oracle_demonstrations
+    from worker.training.train import build_model, make_demo_buffer
+
+    bc_ceiling = _script("bc_ceiling")
+    config = TrainConfig(action_space="joint_position", clearance_mm=2.0, seed=0, preset="demos", demonstrations=1,
+                         demo_batch_share=0.5)
+    preset = config.resolved_preset()
+    env = bc_ceiling.CartesianJointAction(gym.make(envs.ENV_ID, max_episode_steps=preset.env.max_episode_steps,
+                                                   **config.env_options()))
+    assert env.action_space.shape == (12,)
+    model = build_model(config, preset, env, "cpu")
+    buffer = make_demo_buffer(model, config, preset)
+    stats = add_oracle_demonstrations(model, env, 1, seed=0, buffer=buffer, oracle_class=bc_ceiling.CartesianLabelOracle)
+    assert stats.successes == 1
+    actions = buffer.actions[: stats.env_steps, 0]
+    assert actions.shape == (stats.env_steps, 12) and np.abs(actions).max() <= 1.0
+    assert np.abs(actions[:, :3]).max() == 1.0  # the approach saturates the peg arm's 1 cm lead
+    env.close()

@@ -44,20 +44,22 @@ def _batched(obs: dict) -> dict:
 
 
 def add_oracle_demonstrations(model, env: gym.Env, episodes: int, seed: int, buffer=None, meeting: str = "start",
-                              joint_lead: str = "rate", noise: float = 0.0, insertion: str = "latch") -> DemonstrationStats:
+                              joint_lead: str = "rate", noise: float = 0.0, insertion: str = "latch",
+                              oracle_class: type[InsertionOracle] = InsertionOracle) -> DemonstrationStats:
     """Run ``episodes`` oracle episodes on ``env`` (the run's env options and episode limit) and add every
     transition to ``buffer`` (default ``model.replay_buffer``). Seeds ``DEMO_SEED_OFFSET + 1000 * seed + i``:
     starts never used for training, evaluation or the choice of the best model. ``noise > 0``: every executed
     action is the oracle's plus Gaussian noise of that standard deviation (clipped to [-1, 1]; DART, Laskey et
     al. 2017), so the demonstrations also visit states off the oracle's own path, where its next actions show
-    how it corrects; the transition stores the executed action."""
+    how it corrects; the transition stores the executed action. ``oracle_class``: a subclass that labels
+    another action form (a probe's, scripts/bc_ceiling.py ``--joint-action cartesian``)."""
     buffer = model.replay_buffer if buffer is None else buffer
     steps = successes = 0
     trajectories = []
     for episode in range(episodes):
         rng = np.random.default_rng([seed, episode, 11])
         obs, _ = env.reset(seed=DEMO_SEED_OFFSET + SEED_STRIDE * seed + episode)
-        oracle = InsertionOracle(env, meeting=meeting, joint_lead=joint_lead, insertion=insertion)
+        oracle = oracle_class(env, meeting=meeting, joint_lead=joint_lead, insertion=insertion)
         oracle.reset()
         done = False
         qs, qds, first_success = [], [], None
