@@ -34,7 +34,7 @@ from worker.training.callbacks import (
     Counters, EpisodeMetrics, PeriodicCheckpoint, PeriodicEvaluation, RunState, StopOnRequest, TrainingCallbacks,
     evaluate_policy_success,
 )
-from jobs.config import Preset, TrainConfig
+from jobs.config import Preset, SacSettings, TrainConfig
 from worker.training.curriculum import StartSpreadCurriculum
 from worker.training.demo_sac import CountingSAC, DemoPolicy, DemoSAC, NormalizingExtractor
 from worker.training.demo_starts import DemoStarts
@@ -107,7 +107,7 @@ def build_model(config: TrainConfig, preset: Preset, env: gym.Env, device: str) 
     )
 
 
-def learning_rate_schedule(s) -> float | LinearSchedule:
+def learning_rate_schedule(s: SacSettings) -> float | LinearSchedule:
     """The optimisers' learning rate: ``learning_rate`` throughout, or annealed linearly to
     ``learning_rate_final`` over the budget (SB3 evaluates it at every gradient phase from the progress
     ``1 - num_timesteps / total``, which a resumed run computes from the whole budget again). An SB3 class, so
