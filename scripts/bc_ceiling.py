@@ -28,7 +28,7 @@ import torch
 from envs.config import JOINT_TARGETS
 from envs.dual_arm_env import ARM_OBS_DIM, ARM_OBS_LAYOUT
 from envs.controllers import CartesianImpedanceController
-from envs.oracle import INSERTIONS, JOINT_LEADS, MEETINGS, InsertionOracle
+from envs.oracle import INSERTIONS, JOINT_LEADS, MEETINGS, InsertionOracle, _scale_into_unit
 from jobs.config import TrainConfig
 from worker.training.demonstrations import add_oracle_demonstrations
 from worker.training.policy import FastPolicy
@@ -80,13 +80,8 @@ class CartesianLabelOracle(InsertionOracle):
 
     @staticmethod
     def _to_action(ctrl, arm, state, dx, compliant, full_lead=False):
-        return np.concatenate([_unit(dx[:3] / CartesianImpedanceController.dp_max),
-                               _unit(dx[3:] / CartesianImpedanceController.drot_max)])
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    m = float(np.max(np.abs(v)))
-    return v / m if m > 1.0 else v
+        return np.concatenate([_scale_into_unit(dx[:3] / CartesianImpedanceController.dp_max),
+                               _scale_into_unit(dx[3:] / CartesianImpedanceController.drot_max)])
 
 
 class _Tee:
