@@ -5,9 +5,10 @@ Sweeps (``POST /api/sweeps``) and studies (``jobs.study``) both expand their gri
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
-from typing import Any
+from typing import Any, Sequence
 
 from jobs.config import TrainConfig
 from jobs.validation import InvalidInput, validate_train_config
@@ -21,14 +22,32 @@ class GridError(InvalidInput):
         super().__init__(message, [{"loc": list(loc), "msg": message, "input": value}])
 
 
+@dataclasses.dataclass(frozen=True)
+class Case:
+    """Options for the grid's runs whose options match ``only`` (a study's ``[[run_for]]`` table), laid over
+    the base and the grid's values; ``loc`` is where they are given, for the errors they cause."""
+
+    only: dict[str, list]
+    options: dict[str, Any]
+    loc: tuple = ()
+
+
+def applies(only: dict[str, list[Any]], run_config: dict[str, Any]) -> bool:
+    """Whether a run's options (its config's JSON, or the options it was made from) match ``only``."""
+    return all(run_config.get(key) in values for key, values in only.items())
+
+
 def grid_size(grid: dict[str, list]) -> int:
     return math.prod(len(v) for v in grid.values())  # exact integers: numpy's int64 product can wrap
 
 
-def expand_grid(base: dict[str, Any], grid: dict[str, list], max_runs: int, *, limit_name: str) -> list[TrainConfig]:
-    """Every combination of ``grid`` over ``base``, each validated (all or nothing). ``GridError`` for an
-    unknown key, an empty list, a key in both, or more than ``max_runs`` runs (``limit_name``: the setting
-    that sets it, for the message); ``InvalidInput`` naming the combination for an invalid run."""
+def expand_grid(base: dict[str, Any], grid: dict[str, list], max_runs: int, *, limit_name: str,
+                cases: Sequence[Case] = ()) -> list[TrainConfig]:
+    """Every combination of ``grid`` over ``base``, each with the options of the ``cases`` it matches (matched
+    on the base and the combination; a later case wins a key), each validated (all or nothing). ``GridError``
+    for an unknown key, an empty list, a key in both, or more than ``max_runs`` runs (``limit_name``: the
+    setting that sets it, for the message); ``InvalidInput`` naming the combination for an invalid run, an
+    error caused by a case's option located at the case (``case.loc + [key]``)."""
     for key, values in grid.items():
         if key not in GRID_KEYS:
             raise GridError([key], f"grid keys must be among {list(GRID_KEYS)} (got {key!r})", key)
@@ -42,9 +61,16 @@ def expand_grid(base: dict[str, Any], grid: dict[str, list], max_runs: int, *, l
     keys = list(grid)
     out = []
     for i, combo in enumerate(itertools.product(*(grid[k] for k in keys))):
-        config = {**base, **dict(zip(keys, combo))}
+        point = {**base, **dict(zip(keys, combo))}
+        config, origin = dict(point), {}
+        for case in cases:
+            if applies(case.only, point):
+                config.update(case.options)
+                origin.update(dict.fromkeys(case.options, case.loc))
         try:
             out.append(validate_train_config(config))
         except InvalidInput as exc:
-            raise InvalidInput(f"grid run {i} ({dict(zip(keys, combo))}): {exc}", exc.errors) from None
+            errors = [{**e, "loc": [*origin[e["loc"][0]], *e["loc"]]} if e["loc"] and e["loc"][0] in origin else e
+                      for e in exc.errors]
+            raise InvalidInput(f"grid run {i} ({dict(zip(keys, combo))}): {exc}", errors) from None
     return out

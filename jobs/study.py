@@ -20,7 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from jobs.config import TrainConfig
 from jobs.validation import InvalidInput
 from jobs.evaluation import EvaluationConfig
-from jobs.grid import GridError, expand_grid
+from jobs.grid import Case, GridError, applies, expand_grid
 from jobs.oracle_steps import cap_note
 from jobs.seeds import reserved
 from jobs.vocabulary import DEFAULT_MAX_ATTEMPTS, STUDY_NAMES, GridKey, ModelChoice, PresetName, StudyEvaluation
@@ -79,11 +79,21 @@ class ReportSettings(_Strict):
         return self
 
 
+class RunCase(_Strict):
+    """Options for some of the grid's runs (``[[run_for]]``): the runs whose options match ``only`` get
+    ``set`` over ``run`` (e.g. a recipe that differs by action space)."""
+
+    only: dict[GridKey, list[Any]] = Field(min_length=1, description="the run options it applies to (grid or run keys), e.g. action_space = [\"joint_position\"]")
+    set: dict[str, Any] = Field(min_length=1, description="training-config fields those runs get instead of run's")
+
+
 class StudySpec(_Strict):
     name: str
     description: str
     preset: PresetName
     run: dict[str, Any] = Field(default_factory=dict, description="options every run shares (TrainConfig fields)")
+    run_for: list[RunCase] = Field(default_factory=list, max_length=64,
+                                   description="options for the runs that match (in order; a later one wins a key)")
     grid: dict[GridKey, list[Any]]
     evaluations: dict[StudyEvaluation, StudyEvaluationSpec] = Field(default_factory=dict)
     report: ReportSettings = ReportSettings()
@@ -104,10 +114,6 @@ class PlannedEvaluation:
 
     def applies_to(self, run_config: dict[str, Any]) -> bool:
         return applies(self.only, run_config)
-
-
-def applies(only: dict[str, list[Any]], run_config: dict[str, Any]) -> bool:
-    return all(run_config.get(key) in values for key, values in only.items())
 
 
 @dataclasses.dataclass(frozen=True)
@@ -173,12 +179,25 @@ def plan_from_data(data: dict[str, Any], *, max_runs: int) -> StudyPlan:
         raise StudyError(f"invalid study: {lines}", errors) from None
     if "preset" in spec.run:
         raise _error(["run", "preset"], "give the preset as the study's own 'preset'", spec.run["preset"])
+    cases = [Case(only=dict(c.only), options=dict(c.set), loc=("run_for", i, "set")) for i, c in enumerate(spec.run_for)]
+    for case in cases:
+        for key in case.only:
+            if key not in spec.grid and key not in spec.run:
+                raise _error(["run_for", case.loc[1], "only", key], "must be a key of the grid or of run", key)
+        for key in case.options:
+            if key == "preset" or key in spec.grid:
+                what = "the study's own 'preset'" if key == "preset" else "the grid"
+                raise _error([*case.loc, key], f"is given by {what}: a run_for table may not change it", case.options[key])
+            if key not in TrainConfig.model_fields:
+                raise _error([*case.loc, key], f"must be a training-config field ({sorted(TrainConfig.model_fields)})", key)
     try:
-        runs = expand_grid({"preset": spec.preset, **spec.run}, spec.grid, max_runs, limit_name="DUALARM_MAX_SWEEP_RUNS")
+        runs = expand_grid({"preset": spec.preset, **spec.run}, spec.grid, max_runs, limit_name="DUALARM_MAX_SWEEP_RUNS",
+                           cases=cases)
     except GridError as exc:
         raise _error(["grid", *exc.errors[0]["loc"]], str(exc), exc.errors[0]["input"]) from None
     except InvalidInput as exc:
-        raise StudyError(f"invalid study: {exc}", [{**e, "loc": ["run", *e["loc"]]} for e in exc.errors]) from None
+        errors = [e if e["loc"][:1] == ["run_for"] else {**e, "loc": ["run", *e["loc"]]} for e in exc.errors]
+        raise StudyError(f"invalid study: {exc}", errors) from None
     if spec.name in CAPPED_STUDIES:
         _check_caps(spec, runs)
     _check_fresh_starts(spec, runs)

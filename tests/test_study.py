@@ -73,6 +73,8 @@ def _wait(api, study_id, timeout=420):
     ({"study": "smoke", "overrides": {"evaluations": {"transfer": {"episodes": -1}}}}, ["body", "overrides", "evaluations", "transfer", "episodes"]),
     ({"study": "smoke", "overrides": {"grid": {"seed": list(range(20))}}}, ["body", "overrides", "grid"]),  # 120 runs > 50
     ({"study": "smoke", "overrides": {"run": {"total_timesteps": 0}}}, ["body", "overrides", "run", "total_timesteps"]),
+    ({"study": "smoke", "overrides": {"run_for": [{"only": {"action_space": ["joint_position"]}, "set": {"total_timesteps": 0}}]}},
+     ["body", "overrides", "run_for", 0, "set", "total_timesteps"]),
 ])
 def test_bad_studies_get_a_422_naming_the_field(api, body, loc):
     code, data = api.raw("POST", "/api/studies", body)

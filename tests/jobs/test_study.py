@@ -57,12 +57,47 @@ def test_overrides_merge_table_by_table_and_null_removes():
         ({"evaluations": {"peg_offset": {"seed": 1_000_000}}}, ["evaluations", "peg_offset", "seed"]),
         ({"evaluations": {"peg_offset": {"seed": 999_990, "episodes": 20}}}, ["evaluations", "peg_offset", "seed"]),
         ({"grid": {"seed": [2000]}}, ["evaluations"]),  # run seed 2000 evaluates on 3,000,000 + its episodes
+        # run_for: options for some runs, located at the table that gives them
+        ({"run_for": [{"only": {}, "set": {"bc_weight": 1.0}}]}, ["run_for", 0, "only"]),
+        ({"run_for": [{"only": {"action_space": ["joint_position"]}, "set": {}}]}, ["run_for", 0, "set"]),
+        ({"run_for": [{"only": {"bc_weight": [1.0]}, "set": {"q_filter": False}}]}, ["run_for", 0, "only", "bc_weight"]),
+        ({"run_for": [{"only": {"action_space": ["joint_position"]}, "set": {"seed": 3}}]}, ["run_for", 0, "set", "seed"]),
+        ({"run_for": [{"only": {"action_space": ["joint_position"]}, "set": {"preset": "fast"}}]}, ["run_for", 0, "set", "preset"]),
+        ({"run_for": [{"only": {"action_space": ["joint_position"]}, "set": {"colour": 1}}]}, ["run_for", 0, "set", "colour"]),
+        ({"run": {"demonstrations": 2}, "run_for": [{"only": {"clearance_mm": [2.0]}, "set": {"q_filter": True}},
+                                                    {"only": {"action_space": ["joint_position"]}, "set": {"demo_batch_share": 5.0}}]},
+         ["run_for", 1, "set", "demo_batch_share"]),
     ],
 )
 def test_bad_overrides_name_the_field(overrides, loc):
     with pytest.raises(StudyError) as info:
         plan("smoke", overrides, max_runs=100)
     assert info.value.errors[0]["loc"][: len(loc)] == loc, info.value.errors
+
+
+def test_run_for_gives_some_runs_their_own_options():
+    p = plan("smoke", {"run": {"demonstrations": 2, "demo_batch_share": 0.5, "bc_weight": 5.0},
+                       "run_for": [{"only": {"action_space": ["joint_position"]}, "set": {"bc_weight": 0.0, "joint_residual": True}},
+                                   {"only": {"action_space": ["joint_position"], "clearance_mm": [0.5]}, "set": {"bc_weight": 2.0}}]},
+             max_runs=100)
+    got = {(r.action_space, r.clearance_mm): (r.bc_weight, r.joint_residual, r.demo_batch_share) for r in p.runs}
+    assert got == {
+        ("joint_position", 2.0): (0.0, True, 0.5),
+        ("joint_position", 0.5): (2.0, True, 0.5),  # the later table wins the key it shares
+        **{(s, c): (5.0, False, 0.5) for s in ("cartesian_impedance", "variable_impedance") for c in (2.0, 0.5)},
+    }
+    # An override replaces the list whole; null removes it.
+    assert {r.bc_weight for r in plan("smoke", {"run": {"demonstrations": 2, "demo_batch_share": 0.5, "bc_weight": 5.0},
+                                                "run_for": None}, max_runs=100).runs} == {5.0}
+
+
+def test_paper_reduced_trains_joint_position_without_the_cloning_term():
+    """docs/RESULTS.md, session 13: joint position inserted 47/50 without the cloning term (every clone 0-4/50)."""
+    by_space = {r.action_space: r for r in plan("paper-reduced", max_runs=100).runs}
+    jp, ci = by_space["joint_position"], by_space["cartesian_impedance"]
+    assert (jp.bc_weight, jp.bc_pretrain_steps, jp.joint_residual) == (0.0, 0, True)
+    assert (ci.bc_weight, ci.bc_pretrain_steps, ci.joint_residual) == (5.0, 10_000, False)
+    assert jp.demo_batch_share == ci.demo_batch_share == 0.5 and jp.demo_starts == ci.demo_starts == 0.25
 
 
 def test_unknown_definition():
