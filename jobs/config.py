@@ -340,7 +340,8 @@ def run_name(job) -> str:
     """A run's display name from its config (``job.config``, or the config dict itself), e.g.
     ``cartesian_impedance-2mm-fast-seed0``; each option away from its default adds a mark, so that runs that
     differ only there are told apart: ``joint_position-2mm-fast-seed0-demos10``, ``...-ori-fixed``.
-    ``joint_target`` and ``joint_residual`` mark only joint-position runs (the others ignore it); ``overrides`` adds ``-ov``."""
+    ``joint_target`` and ``joint_residual`` mark only joint-position runs (the others ignore it); ``overrides`` adds
+    ``-ov`` and each one given, ``-ov-learning_rate_final0.0001-net_arch_pi128x128``."""
     c = job if isinstance(job, dict) else job.config
     name = f"{c.get('action_space')}-{c.get('clearance_mm'):g}mm-{c.get('preset')}-seed{c.get('seed')}"
     fields = TrainConfig.model_fields
@@ -349,6 +350,17 @@ def run_name(job) -> str:
             continue
         if key in c and c[key] != fields[key].default:
             name += "-" + mark(c[key])
-    if any(v is not None for v in (c.get("overrides") or {}).values()):
-        name += "-ov"
+    given = c.get("overrides") or {}
+    changed = [(k, given[k]) for k in SacOverrides.model_fields if given.get(k) is not None]  # declared order
+    if changed:
+        name += "-ov" + "".join(f"-{k}{_name_value(v)}" for k, v in changed)
     return name
+
+
+def _name_value(value) -> str:
+    """An override's value in a run's name (which is also its folder's: no spaces, no slashes)."""
+    if isinstance(value, (list, tuple)):
+        return "x".join(map(_name_value, value))
+    if isinstance(value, float):
+        return f"{value:g}"
+    return str(value).replace("/", "_").replace(" ", "_")

@@ -12,7 +12,8 @@ import numpy as np
 import envs
 from envs.dual_arm_env import ARM_OBS_DIM, ARM_OBS_LAYOUT
 from jobs.config import TrainConfig
-from worker.training.train import train
+from worker.training.demonstrations import add_oracle_demonstrations
+from worker.training.train import build_model, make_demo_buffer, train
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -63,9 +64,6 @@ def test_evaluate_model_reports_wilson_counts_and_refuses_a_stiffness_probe_with
 def test_bc_ceiling_cartesian_joint_action_is_a_task_its_labelling_oracle_solves():
     """The probe's wrapper (a Cartesian lead made a joint target through J(q)^+) with the oracle that labels its
     actions: the demonstration it records inserts, and its stored actions are the wrapper's 12 Cartesian leads."""
-    from jobs.config import TrainConfig
-    from worker.training.demonstrations import add_oracle_demonstrations
-    from worker.training.train import build_model, make_demo_buffer
 
     bc_ceiling = _script("bc_ceiling")
     config = TrainConfig(action_space="joint_position", clearance_mm=2.0, seed=0, preset="demos", demonstrations=1,

@@ -16,7 +16,10 @@ BASE = {"action_space": "joint_position", "clearance_mm": 2.0, "seed": 0, "prese
     ({"action_space": "cartesian_impedance", "cartesian_orientation": "fixed"}, "cartesian_impedance-2mm-fast-seed0-ori-fixed"),
     ({"initial_offset": 0.05, "clearance_mm": 0.5}, "joint_position-0.5mm-fast-seed0-spread0.05"),
     ({"disturbance_n": 5.0, "peg_offset_mm": 2.0}, "joint_position-2mm-fast-seed0-push5N-pegoff2mm"),
-    ({"overrides": {"net_arch_pi": [128, 128]}}, "joint_position-2mm-fast-seed0-ov"),
+    ({"overrides": {"net_arch_pi": [128, 128]}}, "joint_position-2mm-fast-seed0-ov-net_arch_pi128x128"),
+    # each override given, in SacOverrides' order whatever the request's
+    ({"overrides": {"learning_rate_final": 1e-4, "learning_rate": 1e-3, "goal_selection_strategy": "future"}},
+     "joint_position-2mm-fast-seed0-ov-learning_rate0.001-learning_rate_final0.0001-goal_selection_strategyfuture"),
 ])
 def test_run_names_mark_every_option_away_from_its_default(changes, name):
     config = TrainConfig(**{**BASE, **changes}).model_dump(mode="json")  # as stored
