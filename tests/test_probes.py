@@ -64,7 +64,6 @@ def test_evaluate_model_reports_wilson_counts_and_refuses_a_stiffness_probe_with
 def test_bc_ceiling_cartesian_joint_action_is_a_task_its_labelling_oracle_solves():
     """The probe's wrapper (a Cartesian lead made a joint target through J(q)^+) with the oracle that labels its
     actions: the demonstration it records inserts, and its stored actions are the wrapper's 12 Cartesian leads."""
-
     bc_ceiling = _script("bc_ceiling")
     config = TrainConfig(action_space="joint_position", clearance_mm=2.0, seed=0, preset="demos", demonstrations=1,
                          demo_batch_share=0.5)
