@@ -47,7 +47,7 @@ def expand_grid(base: dict[str, Any], grid: dict[str, list], max_runs: int, *, l
     on the base and the combination; a later case wins a key), each validated (all or nothing). ``GridError``
     for an unknown key, an empty list, a key in both, or more than ``max_runs`` runs (``limit_name``: the
     setting that sets it, for the message); ``InvalidInput`` naming the combination for an invalid run, an
-    error caused by a case's option located at the case (``case.loc + [key]``)."""
+    error caused by a case's option located at the case (``[*case.loc, key]``)."""
     for key, values in grid.items():
         if key not in GRID_KEYS:
             raise GridError([key], f"grid keys must be among {list(GRID_KEYS)} (got {key!r})", key)
