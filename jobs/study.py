@@ -179,17 +179,14 @@ def plan_from_data(data: dict[str, Any], *, max_runs: int) -> StudyPlan:
         raise StudyError(f"invalid study: {lines}", errors) from None
     if "preset" in spec.run:
         raise _error(["run", "preset"], "give the preset as the study's own 'preset'", spec.run["preset"])
-    cases = [Case(only=dict(c.only), options=dict(c.set), loc=("run_for", i, "set")) for i, c in enumerate(spec.run_for)]
-    for case in cases:
-        for key in case.only:
-            if key not in spec.grid and key not in spec.run:
-                raise _error(["run_for", case.loc[1], "only", key], "must be a key of the grid or of run", key)
-        for key in case.options:
+    cases = []
+    for i, c in enumerate(spec.run_for):
+        _check_only(spec, c.only, ["run_for", i, "only"])
+        for key, value in c.set.items():  # an unknown field: the run's validation, located here by expand_grid
             if key == "preset" or key in spec.grid:
                 what = "the study's own 'preset'" if key == "preset" else "the grid"
-                raise _error([*case.loc, key], f"is given by {what}: a run_for table may not change it", case.options[key])
-            if key not in TrainConfig.model_fields:
-                raise _error([*case.loc, key], f"must be a training-config field ({sorted(TrainConfig.model_fields)})", key)
+                raise _error(["run_for", i, "set", key], f"is given by {what}: a run_for table may not change it", value)
+        cases.append(Case(only=dict(c.only), options=dict(c.set), loc=("run_for", i, "set")))
     try:
         runs = expand_grid({"preset": spec.preset, **spec.run}, spec.grid, max_runs, limit_name="DUALARM_MAX_SWEEP_RUNS",
                            cases=cases)
@@ -203,9 +200,7 @@ def plan_from_data(data: dict[str, Any], *, max_runs: int) -> StudyPlan:
     _check_fresh_starts(spec, runs)
     evaluations = []
     for panel, ev in spec.evaluations.items():
-        for key in ev.only:
-            if key not in spec.grid and key not in spec.run:
-                raise _error(["evaluations", panel, "only", key], "must be a key of the grid or of run", key)
+        _check_only(spec, ev.only, ["evaluations", panel, "only"])
         fields = ev.model_dump(exclude={"only"})
         try:
             config = EvaluationConfig.model_validate({"run_id": 1, "kind": PANEL_KIND[panel], **fields})
@@ -220,6 +215,13 @@ def plan_from_data(data: dict[str, Any], *, max_runs: int) -> StudyPlan:
         raise _error(["evaluations"], f"the study's evaluations make {out.evaluation_episodes} episodes; at most {MAX_STUDY_EPISODES} are allowed",
                      out.evaluation_episodes)
     return out
+
+
+def _check_only(spec: StudySpec, only: dict[str, list[Any]], loc: list) -> None:
+    """An ``only`` (an evaluation's, a run_for table's) matches run options the study gives: grid or run keys."""
+    for key in only:
+        if key not in spec.grid and key not in spec.run:
+            raise _error([*loc, key], "must be a key of the grid or of run", key)
 
 
 def _check_fresh_starts(spec: StudySpec, runs: list[TrainConfig]) -> None:
