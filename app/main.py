@@ -14,7 +14,7 @@ from fastapi.staticfiles import StaticFiles
 
 from app import errors
 from app.flights import SingleFlight
-from app.routes import episodes, evaluations, metrics, runs, service, studies, sweeps
+from app.routes import bundles, episodes, evaluations, metrics, runs, service, studies, sweeps
 from app.services import Services
 from app.settings import Settings
 from storage.artifacts import LocalArtifactStore
@@ -52,7 +52,7 @@ def create_app(settings: Settings) -> FastAPI:
     app.state.settings = settings
     app.state.flights = SingleFlight()
     errors.install(app)
-    for module in (runs, metrics, evaluations, episodes, sweeps, studies, service):
+    for module in (runs, metrics, evaluations, episodes, sweeps, studies, bundles, service):
         app.include_router(module.router)
     if STATIC_DIR.is_dir():
         app.mount("/", StaticFiles(directory=STATIC_DIR, html=True), name="static")

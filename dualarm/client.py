@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from dualarm.run_args import add_run_config_args, run_config_from_args
-from jobs.vocabulary import EVAL_KINDS, FINISHED, MODEL_CHOICES, STUDY_ENDED, STUDY_NAMES, JobStatus, StudyStatus
+from jobs.vocabulary import BUNDLE_MODELS, EVAL_KINDS, FINISHED, MODEL_CHOICES, STUDY_ENDED, STUDY_NAMES, JobStatus, StudyStatus
 
 CREATE_RETRIES = 4
 
@@ -50,18 +50,8 @@ class Client:
             req.add_header(name, value)
         if data is not None:
             req.add_header("Content-Type", "application/json")
-        if self.token:
-            req.add_header("Authorization", f"Bearer {self.token}")
-        try:
-            with urllib.request.urlopen(req, timeout=self.timeout) as resp:
-                raw = resp.read()
-        except urllib.error.HTTPError as exc:
-            raw = exc.read()
-            try:
-                detail = json.loads(raw).get("detail", raw.decode(errors="replace"))
-            except (ValueError, AttributeError):
-                detail = raw.decode(errors="replace")
-            raise ApiError(exc.code, detail) from None
+        with self._open(req, self.timeout) as resp:
+            raw = resp.read()
         return json.loads(raw) if raw else None
 
     def get(self, path: str) -> Any:
@@ -69,6 +59,42 @@ class Client:
 
     def post(self, path: str, body: Any = None) -> Any:
         return self.request("POST", path, body if body is not None else {})
+
+    def _open(self, req: urllib.request.Request, timeout: float):
+        """The response to ``req`` (with the token); ApiError with the server's ``detail`` for an error status."""
+        if self.token:
+            req.add_header("Authorization", f"Bearer {self.token}")
+        try:
+            return urllib.request.urlopen(req, timeout=timeout)
+        except urllib.error.HTTPError as exc:
+            raw = exc.read()
+            try:
+                detail = json.loads(raw).get("detail", raw.decode(errors="replace"))
+            except (ValueError, AttributeError):
+                detail = raw.decode(errors="replace")
+            raise ApiError(exc.code, detail) from None
+
+    def download(self, path: str, out: Path, timeout: float = 600.0) -> int:
+        """GET ``path`` into the file ``out`` (written whole or not at all); its size in bytes."""
+        part = out.with_name(out.name + ".part")
+        with self._open(urllib.request.Request(self.url + path), timeout) as resp, open(part, "wb") as f:
+            size = 0
+            for chunk in iter(lambda: resp.read(1 << 20), b""):
+                f.write(chunk)
+                size += len(chunk)
+        part.replace(out)
+        return size
+
+    def upload(self, path: str, file: Path, content_type: str, timeout: float = 600.0) -> Any:
+        """POST the file ``file`` as the body of ``path``; the JSON answer."""
+        with open(file, "rb") as f:
+            req = urllib.request.Request(self.url + path, data=f, method="POST")
+            req.add_header("Content-Type", content_type)
+            req.add_header("Content-Length", str(file.stat().st_size))
+            req.add_header("Accept", "application/json")
+            with self._open(req, timeout) as resp:
+                raw = resp.read()
+        return json.loads(raw) if raw else None
 
     def create(self, path: str, body: Any, retries: int = CREATE_RETRIES) -> Any:
         """POST a create with one ``Idempotency-Key`` for all its tries, retried on a connection error or a 503
@@ -236,6 +262,31 @@ def _wait_study(client: Client, study_id: int, poll_s: float = 5.0) -> dict:
             study = client.get(path)
 
 
+def cmd_export(args) -> int:
+    client = _client(args)
+    out = Path(args.out or f"{args.what}{args.id}.tar.gz")
+    collection = {"study": "studies", "run": "runs"}[args.what]
+    size = client.download(f"/api/{collection}/{args.id}/bundle?models={args.models}", out)
+    print(f"{args.what} {args.id} -> {out} ({size / 1e6:.1f} MB; models: {args.models}); take it in elsewhere with: dualarm import {out}")
+    return 0
+
+
+def cmd_import(args) -> int:
+    client = _client(args)
+    path = Path(args.file)
+    if not path.is_file():
+        print(f"error: no file {path}", file=sys.stderr)
+        return 2
+    row = client.upload("/api/imports", path, "application/gzip")
+    summary = row["summary"]
+    print(f"import {row['id']}: bundle {row['bundle_id']} from {row['source'].get('host')}"
+          + (f", study {row['study_id']}" if row["study_id"] is not None else "")
+          + f"; jobs (bundle -> here) {', '.join(f'{k} -> {v}' for k, v in row['job_ids'].items())}; "
+          f"{summary['files']} files, {summary['bytes'] / 1e6:.1f} MB"
+          + (f"; queued again from the start: {', '.join(map(str, summary['requeued']))}" if summary["requeued"] else ""))
+    return 0
+
+
 def cmd_cancel(args) -> int:
     run = _client(args).post(f"/api/runs/{args.id}/cancel")
     print(f"run {run['id']}: {run['status']}" + (" (stopping at its next step)" if run["status"] == JobStatus.RUNNING else ""))
@@ -254,6 +305,21 @@ def _guard(fn):
             return 3
 
     return run
+
+
+def _add_bundle_commands(sub, common) -> None:
+    """``dualarm export`` and ``dualarm import``."""
+    p = common(sub.add_parser("export", help="a study or a run, its records and files, as one bundle file (dualarm import takes it in)"))
+    p.add_argument("what", choices=["study", "run"])
+    p.add_argument("id", type=int)
+    p.add_argument("--out", help="the bundle file (default <what><id>.tar.gz)")
+    p.add_argument("--models", default="needed", choices=BUNDLE_MODELS,
+                   help="needed: the models the evaluations still queued will read (default); all: every run's final and best model")
+    p.set_defaults(func=_guard(cmd_export))
+
+    p = common(sub.add_parser("import", help="take in a bundle of dualarm export: its jobs get new ids here; unfinished ones are queued again"))
+    p.add_argument("file")
+    p.set_defaults(func=_guard(cmd_import))
 
 
 def add_client_commands(sub) -> None:
@@ -303,6 +369,8 @@ def add_client_commands(sub) -> None:
     p.add_argument("--priority", type=int, default=0)
     p.add_argument("--wait", action="store_true", help="show the progress over all its jobs until it ends, then the verdicts")
     p.set_defaults(func=_guard(cmd_study))
+
+    _add_bundle_commands(sub, common)
 
     p = common(sub.add_parser("cancel", help="cancel a run"))
     p.add_argument("id", type=int)

@@ -10,6 +10,7 @@ writes its recordings under ``evaluations/<id>/``.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterable, Mapping
 from pathlib import PurePath, PurePosixPath
 from typing import ClassVar
 
@@ -107,6 +108,32 @@ def viser_key(recording: str) -> str:
     """The `.viser` export of a recorded episode: beside its recording, so it is deleted with it (SQLite may
     reuse a deleted episode's id: a key by id could serve another episode's replay)."""
     return f"{recording}.viser"
+
+
+def rekey(key: str, runs: Mapping[int, int], evaluations: Mapping[int, int]) -> str:
+    """The key of a job's file once its job has another id (a bundle imported into another database):
+    ``runs/<id>/...`` through ``runs``, ``evaluations/<id>/...`` through ``evaluations``."""
+    top, _, rest = key.partition("/")
+    ident, _, tail = rest.partition("/")
+    table = {"runs": runs, "evaluations": evaluations}.get(top)
+    if table is None or not ident.isdigit() or int(ident) not in table or not tail:
+        raise ValueError(f"{key!r} is not a file of one of the jobs given (runs/<id>/... or evaluations/<id>/...)")
+    return f"{top}/{table[int(ident)]}/{tail}"
+
+
+def travels(key: str, models: Iterable[Checkpoint]) -> bool:
+    """Whether a finished job's file goes into a bundle that carries the models ``models``: a run's config,
+    metrics and counters and the models asked for, an evaluation's recordings. Never the latest checkpoint
+    (what a resume needs: its replay buffer runs to hundreds of MB) nor a replay's ``.viser`` export (a
+    cache, made again when asked)."""
+    top, _, rest = key.partition("/")
+    tail = rest.partition("/")[2]
+    if top == "evaluations":
+        return not tail.endswith(".viser")
+    if top != "runs" or tail.startswith(f"{_RELATIVE.latest}/"):
+        return False
+    kept = {str(_RELATIVE.model): "final", str(_RELATIVE.best / RunLayout.MODEL): "best"}
+    return tail not in kept or kept[tail] in set(models)
 
 
 def model_candidates(choice: ModelChoice | None) -> tuple[Checkpoint, ...]:

@@ -78,6 +78,9 @@ GridKey = Literal["action_space", "clearance_mm", "seed", "preset", "initial_off
                   "bc_weight", "bc_on_samples", "bc_pretrain_steps", "demo_starts", "critic_layer_norm", "normalize_observations", "joint_residual", "q_filter"]
 GRID_KEYS = get_args(GridKey)
 
+BundleModels = Literal["needed", "all"]  # the models a bundle carries (app.services.bundles)
+BUNDLE_MODELS = get_args(BundleModels)
+
 ArtifactKind = Literal["model", "checkpoint_model", "replay_buffer", "counters", "best_model", "recording"]
 
 WorkerStatus = Literal["idle", "busy", "stopping", "stopped"]

@@ -51,6 +51,14 @@ class LocalArtifactStore:
     def size(self, key: str) -> int:
         return self._path(key).stat().st_size
 
+    def keys(self, prefix: str) -> list[str]:
+        """The keys of the files under ``prefix`` (a folder), sorted; none if it does not exist. Files being
+        written (``.part``) are not listed."""
+        path = self._path(prefix)
+        if not path.is_dir():
+            return []
+        return sorted(self.key_of(p) for p in path.rglob("*") if p.is_file() and not p.name.endswith(".part"))
+
     def delete_prefix(self, prefix: str) -> None:
         path = self._path(prefix)
         if path.is_dir():

@@ -129,6 +129,24 @@ class Study(Base):
     cancelled_at: Mapped[dt.datetime | None] = mapped_column(default=None)
 
 
+class Import(Base):
+    """A bundle taken in (migration 0010, ``storage.bundles``): once per ``bundle_id``. ``source``: the
+    manifest's (service, code version, when); ``job_ids``: ``{"<id in the bundle>": <id here>}``; ``summary``:
+    what it held (runs, evaluations, requeued jobs, files)."""
+
+    __tablename__ = "imports"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    bundle_id: Mapped[str] = mapped_column(String(64))
+    source: Mapped[dict[str, Any]] = mapped_column(JSON)
+    study_id: Mapped[int | None] = mapped_column(ForeignKey("studies.id", ondelete="SET NULL"), default=None)
+    job_ids: Mapped[dict[str, Any]] = mapped_column(JSON)
+    summary: Mapped[dict[str, Any]] = mapped_column(JSON)
+    created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+
+    __table_args__ = (UniqueConstraint("bundle_id", name="uq_imports_bundle_id"),)
+
+
 class IdempotencyKey(Base):
     """An ``Idempotency-Key`` of a create, recorded with what it created (``storage/idempotency.py``)."""
 

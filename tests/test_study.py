@@ -7,6 +7,7 @@ import csv
 import io
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -211,3 +212,55 @@ def test_report_view_draws_every_panel(api, smoke_study, browser, tmp_path):  # 
     row = wait_js(browser, f"const a = document.querySelector('#studies a[href=\"#/studies/{smoke_study['id']}\"]'); return a && a.closest('tr').innerText;")
     assert "smoke" in row and "finished" in row
     assert console_errors(browser) == []
+
+
+def _renumbered(node, ids: dict[int, int], study: tuple[int, int]):
+    """``node`` with every job id (under run_id, run_ids, evaluation_ids, ... and in "run N" of a text) taken
+    through ``ids``, and study ``study[0]``'s links made ``study[1]``'s."""
+    if isinstance(node, dict):
+        return {k: ([ids.get(i, i) for i in v] if k.endswith("_ids") and isinstance(v, list)
+                    else ids.get(v, v) if k in ("run_id", "evaluation_id") and isinstance(v, int)
+                    else _renumbered(v, ids, study)) for k, v in node.items()}
+    if isinstance(node, list):
+        return [_renumbered(v, ids, study) for v in node]
+    if isinstance(node, str):
+        node = re.sub(r"\b(run|evaluation) (\d+)", lambda m: f"{m[1]} {ids.get(int(m[2]), int(m[2]))}", node)
+        return node.replace(f"/api/studies/{study[0]}/", f"/api/studies/{study[1]}/")
+    return node
+
+
+def _differences(a, b, path="") -> list[str]:
+    """Where ``a`` and ``b`` differ, as paths with both values."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return [d for k in sorted(set(a) | set(b), key=str) for d in _differences(a.get(k), b.get(k), f"{path}.{k}")]
+    if isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
+        return [d for i, (x, y) in enumerate(zip(a, b)) for d in _differences(x, y, f"{path}[{i}]")]
+    return [] if a == b else [f"{path}: {str(a)[:200]} != {str(b)[:200]}"]
+
+
+def test_a_study_carried_in_a_bundle_reports_the_same(api, smoke_study, tmp_path):
+    """Through the CLI, as a user carries a study to another service: exported, imported (here into the same
+    service, as a second study), it holds the same jobs under new ids and its report is the first one's."""
+    out = tmp_path / "study.tar.gz"
+    cli = [sys.executable, "-m", "dualarm.cli"]
+    done = subprocess.run([*cli, "export", "study", str(smoke_study["id"]), "--out", str(out), "--url", api.base],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0 and f"study {smoke_study['id']} -> {out}" in done.stdout, done.stderr
+    done = subprocess.run([*cli, "import", str(out), "--url", api.base], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0 and "import " in done.stdout, done.stderr
+    row = api.call("GET", "/api/imports")[0]
+    ids = {int(k): v for k, v in row["job_ids"].items()}
+    assert set(ids) == set(smoke_study["run_ids"]) | set(smoke_study["evaluation_ids"]) and row["summary"]["requeued"] == []
+    copy = api.call("GET", f"/api/studies/{row['study_id']}")
+    assert copy["status"] == "finished" and copy["runs"] == {"succeeded": 6} and copy["evaluations"] == {"succeeded": 15}
+    assert copy["run_ids"] == sorted(ids[i] for i in smoke_study["run_ids"])
+    first = api.call("GET", f"/api/studies/{smoke_study['id']}/report")
+    second = api.call("GET", f"/api/studies/{row['study_id']}/report")
+    # the replayed episode is the copy's own (recorded episodes get new ids too), the same episode
+    q_first, q_second = first["panels"]["q_desired"]["data"], second["panels"]["q_desired"]["data"]
+    old_episode, new_episode = q_first.pop("episode_id"), q_second.pop("episode_id")
+    assert new_episode != old_episode and api.call("GET", f"/api/episodes/{new_episode}")["run_id"] == ids[q_first["run_id"]]
+    differences = _differences(second["panels"], _renumbered(first["panels"], ids, (smoke_study["id"], row["study_id"])))
+    assert not differences, "\n".join(differences)
+    done = subprocess.run([*cli, "import", str(out), "--url", api.base], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2 and "was imported already" in done.stderr  # once

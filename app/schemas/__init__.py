@@ -7,6 +7,7 @@ from app.schemas.evaluations import EpisodeOut, EvaluationCreate, EvaluationEpis
 from app.schemas.sweeps import SweepCreate, SweepOut
 from app.schemas.studies import StudyClaim, StudyCreate, StudyOut, StudyPanelOut, StudyReport
 from app.schemas.service import Health, Meta, WorkerOut
+from app.schemas.bundles import ImportOut
 
 __all__ = [
     "ErrorOut",
@@ -38,4 +39,5 @@ __all__ = [
     "Health",
     "Meta",
     "WorkerOut",
+    "ImportOut",
 ]

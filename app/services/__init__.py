@@ -6,6 +6,7 @@ API process stays small). ``Services`` holds one of each, built once per process
 
 from __future__ import annotations
 
+from app.services.bundles import BundleService
 from app.services.episodes import EpisodeService
 from app.services.evaluations import EvaluationService
 from app.services.metrics import MetricService
@@ -28,4 +29,5 @@ class Services:
         self.sweeps = SweepService(db, self.runs, self.metrics, max_runs=max_sweep_runs)
         self.studies = StudyService(db, store, self.runs, self.metrics, max_runs=max_sweep_runs)
         self.workers = WorkerService(db, alive_s=worker_alive_s)
+        self.bundles = BundleService(db, store)
 

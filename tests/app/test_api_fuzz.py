@@ -19,6 +19,11 @@ APP = create_app(Settings(data_dir=_DATA.name, max_sweep_runs=20))
 schema = schemathesis.openapi.from_asgi("/openapi.json", APP)
 
 
+@schemathesis.serializer("application/gzip")  # a bundle's body (POST /api/imports): the bytes as they are
+def _gzip(ctx, value) -> bytes:
+    return value if isinstance(value, bytes) else str(value).encode()
+
+
 @pytest.fixture(scope="module", autouse=True)
 def lifespan():
     with TestClient(APP) as c:
@@ -31,10 +36,11 @@ def lifespan():
 
 # Bodies whose validity depends on more than one field or on the data (at most one of total_timesteps and
 # epochs; a preset whose overrides must stay consistent; a grid whose combinations must each be a valid run;
-# an evaluation's settings per kind; the JSON series needs a name where the CSV does not): JSON Schema cannot
-# say so, so a schema-valid request may be refused with a 422 naming the rule. docs/API.md lists them.
+# an evaluation's settings per kind; the JSON series needs a name where the CSV does not; an import's body must
+# be a bundle, not any bytes): JSON Schema cannot say so, so a schema-valid request may be refused with a 422
+# naming the rule. docs/API.md lists them.
 CROSS_FIELD_RULES = {("POST", "/api/runs"), ("POST", "/api/sweeps"), ("POST", "/api/runs/{run_id}/evaluations"),
-                     ("GET", "/api/runs/{run_id}/metrics"), ("POST", "/api/studies")}
+                     ("GET", "/api/runs/{run_id}/metrics"), ("POST", "/api/studies"), ("POST", "/api/imports")}
 
 
 @schema.parametrize()
