@@ -150,3 +150,29 @@ def test_the_openapi_document_names_the_bundle_routes(fresh, path):
     doc = fresh.get("/openapi.json").json()
     assert "application/gzip" in doc["paths"][path]["get"]["responses"]["200"]["content"]
     assert "application/gzip" in doc["paths"]["/api/imports"]["post"]["requestBody"]["content"]
+
+
+def test_an_evaluation_still_queued_travels_with_the_model_it_reads_and_runs_there(finished, tmp_path):
+    """The default ``models=needed``: the queued evaluation's model goes with it, and a real worker of the
+    importing service runs it from that file."""
+    import shutil
+
+    from worker.loop import Worker, WorkerOptions
+
+    settings, run_id, _ = finished
+    home = tmp_path / "home"
+    shutil.copytree(settings.data_dir, home)  # the shared data dir stays as it is
+    with TestClient(create_app(make_settings(home))) as c:
+        queued = c.post(f"/api/runs/{run_id}/evaluations", json={"kind": "standard", "episodes": 2, "model": "final"}).json()
+        data = _bundle(c, f"/api/runs/{run_id}/bundle")
+    keys = {k for k in _members(data) if k.startswith("files/")}
+    assert f"files/runs/{run_id}/model.zip" in keys and f"files/runs/{run_id}/checkpoints/best/model.zip" not in keys
+    there = make_settings(tmp_path / "there")
+    with TestClient(create_app(there)) as other:
+        row = _import(other, data)
+        new_eval, new_run = row["job_ids"][str(queued["id"])], row["job_ids"][str(run_id)]
+        assert row["summary"]["requeued"] == [new_eval]
+        Worker(WorkerOptions(database_url=there.resolved_database_url, artifacts_dir=there.resolved_artifacts_dir,
+                             heartbeat_s=0.5, lease_s=5, poll_s=0.2, retry_backoff_s=0, exit_when_idle=True)).run()
+        ev = other.get(f"/api/evaluations/{new_eval}").json()
+        assert ev["status"] == "succeeded" and ev["run_id"] == new_run and ev["episodes_done"] == 2, ev  # from runs/<new_run>/model.zip
