@@ -21,7 +21,7 @@ from sqlalchemy import insert, select
 from sqlalchemy.orm import Session
 
 from jobs.artifacts import rekey
-from jobs.vocabulary import FINISHED, JobStatus
+from jobs.vocabulary import FINISHED
 from storage.job_rows import RUN_LABELS, add_job
 from storage.models import Artifact, EvaluationEpisode, Import, Job, MetricPoint, RecordedEpisode, Study, UTCDateTime
 

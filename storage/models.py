@@ -131,7 +131,7 @@ class Study(Base):
 
 class Import(Base):
     """A bundle taken in (migration 0010, ``storage.bundles``): once per ``bundle_id``. ``source``: the
-    manifest's (service, code version, when); ``job_ids``: ``{"<id in the bundle>": <id here>}``; ``summary``:
+    manifest's (host, database backend, dualarm version of the service that made it); ``job_ids``: ``{"<id in the bundle>": <id here>}``; ``summary``:
     what it held (runs, evaluations, requeued jobs, files)."""
 
     __tablename__ = "imports"
