@@ -77,11 +77,15 @@ class Client:
     def download(self, path: str, out: Path, timeout: float = 600.0) -> int:
         """GET ``path`` into the file ``out`` (written whole or not at all); its size in bytes."""
         part = out.with_name(out.name + ".part")
-        with self._open(urllib.request.Request(self.url + path), timeout) as resp, open(part, "wb") as f:
-            size = 0
-            for chunk in iter(lambda: resp.read(1 << 20), b""):
-                f.write(chunk)
-                size += len(chunk)
+        try:
+            with self._open(urllib.request.Request(self.url + path), timeout) as resp, open(part, "wb") as f:
+                size = 0
+                for chunk in iter(lambda: resp.read(1 << 20), b""):
+                    f.write(chunk)
+                    size += len(chunk)
+        except BaseException:
+            part.unlink(missing_ok=True)
+            raise
         part.replace(out)
         return size
 
