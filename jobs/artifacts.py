@@ -10,7 +10,7 @@ writes its recordings under ``evaluations/<id>/``.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import PurePath, PurePosixPath
 from typing import ClassVar
 
@@ -142,3 +142,20 @@ def model_candidates(choice: ModelChoice | None) -> tuple[Checkpoint, ...]:
     if choice in (None, "auto"):
         return ("final", "latest")
     return (choice,)
+
+
+def evaluation_model(run_id: int, choice: ModelChoice | None, exists: Callable[[str], bool]) -> Checkpoint:
+    """Which of run ``run_id``'s models an evaluation with model ``choice`` reads, given which keys ``exists``:
+    the first of ``model_candidates(choice)`` there, except that ``best`` of a run that never inserted in an
+    evaluation (so it has no best model) but has finished is its final model. The worker loads it; a bundle
+    carries it for an evaluation still queued. FileNotFoundError naming what is missing."""
+    if choice == "best" and not exists(run_artifact_key(run_id, "best")) and exists(run_artifact_key(run_id, "final")):
+        return "final"
+    candidates = model_candidates(choice)
+    for which in candidates:
+        if exists(run_artifact_key(run_id, which)):
+            return which
+    keys = [run_artifact_key(run_id, c) for c in candidates]
+    if len(candidates) > 1:
+        raise FileNotFoundError(f"run {run_id} has neither a final model nor a checkpoint yet (looked for {', '.join(keys)})")
+    raise FileNotFoundError(f"run {run_id} has no {choice} model ({keys[0]} is missing)")

@@ -19,7 +19,7 @@ from typing import Any, Callable
 
 from sqlalchemy import select
 
-from jobs.artifacts import RUN_FILES, counters_key, model_candidates, recording_key, reference_key, run_artifact_key, run_prefix, viser_key
+from jobs.artifacts import RUN_FILES, counters_key, evaluation_model, recording_key, reference_key, run_artifact_key, run_prefix, viser_key
 from jobs.outcomes import Failed, Stopped, Succeeded
 from jobs.vocabulary import ModelChoice
 from storage import results
@@ -153,22 +153,6 @@ def register_run_artifacts(db: Database, store: LocalArtifactStore, job_id: int,
 # --- evaluation --------------------------------------------------------------------------------------
 
 
-def model_key_for(store: LocalArtifactStore, run_id: int, choice: ModelChoice) -> str:
-    """The artifact key of the model an evaluation uses; FileNotFoundError naming what is missing. ``best`` of a
-    finished run that never inserted in an evaluation (so it has no best model) is its final model
-    (``evaluated_model`` says so)."""
-    candidates = model_candidates(choice)
-    if choice == "best" and not store.exists(run_artifact_key(run_id, "best")) and store.exists(run_artifact_key(run_id, "final")):
-        return run_artifact_key(run_id, "final")
-    keys = [run_artifact_key(run_id, c) for c in candidates]
-    for key in keys:
-        if store.exists(key):
-            return key
-    if len(candidates) > 1:
-        raise FileNotFoundError(f"run {run_id} has neither a final model nor a checkpoint yet (looked for {', '.join(keys)})")
-    raise FileNotFoundError(f"run {run_id} has no {choice} model ({keys[0]} is missing)")
-
-
 def run_evaluation(db: Database, store: LocalArtifactStore, args: ChildArgs, stop_requested: Callable[[], bool]):
     import torch
     from stable_baselines3 import SAC
@@ -195,7 +179,7 @@ def run_evaluation(db: Database, store: LocalArtifactStore, args: ChildArgs, sto
     env = make_eval_env({**train_config.env_options(), "disturbance_n": 0.0, "peg_offset_mm": 0.0}, preset.env.max_episode_steps,
                         config)
     try:
-        key = model_key_for(store, config.run_id, config.model)
+        key = run_artifact_key(config.run_id, evaluation_model(config.run_id, config.model, store.exists))
         with store.open(key) as f:
             model = SAC.load(f, env=env, device=resolve_device(args.device))
         results_so_far: list[EpisodeResult] = list(done)

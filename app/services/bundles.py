@@ -33,7 +33,7 @@ from typing import IO, Any
 from sqlalchemy import select
 
 from app.services.errors import Conflict, NotFound
-from jobs.artifacts import evaluation_prefix, model_candidates, rekey, run_artifact_key, run_prefix, travels
+from jobs.artifacts import evaluation_model, evaluation_prefix, rekey, run_prefix, travels
 from jobs.validation import InvalidInput, validate_evaluation_config, validate_train_config
 from jobs.vocabulary import BUNDLE_MODELS, FINISHED, BundleModels
 from storage import bundles
@@ -77,8 +77,7 @@ class BundleService:
 
     def _models(self, records: bundles.Records, models: BundleModels) -> dict[int, set[str]]:
         """Per finished run, the models that travel: all its final and best models, or those the evaluations
-        still queued will read (``worker.child.model_key_for``'s choice: ``best`` of a run without one is its
-        final model)."""
+        still queued will read (``jobs.artifacts.evaluation_model``, the worker's choice)."""
         jobs = {j["id"]: j for j in records.jobs}
         done_runs = [i for i, j in jobs.items() if j["kind"] == "train" and j["status"] in FINISHED]
         if models == "all":
