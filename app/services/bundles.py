@@ -86,14 +86,11 @@ class BundleService:
         for j in jobs.values():
             if j["kind"] != "evaluate" or j["status"] in FINISHED or j["run_id"] not in done_runs:
                 continue
-            choice = j["config"].get("model", "auto")
-            run = j["run_id"]
-            if choice == "best" and not self.store.exists(run_artifact_key(run, "best")):
-                choice = "final"
-            for c in model_candidates(choice):
-                if self.store.exists(run_artifact_key(run, c)):
-                    out.setdefault(run, set()).add(c)
-                    break
+            try:
+                which = evaluation_model(j["run_id"], j["config"].get("model", "auto"), self.store.exists)
+            except FileNotFoundError:
+                continue  # the evaluation fails in the importing service as it would here
+            out.setdefault(j["run_id"], set()).add(which)
         return out
 
     def _write(self, records: bundles.Records, of: dict[str, Any], models: BundleModels) -> Path:
@@ -113,9 +110,8 @@ class BundleService:
         try:
             with tarfile.open(fileobj=tmp, mode="w:gz") as tar:
                 for key in keys:
-                    path = self.store.local_path(key)
-                    tar.add(path, arcname=f"files/{key}", recursive=False)
-                    files.append({"key": key, "size": path.stat().st_size, "sha256": _sha256(path)})
+                    size, digest = _add_file(tar, self.store.local_path(key), f"files/{key}")
+                    files.append({"key": key, "size": size, "sha256": digest})
                 for table in bundles.Records.TABLES:
                     _add_bytes(tar, f"records/{table}.jsonl", b"".join(json.dumps(r).encode() + b"\n" for r in getattr(records, table)))
                 if records.study is not None:
@@ -203,6 +199,27 @@ def _add_bytes(tar: tarfile.TarFile, name: str, data: bytes) -> None:
     info = tarfile.TarInfo(name)
     info.size, info.mtime, info.mode = len(data), int(dt.datetime.now().timestamp()), 0o644
     tar.addfile(info, io.BytesIO(data))
+
+
+class _Hashing:
+    """A file read through: what tar copies is hashed on the way (each carried file read once)."""
+
+    def __init__(self, fh: IO[bytes]) -> None:
+        self.fh, self.digest = fh, hashlib.sha256()
+
+    def read(self, n: int = -1) -> bytes:
+        chunk = self.fh.read(n)
+        self.digest.update(chunk)
+        return chunk
+
+
+def _add_file(tar: tarfile.TarFile, path: Path, name: str) -> tuple[int, str]:
+    """Add one file as ``name``; its size and sha256 as written."""
+    with open(path, "rb") as fh:
+        info = tar.gettarinfo(arcname=name, fileobj=fh)
+        reader = _Hashing(fh)
+        tar.addfile(info, reader)
+    return info.size, reader.digest.hexdigest()
 
 
 def _unpack(data: IO[bytes], root: Path) -> tuple[dict[str, Any], bundles.Records]:
