@@ -14,7 +14,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator, model_validator
 
 from envs import EnvConfig
 from envs.config import (
@@ -206,7 +206,10 @@ class TrainConfig(_Strict):
     def _validate(self):
         if self.total_timesteps is not None and self.epochs is not None:
             raise ValueError("give at most one of total_timesteps or epochs (the preset's budget applies otherwise)")
-        preset = self.resolved_preset()  # the overrides must make a valid preset
+        try:
+            preset = self.resolved_preset()  # the overrides must make a valid preset
+        except ValidationError as exc:
+            raise _at_overrides(exc, self.overrides.set_fields()) from None
         # The env's own rules and messages (clearance range, offsets, forces), from the fields both models declare.
         self._env = EnvConfig(**{name: getattr(self, name) for name in RUN_ENV_FIELDS},
                               terminate_on_success=preset.env.terminate_on_success)
@@ -270,6 +273,25 @@ class TrainConfig(_Strict):
 # The run options that are the env's own: EnvConfig's fields that TrainConfig declares too (by name; the rest of
 # EnvConfig, controller_profile and record, belong to evaluations and recordings, terminate_on_success to the preset).
 RUN_ENV_FIELDS = tuple(f.name for f in dataclasses.fields(EnvConfig) if f.name in TrainConfig.model_fields)
+
+
+# Where an override lands in the preset (``_resolve_preset``); every other override is a ``sac`` setting.
+_OVERRIDE_PLACES = {"max_episode_steps": ("env", "max_episode_steps"), "eval_every_epochs": ("eval", "every_epochs"),
+                    "eval_episodes": ("eval", "episodes"), "checkpoint_every_epochs": ("checkpoint_every_epochs",)}
+
+
+def _at_overrides(exc: ValidationError, given: dict) -> ValidationError:
+    """The preset's errors located at the overrides that caused them (``sac.batch_size`` -> ``overrides.batch_size``):
+    the field the user gave, not the preset's section it lands in."""
+    where = {_OVERRIDE_PLACES.get(key, ("sac", key)): key for key in given}
+    # The one rule across sections (learning_starts > max_episode_steps): at whichever of the two was given.
+    where[()] = next((key for key in ("learning_starts", "max_episode_steps") if key in given), None)
+    errors = []
+    for e in exc.errors(include_url=False):
+        key = where.get(tuple(e["loc"]))
+        errors.append({"type": e["type"], "loc": ("overrides", key) if key else e["loc"],
+                       "input": given[key] if key else e["input"], **({"ctx": e["ctx"]} if "ctx" in e else {})})
+    return ValidationError.from_exception_data(exc.title, errors)
 
 
 @lru_cache(maxsize=1024)

@@ -194,12 +194,12 @@ def test_epoch_budget_and_a_custom_sink(tmp_path):
         ({"seed": -1}, "seed", "greater than or equal to 0"),
         ({"total_timesteps": 10, "epochs": 2}, "", "at most one of total_timesteps or epochs"),
         ({"overrides": {"lr": 0.1}}, "overrides.lr", "Extra inputs are not permitted"),
-        ({"overrides": {"batch_size": 0}}, "batch_size", "greater than or equal to 1"),
+        ({"overrides": {"batch_size": 0}}, "overrides.batch_size", "greater than or equal to 1"),
         ({"overrides": {"learning_rate": "fast"}}, "overrides.learning_rate", "valid number"),
-        ({"overrides": {"learning_rate_final": 0.0}}, "learning_rate_final", "greater than 0"),
-        ({"overrides": {"learning_rate_final": 2.0}}, "learning_rate_final", "less than or equal to 1"),
-        ({"overrides": {"learning_starts": 10}}, "", "learning_starts must be > max_episode_steps (30) (got 10)"),
-        ({"overrides": {"goal_selection_strategy": "random"}}, "goal_selection_strategy", "'future', 'final' or 'episode'"),
+        ({"overrides": {"learning_rate_final": 0.0}}, "overrides.learning_rate_final", "greater than 0"),
+        ({"overrides": {"learning_rate_final": 2.0}}, "overrides.learning_rate_final", "less than or equal to 1"),
+        ({"overrides": {"learning_starts": 10}}, "overrides.learning_starts", "learning_starts must be > max_episode_steps (30) (got 10)"),
+        ({"overrides": {"goal_selection_strategy": "random"}}, "overrides.goal_selection_strategy", "'future', 'final' or 'episode'"),
     ],
 )
 def test_invalid_configs_name_the_field_and_what_is_allowed(changes, field, message):
