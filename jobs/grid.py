@@ -65,12 +65,30 @@ def expand_grid(base: dict[str, Any], grid: dict[str, list], max_runs: int, *, l
         config, origin = dict(point), {}
         for case in cases:
             if applies(case.only, point):
-                config.update(case.options)
-                origin.update(dict.fromkeys(case.options, case.loc))
+                _lay_over(config, origin, case)
         try:
             out.append(validate_train_config(config))
         except InvalidInput as exc:
-            errors = [{**e, "loc": [*origin[e["loc"][0]], *e["loc"]]} if e["loc"] and e["loc"][0] in origin else e
+            errors = [{**e, "loc": [*origin[_origin_key(e["loc"])], *e["loc"]]} if _origin_key(e["loc"]) in origin else e
                       for e in exc.errors]
             raise InvalidInput(f"grid run {i} ({dict(zip(keys, combo))}): {exc}", errors) from None
     return out
+
+
+def _lay_over(config: dict[str, Any], origin: dict[tuple, tuple], case: Case) -> None:
+    """A case's options over a run's: each replaces, but ``overrides`` merge key by key (a case that anneals
+    the learning rate keeps the base's other overrides); ``origin`` records which case gave which key."""
+    for key, value in case.options.items():
+        if key == "overrides" and isinstance(value, dict) and isinstance(config.get(key), dict):
+            config[key] = {**config[key], **value}
+            origin.update({("overrides", k): case.loc for k in value})
+        else:
+            config[key] = value
+            origin[(key,)] = case.loc
+            if key == "overrides" and isinstance(value, dict):
+                origin.update({("overrides", k): case.loc for k in value})
+
+
+def _origin_key(loc: list) -> tuple:
+    """The key of ``origin`` an error at ``loc`` is located by: an override's own key, else the option."""
+    return tuple(loc[:2]) if loc[:1] == ["overrides"] and len(loc) > 1 else tuple(loc[:1])

@@ -67,6 +67,12 @@ def test_overrides_merge_table_by_table_and_null_removes():
         ({"run": {"demonstrations": 2}, "run_for": [{"only": {"clearance_mm": [2.0]}, "set": {"q_filter": True}},
                                                     {"only": {"action_space": ["joint_position"]}, "set": {"demo_batch_share": 5.0}}]},
          ["run_for", 1, "set", "demo_batch_share"]),
+        # an override's error at the table that gave that override, wherever the preset keeps it
+        ({"run_for": [{"only": {"action_space": ["joint_position"]}, "set": {"overrides": {"learning_rate_final": -1.0}}}]},
+         ["run_for", 0, "set", "overrides", "learning_rate_final"]),
+        ({"run": {"overrides": {"gamma": 7.0}},
+          "run_for": [{"only": {"action_space": ["joint_position"]}, "set": {"overrides": {"learning_rate_final": 1e-4}}}]},
+         ["run", "overrides", "gamma"]),
     ],
 )
 def test_bad_overrides_name_the_field(overrides, loc):
@@ -89,6 +95,17 @@ def test_run_for_gives_some_runs_their_own_options():
     # An override replaces the list whole; null removes it.
     assert {r.bc_weight for r in plan("smoke", {"run": {"demonstrations": 2, "demo_batch_share": 0.5, "bc_weight": 5.0},
                                                 "run_for": None}, max_runs=100).runs} == {5.0}
+
+
+def test_a_run_for_tables_overrides_merge_with_the_runs():
+    """A table that anneals one space's learning rate keeps the overrides the study gives every run."""
+    p = plan("smoke", {"run": {"overrides": {"gamma": 0.9, "learning_rate": 3e-4}},
+                       "run_for": [{"only": {"action_space": ["joint_position"]}, "set": {"overrides": {"learning_rate_final": 1e-4,
+                                                                                                       "learning_rate": 1e-3}}}]},
+             max_runs=100)
+    got = {r.action_space: (r.overrides.gamma, r.overrides.learning_rate, r.overrides.learning_rate_final) for r in p.runs}
+    assert got == {"joint_position": (0.9, 1e-3, 1e-4),  # the table wins the key it shares, keeps the others
+                   "cartesian_impedance": (0.9, 3e-4, None), "variable_impedance": (0.9, 3e-4, None)}
 
 
 def test_paper_reduced_trains_joint_position_without_the_cloning_term():
