@@ -231,11 +231,12 @@ def cmd_study(args) -> int:
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    body = {"study": args.definition, "overrides": overrides, "priority": args.priority}
+    body = {"study": args.definition, "overrides": overrides, "priority": args.priority, "reuse_runs": args.reuse_runs}
     if args.name:
         body["name"] = args.name
     study = client.create("/api/studies", body)
-    print(f"study {study['id']} ({study['definition']}): {len(study['run_ids'])} runs queued, "
+    states = ", ".join(f"{n} {status}" for status, n in sorted(study["runs"].items()))
+    print(f"study {study['id']} ({study['definition']}): {len(study['run_ids'])} runs ({states}), "
           f"{study['evaluations_planned']} evaluations to follow as they succeed; report: /api/studies/{study['id']}/report, "
           f"#/studies/{study['id']} in the UI")
     if not args.wait:
@@ -371,6 +372,9 @@ def add_client_commands(sub) -> None:
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override the definition, e.g. grid.seed=[0] run.total_timesteps=5000 evaluations.transfer=null (repeatable)")
     p.add_argument("--priority", type=int, default=0)
+    p.add_argument("--reuse-runs", action="store_true",
+                   help="take runs already queued, running or trained with exactly a grid point's config (in no study) "
+                        "instead of training them again")
     p.add_argument("--wait", action="store_true", help="show the progress over all its jobs until it ends, then the verdicts")
     p.set_defaults(func=_guard(cmd_study))
 

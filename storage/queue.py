@@ -23,7 +23,7 @@ from storage.idempotency import record as record_key
 from jobs.vocabulary import FINISHED, JobStatus
 from storage.job_rows import add_job
 from storage.models import Job, Revision, Worker, utcnow
-from storage.studies import queue_evaluations
+from storage.studies import queue_evaluations, reuse_run
 
 BACKOFF_CAP_S = 3600.0
 
@@ -210,6 +210,13 @@ def complete(db: Database, job_id: int, worker_id: str, result: dict[str, Any] |
             return False
         queue_evaluations(s, job_id, now)
         return True
+
+
+def reuse_for_study(db: Database, study_id: int, config: dict[str, Any]) -> int | None:
+    """A run with exactly ``config`` taken into study ``study_id`` (``storage.studies.reuse_run``), on the queue's
+    clock; its id, or None when there is none to take."""
+    with db.transaction() as s:
+        return reuse_run(s, study_id, config, _now(db))
 
 
 def mark_cancelled(db: Database, job_id: int, worker_id: str, result: dict[str, Any] | None = None) -> bool:

@@ -14,8 +14,13 @@ from typing import Any
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from jobs.validation import InvalidInput, validate_train_config
+from jobs.vocabulary import JobStatus
 from storage.job_rows import add_job
 from storage.models import Job, Study
+
+# A run another study may take as one of its own: one that has trained its whole budget or may still do so.
+REUSABLE = (JobStatus.SUCCEEDED, JobStatus.RUNNING, JobStatus.QUEUED)
 
 
 def create_study(s: Session, *, name: str | None, definition: str, spec: dict[str, Any], evaluations: list[dict[str, Any]]) -> Study:
@@ -46,3 +51,35 @@ def queue_evaluations(s: Session, run_id: int, now) -> list[int]:
         jobs.append(add_job(s, now, "evaluate", {**ev["config"], "run_id": run.id}, run_id=run.id, study_id=study.id,
                             priority=run.priority + 1, max_attempts=run.max_attempts, total_timesteps=ev["episodes"]))
     return [j.id for j in jobs]
+
+
+def reuse_run(s: Session, study_id: int, config: dict[str, Any], now) -> int | None:
+    """Make a training run that belongs to no study and has exactly ``config`` (a validated TrainConfig's JSON)
+    one of study ``study_id``'s runs instead of training it again: the furthest along of those that succeeded,
+    are running or are queued (a cancel asked for rules one out), the oldest first. One that has succeeded gets
+    the study's evaluations now, as it would have when it succeeded; one still unfinished gets them when it
+    succeeds (``storage.queue.complete``: both lock the run's row, so exactly one of the two queues them). Its
+    id, or None."""
+    rows = s.scalars(select(Job).where(
+        Job.kind == "train", Job.study_id.is_(None), Job.status.in_([x.value for x in REUSABLE]), Job.cancel_requested.is_(False),
+        Job.action_space == config["action_space"], Job.clearance_mm == config["clearance_mm"], Job.seed == config["seed"],
+        Job.preset == config["preset"],
+    ).order_by(Job.id).with_for_update()).all()
+    rank = {status.value: i for i, status in enumerate(REUSABLE)}
+    for run in sorted(rows, key=lambda r: rank[r.status]):
+        if _same_config(run.config, config):
+            run.study_id = study_id
+            s.flush()
+            if run.status == JobStatus.SUCCEEDED:
+                queue_evaluations(s, run.id, now)
+            return run.id
+    return None
+
+
+def _same_config(stored: dict[str, Any], config: dict[str, Any]) -> bool:
+    """Whether a stored run's config is ``config`` once both are read by today's code (a field added since the
+    run was queued has its default in both)."""
+    try:
+        return validate_train_config(stored).model_dump(mode="json") == config
+    except InvalidInput:
+        return False  # a config today's code no longer accepts is no run of a study made today

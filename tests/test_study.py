@@ -214,6 +214,35 @@ def test_report_view_draws_every_panel(api, smoke_study, browser, tmp_path):  # 
     assert console_errors(browser) == []
 
 
+@pytest.mark.skipif(not (CHROMIUM and DRIVER), reason="needs Debian's chromium and chromium-driver (make test installs them where apt works)")
+def test_the_form_starts_a_study_that_reuses_a_trained_run(api, browser):  # noqa: F811 (the browser fixture)
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support.ui import Select
+
+    run = _trained(api, seed=4)
+    browser.get(api.base + "/#/studies")
+    form = wait_js(browser, "return document.querySelector('#study-form')", what="the form")
+    Select(form.find_element(By.NAME, "study")).select_by_value("smoke")
+    form.find_element(By.NAME, "overrides").send_keys(
+        json.dumps({"grid": {"action_space": ["joint_position"], "clearance_mm": [2.0], "seed": [4]}}))
+    form.find_element(By.NAME, "reuse_runs").click()
+    assert browser.execute_script("return document.querySelector('#study-form').reuse_runs.checked") is True
+    form.find_element(By.CSS_SELECTOR, "button[type=submit]").click()
+    study_id = int(wait_js(browser, "const m = location.hash.match(/^#\\/studies\\/(\\d+)$/); return m && m[1];", what="the study's page"))
+    assert api.call("GET", f"/api/studies/{study_id}")["run_ids"] == [run["id"]]
+    assert console_errors(browser) == []
+
+
+def _trained(api, seed: int) -> dict:
+    """A smoke run at joint position, 2 mm, trained through the service (outside any study)."""
+    run = api.call("POST", "/api/runs", {"action_space": "joint_position", "clearance_mm": 2.0, "seed": seed, "preset": "smoke"}, status=201)
+    end = time.monotonic() + 300
+    while (status := api.call("GET", f"/api/runs/{run['id']}")["status"]) != "succeeded":
+        assert status in ("queued", "running") and time.monotonic() < end, status
+        time.sleep(0.5)
+    return run
+
+
 def _renumbered(node, ids: dict[int, int], study: tuple[int, int]):
     """``node`` with every job id (under run_id, run_ids, evaluation_ids, ... and in "run N" of a text) taken
     through ``ids``, and study ``study[0]``'s links made ``study[1]``'s."""
@@ -264,3 +293,18 @@ def test_a_study_carried_in_a_bundle_reports_the_same(api, smoke_study, tmp_path
     assert not differences, "\n".join(differences)
     done = subprocess.run([*cli, "import", str(out), "--url", api.base], capture_output=True, text=True, timeout=300)
     assert done.returncode == 2 and "was imported already" in done.stderr  # once
+
+
+def test_a_study_takes_a_run_already_trained_instead_of_training_it_again(api):
+    """``dualarm study --reuse-runs``: a run trained before the study with exactly a grid point's config is that
+    point's run: nothing trains again, the study's evaluations run on it and its learning panel reads it."""
+    run = _trained(api, seed=3)
+    grid = ["--set", 'grid.action_space=["joint_position"]', "--set", "grid.clearance_mm=[2.0]", "--set", "grid.seed=[3]"]
+    done = subprocess.run([sys.executable, "-m", "dualarm.cli", "study", "smoke", *grid, "--reuse-runs", "--wait", "--url", api.base],
+                          capture_output=True, text=True, timeout=420)
+    made = re.search(r"study (\d+) \(smoke\): 1 runs \(1 succeeded\)", done.stdout)
+    assert done.returncode == 0 and made, (done.stdout, done.stderr)
+    study = api.call("GET", f"/api/studies/{made.group(1)}")
+    assert study["run_ids"] == [run["id"]] and study["evaluations"] == {"succeeded": 3}, study
+    report = api.call("GET", f"/api/studies/{study['id']}/report")
+    assert [g["run_ids"] for g in report["panels"]["learning"]["data"]["groups"]] == [[run["id"]]], report["panels"]["learning"]["data"]

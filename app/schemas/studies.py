@@ -22,6 +22,11 @@ class StudyCreate(BaseModel):
                     "{\"grid\": {\"seed\": [0]}, \"run\": {\"total_timesteps\": 5000}, \"evaluations\": {\"transfer\": null}}",
     )
     priority: int = Priority
+    reuse_runs: bool = Field(
+        default=False,
+        description="take a run already queued, running or succeeded with exactly a grid point's config (and in no "
+                    "study) as that point's run instead of training it again; a succeeded one gets its evaluations now",
+    )
 
 class StudyOut(BaseModel):
     id: int

@@ -44,7 +44,10 @@ class StudyService:
     # --- create, read, cancel --------------------------------------------------------------------
 
     def create(self, definition: str, *, name: str | None, overrides: dict[str, Any], priority: int,
-               idempotency: KeyClaim | None = None) -> StudyOut:
+               reuse_runs: bool = False, idempotency: KeyClaim | None = None) -> StudyOut:
+        """Queue a study: its definition with ``overrides``, its runs at ``priority``; with ``reuse_runs`` a run
+        already queued, running or trained with exactly a grid point's config (and in no study) is taken as
+        that point's run instead of a new one (``storage.studies.reuse_run``)."""
         try:
             p = plan(definition, overrides, max_runs=self.max_runs)
         except StudyError as exc:
@@ -56,13 +59,15 @@ class StudyService:
             if idempotency is not None:
                 record_key(s, idempotency, study_id)  # the runs follow: a retry of a study cut short returns it as it is
         for config in p.runs:
+            if reuse_runs and queue.reuse_for_study(self.db, study_id, config.model_dump(mode="json")) is not None:
+                continue
             self.runs.create(config, priority=priority, max_attempts=p.spec.max_attempts, study_id=study_id)
         return self.get(study_id)
 
     def submit(self, body: StudyCreate, *, idempotency: KeyClaim | None = None) -> StudyOut:
         """The create route's call (``app.deps.Creates``)."""
         return self.create(body.study, name=body.name, overrides=body.overrides, priority=body.priority,
-                           idempotency=idempotency)
+                           reuse_runs=body.reuse_runs, idempotency=idempotency)
 
     def out(self, study_id: int) -> StudyOut:
         return self.get(study_id)

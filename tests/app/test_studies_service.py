@@ -83,3 +83,40 @@ def test_the_q_desired_panel_shows_the_largest_recorded_push(services, make_env)
     # run has no evaluation: no reaction, and nothing that could refute one
     assert panel["data"]["reaction"]["departure_rad"] == 0.0 and len(panel["data"]["reference"]) == 2
     assert panel["verdict"] == "inconclusive" and f"run {run.id} did not converge" in panel["claims"][0]["why"]
+
+
+def test_a_study_reuses_the_runs_it_would_train_and_only_those(services):
+    """``reuse_runs``: a run with exactly a grid point's config and in no study is that point's run (a trained one
+    gets its evaluations at once, a queued one when it succeeds); any other run is left alone."""
+    from jobs.study import plan
+
+    db = services.db
+    one_space = {"grid": {"action_space": ["joint_position"]}}  # 2 runs: 2 mm (3 evaluations) and 0.5 mm (2)
+    at_2mm, at_05mm = (c.model_dump(mode="json") for c in plan("smoke", one_space, max_runs=50).runs)
+    trained = services.runs.create(at_2mm, priority=0, max_attempts=3)
+    assert queue.complete(db, _claim(db, "train").id, "w")
+    waiting = services.runs.create(at_05mm, priority=0, max_attempts=3)
+    others = [services.runs.create({**at_2mm, "seed": 7}, priority=0, max_attempts=3),  # another config
+              services.runs.create({**at_05mm, "initial_offset": 0.05}, priority=0, max_attempts=3)]
+    failed = services.runs.create(at_2mm, priority=0, max_attempts=1)  # the same config, but it failed: not reused
+    with db.transaction() as s:
+        s.get(type(trained), failed.id).status = "failed"
+
+    study = services.studies.create("smoke", name="r", overrides=one_space, priority=0, reuse_runs=True)
+    assert sorted(study.run_ids) == sorted([trained.id, waiting.id])  # nothing new queued
+    assert study.runs == {"succeeded": 1, "queued": 1}
+    assert len(study.evaluation_ids) == 3  # the trained run's, queued now
+    evaluations = [queue.get_job(db, i) for i in study.evaluation_ids]
+    assert {e.run_id for e in evaluations} == {trained.id} and {e.study_id for e in evaluations} == {study.id}
+    # the queued one gets its own when it succeeds, as a run of the study
+    assert queue.claim(db, "w", lease_s=60, kinds=["train"]).id == waiting.id
+    assert queue.complete(db, waiting.id, "w")
+    assert len(services.studies.get(study.id).evaluation_ids) == 5
+    # the others are no study's; a second study with reuse takes nothing already taken
+    assert all(services.runs.get(o.id).study_id is None for o in [*others, failed])
+    second = services.studies.create("smoke", name="r2", overrides=one_space, priority=0, reuse_runs=True)
+    assert not {trained.id, waiting.id} & set(second.run_ids) and len(second.run_ids) == 2
+    # without it, a study trains every point again
+    third = services.studies.create("smoke", name="r3", overrides={"grid": {"action_space": ["joint_position"], "seed": [7]}},
+                                    priority=0)
+    assert others[0].id not in third.run_ids

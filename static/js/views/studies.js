@@ -15,6 +15,7 @@ export async function render(root) {
         <label>definition <select name="study">${m.studies.map((d) => html`<option value="${d.name}">${d.name}</option>`)}</select></label>
         <label>name <input name="name" maxlength="200" placeholder="optional"></label>
         <label style="grid-column: span 2">overrides (JSON) <textarea name="overrides" rows="2" placeholder='{"grid": {"seed": [0]}}'></textarea></label>
+        <label title="take a run already queued, running or trained with exactly a grid point's config (in no study) instead of training it again"><input type="checkbox" name="reuse_runs"> reuse runs already here</label>
         <div><button type="submit">Start</button></div>
       </form>
       <p class="muted" id="study-desc"></p>
@@ -33,7 +34,7 @@ export async function render(root) {
     err.textContent = "";
     let overrides = {};
     try { overrides = form.overrides.value.trim() ? JSON.parse(form.overrides.value) : {}; } catch (e) { err.textContent = `overrides: not JSON (${e.message})`; return; }
-    const body = { study: form.study.value, overrides };
+    const body = { study: form.study.value, overrides, reuse_runs: form.reuse_runs.checked };
     if (form.name.value.trim()) body.name = form.name.value.trim();
     try {
       const s = await api.post("/api/studies", body);
