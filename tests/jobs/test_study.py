@@ -108,13 +108,18 @@ def test_a_run_for_tables_overrides_merge_with_the_runs():
                    "cartesian_impedance": (0.9, 3e-4, None), "variable_impedance": (0.9, 3e-4, None)}
 
 
-def test_paper_reduced_trains_joint_position_without_the_cloning_term():
-    """docs/RESULTS.md, session 13: joint position inserted 47/50 without the cloning term (every clone 0-4/50)."""
-    by_space = {r.action_space: r for r in plan("paper-reduced", max_runs=100).runs}
-    jp, ci = by_space["joint_position"], by_space["cartesian_impedance"]
-    assert (jp.bc_weight, jp.bc_pretrain_steps, jp.joint_residual) == (0.0, 0, True)
-    assert (ci.bc_weight, ci.bc_pretrain_steps, ci.joint_residual) == (5.0, 10_000, False)
-    assert jp.demo_batch_share == ci.demo_batch_share == 0.5 and jp.demo_starts == ci.demo_starts == 0.25
+def test_paper_reduced_gives_each_action_space_its_best_measured_recipe():
+    """docs/RESULTS.md: joint position without the cloning term (sessions 13-14) and with an annealed rate
+    (session 15); variable impedance with BC weight 20 and the anneal (session 13); Cartesian impedance as it
+    reached >= 90% at three seeds. The 2 mm runs are queued first."""
+    runs = plan("paper-reduced", max_runs=100).runs
+    by_space = {r.action_space: r for r in runs}
+    jp, ci, vi = by_space["joint_position"], by_space["cartesian_impedance"], by_space["variable_impedance"]
+    assert (jp.bc_weight, jp.bc_pretrain_steps, jp.joint_residual, jp.overrides.learning_rate_final) == (0.0, 0, True, 1e-4)
+    assert (ci.bc_weight, ci.bc_pretrain_steps, ci.joint_residual, ci.overrides.learning_rate_final) == (5.0, 10_000, False, None)
+    assert (vi.bc_weight, vi.bc_pretrain_steps, vi.q_filter, vi.overrides.learning_rate_final) == (20.0, 10_000, False, 1e-4)
+    assert {r.demo_batch_share for r in runs} == {0.5} and {r.demo_starts for r in runs} == {0.25}
+    assert [r.clearance_mm for r in runs] == [2.0] * 6 + [0.5] * 6
 
 
 def test_unknown_definition():
