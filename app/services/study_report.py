@@ -218,10 +218,11 @@ def _rate_text(r: dict) -> str:
 
 
 def _ms(values: Sequence[float]) -> tuple[float | None, float | None]:
+    """Mean and standard deviation; no deviation from a single value (one run is no spread over runs)."""
     if not len(values):
         return None, None
     a = np.asarray(values, dtype=float)
-    return float(a.mean()), float(a.std())
+    return float(a.mean()), (float(a.std()) if len(a) > 1 else None)
 
 
 def _group_key(run: RunInfo) -> tuple[str, float]:

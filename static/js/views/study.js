@@ -11,6 +11,8 @@ const ORDER = ["learning", "disturbance", "peg_offset", "q_desired", "transfer"]
 const runLinks = (ids) => html`${ids.map((id, i) => html`${i ? " " : ""}<a href="#/runs/${id}">${id}</a>`)}`;
 const counts = (c) => Object.entries(c).map(([k, v]) => `${v} ${k}`).join(", ") || "none";
 const ci = (c) => (c ? `(${fmt(c[0])}–${fmt(c[1])})` : "");
+// mean ± std over runs; one run has no spread to show
+const meanStd = (m, s) => (m === null || m === undefined ? "–" : s === null || s === undefined ? `${fmt(m)} (one run)` : `${fmt(m)} ± ${fmt(s)}`);
 const binLabel = (b) => (b.hi_mm === null ? `≥${b.lo_mm}` : `${b.lo_mm}-${b.hi_mm}`);
 const clearances = (items) => [...new Set(items.map((g) => g.clearance_mm))].sort((a, b) => b - a);
 
@@ -38,7 +40,7 @@ function drawLearning(el, panel, xAxis) {
     lineChart(box, `study-learning-${c}`, { xLabel: xAxis === "epoch" ? "epochs" : "env steps", yLabel: "physical success", yRange: [0, 1], bands });
   }
   el.querySelector(".panel-table").innerHTML = html`<table><thead><tr><th>action space</th><th>clearance</th><th>last evaluation, mean ± std over runs</th><th title="interquartile mean over runs, 95% stratified bootstrap interval (rliable)">IQM (95%)</th><th>last ${panel.data.converge_k} evaluations pooled (95%)</th><th title="a run converged: its last ${panel.data.converge_k} evaluations all >= ${panel.data.converged_at}">converged runs</th><th>env steps trained</th><th>runs</th></tr></thead><tbody>
-    ${groups.map((g) => html`<tr><td>${g.action_space}</td><td>${g.clearance_mm} mm</td><td>${fmt(g.final.mean)} ± ${fmt(g.final.std)}</td><td>${fmt(g.final.iqm)} ${ci(g.final.iqm_ci)}</td><td>${fmt(g.final.last_k)} ${ci(g.final.last_k_ci)} of ${g.final.last_k_episodes}</td><td>${g.final.converged_runs} of ${g.final.n_runs}</td><td>${g.runs.map((r) => r.env_steps).join(", ")}</td><td>${runLinks(g.run_ids)}</td></tr>`)}</tbody></table>`;
+    ${groups.map((g) => html`<tr><td>${g.action_space}</td><td>${g.clearance_mm} mm</td><td>${meanStd(g.final.mean, g.final.std)}</td><td>${fmt(g.final.iqm)} ${ci(g.final.iqm_ci)}</td><td>${fmt(g.final.last_k)} ${ci(g.final.last_k_ci)} of ${g.final.last_k_episodes}</td><td>${g.final.converged_runs} of ${g.final.n_runs}</td><td>${g.runs.map((r) => r.env_steps).join(", ")}</td><td>${runLinks(g.run_ids)}</td></tr>`)}</tbody></table>`;
 }
 
 function drawDisturbance(el, panel) {
@@ -75,7 +77,7 @@ function drawPegOffset(el, panel) {
     lineChart(el.querySelector(`[id="study-peg_offset-${c}"]`), `study-peg_offset-${c}`, { xLabel: "peg offset, mm (band: Wilson 95% interval)", yLabel: "physical success", yRange: [0, 1], bands });
   }
   el.querySelector(".panel-table").innerHTML = html`<table><thead><tr><th>action space</th><th>clearance</th><th>offset</th><th>success, episodes pooled (95%)</th><th>mean ± std over runs</th><th>runs</th></tr></thead><tbody>
-    ${points.map((p) => html`<tr><td>${p.action_space}</td><td>${p.clearance_mm} mm</td><td>${p.offset_mm} mm</td><td>${p.k}/${p.n} = ${fmt(p.success)} ${ci(p.success_ci)}</td><td>${fmt(p.mean_success)} ± ${fmt(p.std_success)}</td><td>${runLinks(p.run_ids)}</td></tr>`)}</tbody></table>`;
+    ${points.map((p) => html`<tr><td>${p.action_space}</td><td>${p.clearance_mm} mm</td><td>${p.offset_mm} mm</td><td>${p.k}/${p.n} = ${fmt(p.success)} ${ci(p.success_ci)}</td><td>${meanStd(p.mean_success, p.std_success)}</td><td>${runLinks(p.run_ids)}</td></tr>`)}</tbody></table>`;
 }
 
 function drawQDesired(el, panel) {
@@ -98,7 +100,7 @@ function drawTransfer(el, panel) {
   barChart(el.querySelector("#study-transfer"), "study-transfer", { yLabel: "physical success (whisker: Wilson 95%)", yRange: [0, 1],
     bars: bars.map((b) => ({ label: SHORT[b.action_space] ?? b.action_space, mean: b.success, lo: b.success_ci?.[0], hi: b.success_ci?.[1] })) });
   el.querySelector(".panel-table").innerHTML = html`<table><thead><tr><th>action space</th><th>success, episodes pooled (95%)</th><th>mean ± std over runs</th><th>runs</th></tr></thead><tbody>
-    ${bars.map((b) => html`<tr><td>${b.action_space}</td><td>${b.k}/${b.n} = ${fmt(b.success)} ${ci(b.success_ci)}</td><td>${fmt(b.mean_success)} ± ${fmt(b.std_success)}</td><td>${runLinks(b.run_ids)}</td></tr>`)}</tbody></table>`;
+    ${bars.map((b) => html`<tr><td>${b.action_space}</td><td>${b.k}/${b.n} = ${fmt(b.success)} ${ci(b.success_ci)}</td><td>${meanStd(b.mean_success, b.std_success)}</td><td>${runLinks(b.run_ids)}</td></tr>`)}</tbody></table>`;
 }
 
 const DRAW = { learning: drawLearning, disturbance: drawDisturbance, peg_offset: drawPegOffset, q_desired: drawQDesired, transfer: drawTransfer };
