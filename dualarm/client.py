@@ -176,7 +176,7 @@ def cmd_show(args) -> int:
 def cmd_eval(args) -> int:
     client = _client(args)
     body: dict[str, Any] = {"kind": args.kind, "episodes": args.episodes, "cycles": args.cycles, "seed": args.seed, "record": args.record,
-                            "model": args.model}
+                            "model": args.model, "priority": args.priority}
     if args.settings:
         try:
             body["settings"] = [float(v) for v in args.settings.split(",") if v.strip()]
@@ -359,6 +359,7 @@ def add_client_commands(sub) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--record", type=int, default=0, help="record the first N episodes of each setting")
     p.add_argument("--model", default="auto", choices=MODEL_CHOICES)
+    p.add_argument("--priority", type=int, default=0, help="higher first: e.g. ahead of a study's queued runs")
     p.add_argument("--wait", action="store_true")
     p.set_defaults(func=_guard(cmd_eval))
 

@@ -104,6 +104,7 @@ def _cli(url, *args):
 def test_the_client_commands_and_their_exit_codes(live_server):
     import json
     import re
+    import sqlite3
 
     url, tmp = live_server
     out = _cli(url, "submit", "--action-space", "joint_position", "--clearance-mm", "2", "--seed", "4", "--preset", "smoke")
@@ -113,8 +114,11 @@ def test_the_client_commands_and_their_exit_codes(live_server):
     assert out.returncode == 0 and "joint_position-2mm-smoke-seed4" in out.stdout and "1 of 1 runs" in out.stdout
     out = _cli(url, "show", str(run_id))
     assert out.returncode == 0 and json.loads(out.stdout)["config"]["seed"] == 4
-    out = _cli(url, "eval", str(run_id), "--kind", "disturbance", "--settings", "0,20", "--episodes", "2")
+    out = _cli(url, "eval", str(run_id), "--kind", "disturbance", "--settings", "0,20", "--episodes", "2", "--priority", "7")
     assert out.returncode == 0 and f"of run {run_id} queued (disturbance)" in out.stdout, out.stderr
+    evaluation_id = int(re.match(r"evaluation (\d+) ", out.stdout).group(1))
+    with sqlite3.connect(tmp / "dualarm.db") as db:  # the queue's order is not in the API: read the row
+        assert db.execute("SELECT priority FROM jobs WHERE id = ?", (evaluation_id,)).fetchone() == (7,)
     sweep = tmp / "sweep.json"
     sweep.write_text(json.dumps({"base": {"preset": "smoke", "clearance_mm": 2, "action_space": "cartesian_impedance"},
                                  "grid": {"seed": [0, 1]}}))
