@@ -237,7 +237,8 @@ def cmd_study(args) -> int:
     study = client.create("/api/studies", body)
     states = ", ".join(f"{n} {status}" for status, n in sorted(study["runs"].items()))
     print(f"study {study['id']} ({study['definition']}): {len(study['run_ids'])} runs ({states}), "
-          f"{study['evaluations_planned']} evaluations to follow as they succeed; report: /api/studies/{study['id']}/report, "
+          f"{study['evaluations_planned']} evaluations ({len(study['evaluation_ids'])} queued now, the rest as its runs succeed); "
+          f"report: /api/studies/{study['id']}/report, "
           f"#/studies/{study['id']} in the UI")
     if not args.wait:
         return 0
