@@ -28,6 +28,7 @@ class RunLayout:
     COUNTERS: ClassVar[str] = "counters.json"
     REPLAY_BUFFER: ClassVar[str] = "replay_buffer.npz"
     LEGACY_REPLAY_BUFFER: ClassVar[str] = "replay_buffer.pkl"  # SB3's pickle, in checkpoints before replay_buffer.npz
+    LABELLED_STATES: ClassVar[str] = "labelled_states.npz"  # a DAgger run's labels (dagger_rounds), beside the buffer
 
     @property
     def model(self):

@@ -20,12 +20,15 @@ from envs import EnvConfig
 from envs.config import (
     CLEARANCE_MM_MAX, DISTURBANCE_N_MAX, INITIAL_OFFSET_MAX, PEG_OFFSET_MM_MAX, ActionSpace, CartesianOrientation, JointTarget,
 )
+from jobs.seeds import SEED_STRIDE
 from jobs.vocabulary import PRESET_NAMES, Curriculum, PresetName
 
 PRESET_DIR = Path(__file__).with_name("presets")
 
 PositiveInt = Annotated[int, Field(ge=1)]
 DEMO_BATCH_SHARE_MAX = 0.9  # at least a tenth of every batch stays the policy's own experience
+DEMO_EPISODES_MAX = SEED_STRIDE  # demonstrations and DAgger episodes share a run's block of demonstration starts
+DAGGER_ROUNDS_MAX = 20
 
 
 class _Strict(BaseModel):
@@ -157,7 +160,7 @@ class TrainConfig(_Strict):
         default="absolute", description="joint_position: the action is q_desired (absolute, the paper) or a change of q (delta)"
     )
     demonstrations: int = Field(
-        default=0, ge=0, le=1000,
+        default=0, ge=0, le=DEMO_EPISODES_MAX,
         description="oracle episodes put into the replay buffer before training (DDPGfD-style; 0: none, the plain recipe)",
     )
     curriculum: Curriculum = Field(
@@ -184,6 +187,15 @@ class TrainConfig(_Strict):
     bc_pretrain_steps: int = Field(
         default=0, ge=0, le=200_000,
         description="gradient steps of behaviour cloning on the demonstrations before the first online step (0: none; needs demo_batch_share)",
+    )
+    dagger_rounds: int = Field(
+        default=0, ge=0, le=DAGGER_ROUNDS_MAX,
+        description="rounds of DAgger after the BC pretraining: the cloned policy runs dagger_episodes episodes, the "
+                    "oracle labels every state it visits, the clone is refitted on demonstrations and labels "
+                    "(bc_pretrain_steps), and the labels stay in the cloning term (0: none; needs bc_pretrain_steps)",
+    )
+    dagger_episodes: int = Field(
+        default=25, ge=1, le=DEMO_EPISODES_MAX, description="the cloned policy's episodes per DAgger round",
     )
     demo_starts: float = Field(
         default=0.0, ge=0.0, le=1.0,
@@ -232,7 +244,7 @@ class TrainConfig(_Strict):
 
     def uses_demo_sac(self) -> bool:
         """Whether the run needs the demonstration-aware SAC (any recipe option on) rather than plain SB3 SAC."""
-        return bool(self.demo_batch_share or self.bc_weight or self.bc_pretrain_steps or self.demo_starts
+        return bool(self.demo_batch_share or self.bc_weight or self.bc_pretrain_steps or self.dagger_rounds or self.demo_starts
                     or self.critic_layer_norm or self.normalize_observations or self.applies_joint_residual())
 
     def _check_demo_options(self, preset: Preset) -> None:
@@ -246,6 +258,14 @@ class TrainConfig(_Strict):
             value = getattr(self, name)
             if value and not self.demo_batch_share:
                 raise ValueError(f"{name}={value} needs demo_batch_share > 0 (the demonstrations' own buffer; got 0)")
+        if self.dagger_rounds and not self.bc_pretrain_steps:
+            raise ValueError(f"dagger_rounds={self.dagger_rounds} needs bc_pretrain_steps > 0 (each round refits the clone; got 0)")
+        oracle_episodes = self.demonstrations + self.dagger_rounds * self.dagger_episodes
+        if self.dagger_rounds and oracle_episodes > DEMO_EPISODES_MAX:
+            raise ValueError(
+                f"demonstrations={self.demonstrations} and dagger_rounds={self.dagger_rounds} x dagger_episodes="
+                f"{self.dagger_episodes} are {oracle_episodes} episodes from the run's demonstration starts: at most "
+                f"{DEMO_EPISODES_MAX}")
         if self.bc_on_samples and not (self.bc_weight or self.bc_pretrain_steps):
             raise ValueError("bc_on_samples=True needs bc_weight > 0 or bc_pretrain_steps > 0 (it changes the cloning term; got neither)")
         if self.demonstrations:
@@ -350,6 +370,8 @@ _NAME_MARKS = {
     "bc_weight": lambda v: f"bc{v:g}",
     "bc_on_samples": lambda v: "bcsample",
     "bc_pretrain_steps": lambda v: f"pre{v}",
+    "dagger_rounds": lambda v: f"dagger{v}",
+    "dagger_episodes": lambda v: f"x{v}",
     "demo_starts": lambda v: f"dstarts{v:g}",
     "critic_layer_norm": lambda v: "ln",
     "normalize_observations": lambda v: "norm",
@@ -369,6 +391,8 @@ def run_name(job) -> str:
     fields = TrainConfig.model_fields
     for key, mark in _NAME_MARKS.items():
         if key in ("joint_target", "joint_residual") and c.get("action_space") != "joint_position":
+            continue
+        if key == "dagger_episodes" and not c.get("dagger_rounds"):
             continue
         if key in c and c[key] != fields[key].default:
             name += "-" + mark(c[key])

@@ -48,7 +48,8 @@ def test_every_field_is_an_option_and_each_value_comes_through():
     changed = {"action_space": "variable_impedance", "clearance_mm": 0.5, "seed": 7, "preset": "demos",
                "total_timesteps": 1234, "initial_offset": 0.05, "disturbance_n": 2.0, "peg_offset_mm": 0.5,
                "cartesian_orientation": "fixed", "joint_target": "delta", "demonstrations": 3, "curriculum": "start_spread",
-               "demo_batch_share": 0.3, "bc_weight": 2.0, "q_filter": False, "bc_on_samples": True, "bc_pretrain_steps": 5, "demo_starts": 0.1,
+               "demo_batch_share": 0.3, "bc_weight": 2.0, "q_filter": False, "bc_on_samples": True, "bc_pretrain_steps": 5,
+               "dagger_rounds": 2, "dagger_episodes": 4, "demo_starts": 0.1,
                "critic_layer_norm": True, "normalize_observations": True, "joint_residual": True}
     assert set(changed) == FIELDS - {"overrides", "epochs"}, "give the new field a value here"
     argv = []

@@ -297,16 +297,16 @@ def test_a_cold_stop_kills_the_job_at_once_and_gives_it_back(tmp_path):
 def test_a_smoke_run_with_every_demonstration_option_runs_through_a_worker_and_its_model_is_evaluated(service):
     db = service.database
     options = {"demonstrations": 2, "demo_batch_share": 0.5, "bc_weight": 1.0, "bc_pretrain_steps": 5, "demo_starts": 0.5,
-               "critic_layer_norm": True, "normalize_observations": True}
+               "critic_layer_norm": True, "normalize_observations": True, "dagger_rounds": 1, "dagger_episodes": 2}
     run = enqueue_training(db, {**SMOKE, **options})
     evaluation = enqueue_evaluation(db, {"run_id": run.id, "kind": "standard", "episodes": 2, "model": "best"})
     w = service.start_worker("--exit-when-idle")
     assert w.wait(timeout=300) == 0, service.log()
     r = job(db, run.id)
     assert r.status == "succeeded" and r.timesteps_done == 300, r.error
-    names = {n for n in ("train/bc_loss", "train/q_filter_accept", "train/demo_start_k", "train/demonstration_successes")
-             if metric_steps(db, run.id, n)}
-    assert names == {"train/bc_loss", "train/q_filter_accept", "train/demo_start_k", "train/demonstration_successes"}
+    expected = {"train/bc_loss", "train/q_filter_accept", "train/demo_start_k", "train/demonstration_successes",
+                "train/dagger_labelled_states"}
+    assert {n for n in expected if metric_steps(db, run.id, n)} == expected
     e = job(db, evaluation.id)
     assert e.status == "succeeded" and e.result["settings"][0]["episodes"] == 2, e.error
     # a smoke run never inserts, so it has no best model: the evaluation of its "best" used the final model and says so

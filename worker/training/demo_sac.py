@@ -16,6 +16,10 @@
   steps, the pre-tanh standard deviation was 0.4-7 per action dimension, i.e. saturated, bang-bang exploration.
 - **BC pretraining** (``bc_pretrain_steps``): that many gradient steps of the cloning term alone on demonstration
   batches before the first online step, so that the first episodes are the cloned policy's.
+- **Labelled states** (``dagger_rounds``; DAgger, Ross et al. 2011): states the cloned policy visited, each with the
+  oracle's action there (``attach_labels``; made by ``worker.training.train``). They are cloned beside the
+  demonstrations, in pretraining and in the cloning term, in proportion to their number (a labelled state weighs
+  what a demonstration state does); they never reach the critics (the executed action was the policy's).
 - **LayerNorm in the critics** (``critic_layer_norm``; RLPD) and **observation standardisation**
   (``normalize_observations``): built into the policy class (``DemoPolicy``, ``NormalizingExtractor``), so that a
   saved zip holds them and ``stable_baselines3.SAC.load`` alone predicts with them.
@@ -186,15 +190,21 @@ class DemoSAC(CountingSAC):
         self.q_filter = bool(q_filter)
         self.bc_pretrain_steps = int(bc_pretrain_steps)
         self.demo_buffer = None
+        self.labels = None  # LabelledStates (worker.training.demonstrations), or None
         self.demo_stats: dict[str, float] = {}
         self.bc_pretrained = False
         super().__init__(*args, **kwargs)
 
     def _excluded_save_params(self) -> list[str]:
-        return super()._excluded_save_params() + ["demo_buffer", "demo_stats"]
+        return super()._excluded_save_params() + ["demo_buffer", "demo_stats", "labels"]
 
     def attach_demonstrations(self, buffer) -> None:
         self.demo_buffer = buffer
+
+    def attach_labels(self, labels) -> None:
+        """The labelled states (``LabelledStates``) the cloning reads beside the demonstrations; the same object is
+        read at every step, so labels added to it later count from then on."""
+        self.labels = labels
 
     # --- batches --------------------------------------------------------------------------------
 
@@ -233,16 +243,40 @@ class DemoSAC(CountingSAC):
         u = mean + log_std.exp() * th.randn_like(mean) if self.bc_on_samples else mean
         return ((th.tanh(u) - actions) ** 2).sum(dim=1)
 
+    def _label_rows(self, rows: int, of_total: bool) -> int:
+        """How many labelled states go with ``rows`` demonstration rows so that both weigh by their number: of a
+        batch of ``rows`` (``of_total``, pretraining), or added to ``rows`` demonstration rows (the cloning term)."""
+        n_labels = len(self.labels) if self.labels is not None else 0
+        if n_labels == 0 or rows == 0:
+            return 0
+        n_demo = max(1, self.demo_buffer.size() * self.demo_buffer.n_envs) if self.demo_buffer is not None else 1
+        if of_total:
+            return min(rows - 1, int(round(rows * n_labels / (n_labels + n_demo))))
+        return int(round(rows * n_labels / n_demo))
+
+    def _with_labels(self, observations: dict[str, th.Tensor], actions: th.Tensor,
+                     n_labels: int) -> tuple[dict[str, th.Tensor], th.Tensor]:
+        """``observations`` and ``actions`` with ``n_labels`` labelled states (uniformly drawn) appended."""
+        if n_labels == 0:
+            return observations, actions
+        idx = np.random.randint(0, len(self.labels), size=n_labels)
+        extra = {k: th.as_tensor(v[idx], device=self.device) for k, v in self.labels.observations.items()}
+        return ({k: th.cat([observations[k], extra[k].to(observations[k].dtype)]) for k in observations},
+                th.cat([actions, th.as_tensor(self.labels.actions[idx], device=self.device, dtype=actions.dtype)]))
+
     def pretrain_bc(self, steps: int, batch_size: int) -> float:
-        """``steps`` gradient steps of the cloning term alone on demonstration batches; returns the last loss."""
+        """``steps`` gradient steps of the cloning term alone on demonstration batches (with labelled states in
+        proportion, where there are any); returns the last loss."""
         self.policy.set_training_mode(True)
         loss_value = float("nan")
         for _ in range(steps):
-            data = self.demo_buffer.sample(batch_size)
+            n_labels = self._label_rows(batch_size, of_total=True)
+            data = self.demo_buffer.sample(batch_size - n_labels)
+            observations, actions = self._with_labels(data.observations, data.actions, n_labels)
             if self.normalizers():
-                self._update_normalizers(data.observations)
-            mean, log_std, _ = self.actor.get_action_dist_params(data.observations)
-            loss = self._bc_error(mean, log_std, data.actions).mean()
+                self._update_normalizers(observations)
+            mean, log_std, _ = self.actor.get_action_dist_params(observations)
+            loss = self._bc_error(mean, log_std, actions).mean()
             self.actor.optimizer.zero_grad()
             loss.backward()
             self.actor.optimizer.step()
@@ -333,10 +367,11 @@ class DemoSAC(CountingSAC):
         return actor_loss.item()
 
     def _bc_term(self, data: DictReplayBufferSamples, n_demo: int, logs: dict[str, list[float]]) -> th.Tensor:
-        """The cloning loss on the batch's first ``n_demo`` rows (the demonstrations'), a mean over them, Q-filtered
-        unless ``q_filter`` is off (``q_filter_accept`` is then the share the filter would have kept)."""
+        """The cloning loss on the batch's first ``n_demo`` rows (the demonstrations') and on labelled states in
+        proportion (``attach_labels``), a mean over them, Q-filtered unless ``q_filter`` is off (``q_filter_accept``
+        is then the share the filter would have kept)."""
         obs = {k: v[:n_demo] for k, v in data.observations.items()}
-        demo_actions = data.actions[:n_demo]
+        obs, demo_actions = self._with_labels(obs, data.actions[:n_demo], self._label_rows(n_demo, of_total=False))
         mean, log_std, _ = self.actor.get_action_dist_params(obs)
         pi_actions = th.tanh(mean)  # the deterministic action (SB3's squashed Gaussian's mode)
         with th.no_grad():

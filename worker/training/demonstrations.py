@@ -5,7 +5,8 @@ oracle (``envs.oracle.InsertionOracle``, privileged state) drives the run's own 
 number of episodes, and each transition goes into the run's HER replay buffer exactly as a policy step would
 (HER relabels them too). By default they go into the run's own buffer and nothing else changes; the
 demonstration recipe (``worker.training.demo_sac``) puts them into a buffer of their own instead and keeps
-each successful episode's states for starts (``worker.training.demo_starts``).
+each successful episode's states for starts (``worker.training.demo_starts``). With ``dagger_rounds`` the
+oracle also labels the states the run's own cloned policy visits (``label_rollouts``; DAgger, Ross et al. 2011).
 The demonstrations' env steps are simulated but not the run's: they are reported apart
 (``DemonstrationStats``), never counted in ``env_steps``.
 """
@@ -13,12 +14,20 @@ The demonstrations' env steps are simulated but not the run's: they are reported
 from __future__ import annotations
 
 import dataclasses
+import os
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 
 from envs.oracle import InsertionOracle
 from jobs.seeds import DEMO_SEED_OFFSET, SEED_STRIDE
+from worker.training.policy import FastPolicy
+
+# The oracle's form whose action is a function of the state alone (envs.oracle: the home meeting pose, the smooth
+# insertion rule): the only form that can label a state it did not reach itself. Runs with DAgger rounds make
+# their demonstrations with it too, so that the demonstrations and the labels follow one rule.
+STATE_ONLY_ORACLE = {"meeting": "home", "insertion": "smooth"}
 
 
 
@@ -87,3 +96,81 @@ def add_oracle_demonstrations(model, env: gym.Env, episodes: int, seed: int, buf
             successes += 1
             trajectories.append(DemoTrajectory(np.array(qs), np.array(qds), int(first_success)))
     return DemonstrationStats(episodes=episodes, env_steps=steps, successes=successes, trajectories=tuple(trajectories))
+
+
+@dataclasses.dataclass
+class LabelledStates:
+    """States a policy visited, each with the oracle's action there (a DAgger data set): the policy's observations
+    (the ``Dict`` entries as arrays, one row per state, the episode's own goal) and ``actions`` (rows x action dim).
+    Labels for behaviour cloning only: the executed action was the policy's, so a row is not a transition."""
+
+    observations: dict[str, np.ndarray]
+    actions: np.ndarray
+
+    @classmethod
+    def empty(cls, observation_space, action_dim: int) -> "LabelledStates":
+        return cls({k: np.zeros((0, *s.shape), dtype=np.float32) for k, s in observation_space.spaces.items()},
+                   np.zeros((0, action_dim), dtype=np.float32))
+
+    def __len__(self) -> int:
+        return int(self.actions.shape[0])
+
+    def extend(self, observations: list[dict], actions: list[np.ndarray]) -> None:
+        if not actions:
+            return
+        self.observations = {k: np.concatenate([v, np.stack([np.asarray(o[k], dtype=np.float32) for o in observations])])
+                             for k, v in self.observations.items()}
+        self.actions = np.concatenate([self.actions, np.stack(actions).astype(np.float32)])
+
+    def save(self, path) -> None:
+        """One uncompressed ``.npz`` (the observation entries as ``observations.KEY``), written atomically."""
+        path = Path(path)
+        tmp = path.with_name(path.name + ".tmp")
+        with open(tmp, "wb") as f:
+            np.savez(f, actions=self.actions, **{f"observations.{k}": v for k, v in self.observations.items()})
+        os.replace(tmp, path)
+
+    @classmethod
+    def load(cls, path) -> "LabelledStates":
+        with np.load(path, allow_pickle=False) as npz:
+            observations = {name.split(".", 1)[1]: npz[name] for name in npz.files if name.startswith("observations.")}
+            return cls(observations, npz["actions"])
+
+
+@dataclasses.dataclass(frozen=True)
+class RolloutStats:
+    episodes: int
+    env_steps: int
+    successes: int  # the policy's own episodes that ended inserted
+    disagreement: float  # median over the states of max_i |policy's action_i - oracle's action_i|
+
+
+def label_rollouts(model, env: gym.Env, episodes: int, seed: int, first_index: int,
+                   labels: LabelledStates) -> RolloutStats:
+    """One DAgger round: ``episodes`` episodes of ``model``'s deterministic policy on ``env``, from the run's
+    demonstration starts ``first_index``, ``first_index + 1``, ... (``DEMO_SEED_OFFSET + SEED_STRIDE * seed + i``:
+    never a training, evaluation or selection start); every state visited goes into ``labels`` with the
+    state-only oracle's action there. The executed actions are the policy's (the oracle only labels)."""
+    policy = FastPolicy(model)
+    steps = successes = 0
+    disagreement = []
+    for i in range(episodes):
+        obs, _ = env.reset(seed=DEMO_SEED_OFFSET + SEED_STRIDE * seed + first_index + i)
+        oracle = InsertionOracle(env, **STATE_ONLY_ORACLE)
+        oracle.reset()
+        seen, labelled = [], []
+        done = False
+        info: dict = {}
+        while not done:
+            label = oracle.act()
+            own = np.asarray(policy.predict(obs, deterministic=True)[0], dtype=np.float32)
+            disagreement.append(float(np.max(np.abs(own - label))))
+            seen.append(obs)
+            labelled.append(label)
+            obs, _, terminated, truncated, info = env.step(own)
+            done = terminated or truncated
+            steps += 1
+        labels.extend(seen, labelled)
+        successes += bool(info.get("is_success"))
+    return RolloutStats(episodes=episodes, env_steps=steps, successes=successes,
+                        disagreement=float(np.median(disagreement)) if disagreement else float("nan"))

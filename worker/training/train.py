@@ -5,6 +5,7 @@ Run directory layout::
     config.json                 the validated config and the resolved preset
     metrics.jsonl               metric points (with the file sink)
     checkpoints/latest/         model.zip, replay_buffer.npz (its filled rows), counters.json: enough to resume
+                                (and labelled_states.npz: a DAgger run's labels)
     checkpoints/best/model.zip  the model at its best evaluation
     model.zip                   the final model: plain ``stable_baselines3.SAC.load(path)`` loads it
 """
@@ -38,7 +39,7 @@ from jobs.config import Preset, SacSettings, TrainConfig
 from worker.training.curriculum import StartSpreadCurriculum
 from worker.training.demo_sac import CountingSAC, DemoPolicy, DemoSAC, NormalizingExtractor
 from worker.training.demo_starts import DemoStarts
-from worker.training.demonstrations import add_oracle_demonstrations
+from worker.training.demonstrations import STATE_ONLY_ORACLE, LabelledStates, add_oracle_demonstrations, label_rollouts
 from worker.training.sinks import JsonlFileSink, MetricPoint, MetricSink
 
 
@@ -245,6 +246,9 @@ def _start(config: TrainConfig, preset: Preset, envs: _RunEnvs, latest: Path, si
             # The demonstrations' own buffer and states are not checkpointed: the same seeded oracle episodes
             # make them again (their points at env step 0 were kept).
             stats = _make_demonstrations(model, config, preset, envs.eval, own_buffer, resumed=True)
+        if config.dagger_rounds:
+            # The labels depend on the policy that visited the states: they are checkpointed, not made again.
+            model.attach_labels(_load_labels(latest))
     else:
         # No checkpoint yet (a first attempt that died before its first one): start from scratch,
         # and drop whatever points that attempt wrote (-1: its demonstration points at env step 0 too).
@@ -255,6 +259,8 @@ def _start(config: TrainConfig, preset: Preset, envs: _RunEnvs, latest: Path, si
             stats = _make_demonstrations(model, config, preset, envs.eval, own_buffer)
             sink.write([MetricPoint("train/demonstration_env_steps", float(stats.env_steps), 0, 0, 0.0),
                         MetricPoint("train/demonstration_successes", float(stats.successes), 0, 0, 0.0)])
+        if config.dagger_rounds:
+            sink.write(_dagger(model, config, preset, envs.eval))
     if envs.demo_starts is not None:
         envs.demo_starts.set_trajectories(stats.trajectories)
         if counters.demo_start_k is not None:
@@ -331,7 +337,42 @@ def _make_demonstrations(model: SAC, config: TrainConfig, preset: Preset, env: g
         model.attach_demonstrations(buffer)
     else:
         buffer = _Discard() if resumed else model.replay_buffer
-    return add_oracle_demonstrations(model, env, config.demonstrations, config.seed, buffer=buffer)
+    form = STATE_ONLY_ORACLE if config.dagger_rounds else {}  # the labels' oracle form for the demonstrations too
+    return add_oracle_demonstrations(model, env, config.demonstrations, config.seed, buffer=buffer, **form)
+
+
+def _dagger(model: DemoSAC, config: TrainConfig, preset: Preset, env: gym.Env) -> list[MetricPoint]:
+    """The BC pretraining, then ``dagger_rounds`` rounds of DAgger (Ross et al. 2011): the clone runs
+    ``dagger_episodes`` episodes from the run's demonstration starts after its demonstrations' (its deterministic
+    action, the full start spread), the state-only oracle labels every state it visits, and the clone is
+    refitted on the demonstrations and all labels so far (``bc_pretrain_steps`` each time). The labels stay
+    attached to the model for the cloning term. Returns the rounds' metric points (at env step 0: the rollouts'
+    env steps are reported apart, like the demonstrations')."""
+    labels = LabelledStates.empty(model.observation_space, int(np.prod(model.action_space.shape)))
+    model.attach_labels(labels)
+    batch_size = preset.sac.batch_size
+    model.demo_stats["bc_pretrain_loss"] = model.pretrain_bc(config.bc_pretrain_steps, batch_size)
+    steps = successes = 0
+    for round_ in range(config.dagger_rounds):
+        first = config.demonstrations + round_ * config.dagger_episodes
+        stats = label_rollouts(model, env, config.dagger_episodes, config.seed, first, labels)
+        steps += stats.env_steps
+        successes += stats.successes
+        model.demo_stats["bc_pretrain_loss"] = model.pretrain_bc(config.bc_pretrain_steps, batch_size)
+    model.bc_pretrained = True  # train() must not fit the clone once more on the demonstrations
+    return [MetricPoint("train/dagger_env_steps", float(steps), 0, 0, 0.0),
+            MetricPoint("train/dagger_successes", float(successes), 0, 0, 0.0),  # the clone's own episodes, all rounds
+            MetricPoint("train/dagger_last_round_successes", float(stats.successes), 0, 0, 0.0),
+            MetricPoint("train/dagger_labelled_states", float(len(labels)), 0, 0, 0.0)]
+
+
+def _load_labels(latest: Path) -> LabelledStates:
+    path = latest / RunLayout.LABELLED_STATES
+    try:
+        return LabelledStates.load(path)
+    except Exception as exc:
+        raise CheckpointError(f"checkpoint {latest} has no readable DAgger labels ({type(exc).__name__}: {exc}); "
+                              f"delete {latest} to restart the run from scratch") from exc
 
 
 def _load_checkpoint(latest: Path, env: gym.Env, device: str, algorithm: type[SAC] = CountingSAC) -> tuple[SAC, Counters]:
@@ -408,6 +449,8 @@ def _save_checkpoint(run_dir: Path, model: SAC, counters: Counters, best: bool) 
         tmp.mkdir()
         model.save(tmp / layout.MODEL)
         replay_buffer.save_filled(model.replay_buffer, tmp / layout.REPLAY_BUFFER)
+        if getattr(model, "labels", None) is not None:
+            model.labels.save(tmp / layout.LABELLED_STATES)
         counters.save(tmp / layout.COUNTERS)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -28,6 +28,8 @@ export async function render(root, { query: p }) {
       <label>Q-filter on BC <input name="q_filter" type="checkbox"></label>
       <label>BC on sampled actions <input name="bc_on_samples" type="checkbox"></label>
       <label>BC pretraining steps <input name="bc_pretrain_steps" type="number" min="0"></label>
+      <label>DAgger rounds (oracle labels the clone's states) <input name="dagger_rounds" type="number" min="0"></label>
+      <label>DAgger episodes per round <input name="dagger_episodes" type="number" min="1"></label>
       <label>demo starts (fraction) <input name="demo_starts" type="number" step="any" min="0" max="1"></label>
       <label>critic LayerNorm <input name="critic_layer_norm" type="checkbox"></label>
       <label>normalize observations <input name="normalize_observations" type="checkbox"></label>
