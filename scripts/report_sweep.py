@@ -115,6 +115,8 @@ def recipe(cfg: dict) -> str:
                      + (" on sampled actions" if cfg.get("bc_on_samples") else ""))
     if cfg.get("bc_pretrain_steps"):
         parts.append(f"BC pretraining {cfg['bc_pretrain_steps']}")
+    if cfg.get("dagger_rounds"):
+        parts.append(f"DAgger {cfg['dagger_rounds']} x {cfg.get('dagger_episodes', 25)} episodes")
     if cfg.get("demo_starts"):
         parts.append(f"demo starts {cfg['demo_starts']:g}")
     for key, label in (("critic_layer_norm", "LayerNorm"), ("normalize_observations", "standardised inputs")):
