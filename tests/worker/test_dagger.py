@@ -118,3 +118,20 @@ def test_bad_dagger_options_name_the_field_the_value_and_what_is_allowed(overrid
     with pytest.raises(ValidationError) as err:
         TrainConfig(**{**SMOKE, "preset": "demos"}, **overrides)
     assert message in str(err.value)
+
+
+def test_a_stop_asked_while_the_oracles_episodes_are_made_ends_the_run_before_learning(tmp_path):
+    config = TrainConfig(**SMOKE, **RECIPE, dagger_rounds=1, dagger_episodes=3, total_timesteps=100)
+    asked = {"n": 0}
+
+    def stop_at_the_second_dagger_episode():  # asked before each oracle episode: 1 demonstration, then DAgger's
+        asked["n"] += 1
+        return asked["n"] >= 3
+
+    result = train(config, tmp_path / "run", stop_requested=stop_at_the_second_dagger_episode)
+    assert result.stopped and result.env_steps == 0 and asked["n"] == 3  # not after the round, not after learning
+    assert not RunLayout(tmp_path / "run").latest.exists()  # nothing learned, nothing checkpointed
+    again = train(config, tmp_path / "run", resume=True)  # the requeued run starts from scratch
+    assert not again.stopped and again.env_steps == 100
+    points = [p for p in read_points(tmp_path / "run" / "metrics.jsonl") if p.name == "train/demonstration_successes"]
+    assert len(points) == 1

@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import os
 from pathlib import Path
+from typing import Callable
 
 import gymnasium as gym
 import numpy as np
@@ -28,6 +29,14 @@ from worker.training.policy import FastPolicy
 # insertion rule): the only form that can label a state it did not reach itself. Runs with DAgger rounds make
 # their demonstrations with it too, so that the demonstrations and the labels follow one rule.
 STATE_ONLY_ORACLE = {"meeting": "home", "insertion": "smooth"}
+
+
+class StoppedBeforeLearning(Exception):
+    """A stop was asked while the oracle's episodes were being made (checked before each episode)."""
+
+
+def _never() -> bool:
+    return False
 
 
 
@@ -54,18 +63,22 @@ def _batched(obs: dict) -> dict:
 
 def add_oracle_demonstrations(model, env: gym.Env, episodes: int, seed: int, buffer=None, meeting: str = "start",
                               joint_lead: str = "rate", noise: float = 0.0, insertion: str = "latch",
-                              oracle_class: type[InsertionOracle] = InsertionOracle) -> DemonstrationStats:
+                              oracle_class: type[InsertionOracle] = InsertionOracle,
+                              stop_requested: Callable[[], bool] = _never) -> DemonstrationStats:
     """Run ``episodes`` oracle episodes on ``env`` (the run's env options and episode limit) and add every
     transition to ``buffer`` (default ``model.replay_buffer``). Seeds ``DEMO_SEED_OFFSET + 1000 * seed + i``:
     starts never used for training, evaluation or the choice of the best model. ``noise > 0``: every executed
     action is the oracle's plus Gaussian noise of that standard deviation (clipped to [-1, 1]; DART, Laskey et
     al. 2017), so the demonstrations also visit states off the oracle's own path, where its next actions show
     how it corrects; the transition stores the executed action. ``oracle_class``: a subclass that labels
-    another action form (a probe's, scripts/bc_ceiling.py ``--joint-action cartesian``)."""
+    another action form (a probe's, scripts/bc_ceiling.py ``--joint-action cartesian``). ``stop_requested`` is
+    asked before each episode; when it says yes, ``StoppedBeforeLearning`` is raised."""
     buffer = model.replay_buffer if buffer is None else buffer
     steps = successes = 0
     trajectories = []
     for episode in range(episodes):
+        if stop_requested():
+            raise StoppedBeforeLearning(f"stopped after {episode} of {episodes} demonstrations")
         rng = np.random.default_rng([seed, episode, 11])
         obs, _ = env.reset(seed=DEMO_SEED_OFFSET + SEED_STRIDE * seed + episode)
         oracle = oracle_class(env, meeting=meeting, joint_lead=joint_lead, insertion=insertion)
@@ -146,15 +159,18 @@ class RolloutStats:
 
 
 def label_rollouts(model, env: gym.Env, episodes: int, seed: int, first_index: int,
-                   labels: LabelledStates) -> RolloutStats:
+                   labels: LabelledStates, stop_requested: Callable[[], bool] = _never) -> RolloutStats:
     """One DAgger round: ``episodes`` episodes of ``model``'s deterministic policy on ``env``, from the run's
     demonstration starts ``first_index``, ``first_index + 1``, ... (``DEMO_SEED_OFFSET + SEED_STRIDE * seed + i``:
     never a training, evaluation or selection start); every state visited goes into ``labels`` with the
-    state-only oracle's action there. The executed actions are the policy's (the oracle only labels)."""
+    state-only oracle's action there. The executed actions are the policy's (the oracle only labels).
+    ``stop_requested``: as for ``add_oracle_demonstrations``."""
     policy = FastPolicy(model)
     steps = successes = 0
     disagreement = []
     for i in range(episodes):
+        if stop_requested():
+            raise StoppedBeforeLearning(f"stopped after {i} of {episodes} DAgger episodes")
         obs, _ = env.reset(seed=DEMO_SEED_OFFSET + SEED_STRIDE * seed + first_index + i)
         oracle = InsertionOracle(env, **STATE_ONLY_ORACLE)
         oracle.reset()

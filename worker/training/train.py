@@ -39,7 +39,9 @@ from jobs.config import Preset, SacSettings, TrainConfig
 from worker.training.curriculum import StartSpreadCurriculum
 from worker.training.demo_sac import CountingSAC, DemoPolicy, DemoSAC, NormalizingExtractor
 from worker.training.demo_starts import DemoStarts
-from worker.training.demonstrations import STATE_ONLY_ORACLE, LabelledStates, add_oracle_demonstrations, label_rollouts
+from worker.training.demonstrations import (
+    STATE_ONLY_ORACLE, LabelledStates, StoppedBeforeLearning, add_oracle_demonstrations, label_rollouts,
+)
 from worker.training.sinks import JsonlFileSink, MetricPoint, MetricSink
 
 
@@ -188,7 +190,14 @@ def train(
     sink = sink if sink is not None else JsonlFileSink(RunLayout(run_dir).metrics)
     envs = _RunEnvs.make(config, preset)
     try:
-        model, counters, resumed = _start(config, preset, envs, RunLayout(run_dir).latest, sink, device, resume)
+        try:
+            model, counters, resumed = _start(config, preset, envs, RunLayout(run_dir).latest, sink, device, resume,
+                                              stop_requested)
+        except StoppedBeforeLearning:
+            # Asked to stop while the demonstrations or the DAgger rounds were being made: nothing learned yet and
+            # no checkpoint written; a resume starts the run from scratch.
+            return TrainResult(run_dir=run_dir, env_steps=0, epochs=0, gradient_steps=0, wall_time_s=0.0,
+                               best_success_rate=-1.0, final_success_rate=None, model_path=None, stopped=True)
         hooks = _hooks(config, preset, run_dir, model, counters, envs, sink, stop_requested, on_progress)
         callbacks = hooks.callbacks()
         callbacks.init_callback(model)  # also when nothing is left to learn (a finished run resumed)
@@ -232,10 +241,11 @@ class _RunEnvs:
 
 
 def _start(config: TrainConfig, preset: Preset, envs: _RunEnvs, latest: Path, sink: MetricSink, device: str,
-           resume: bool) -> tuple[SAC, Counters, bool]:
+           resume: bool, stop_requested: Callable[[], bool] = lambda: False) -> tuple[SAC, Counters, bool]:
     """The model and counters to learn from: the latest checkpoint's (``resume``), else new ones; the
     demonstrations made (again), and the curricula put back where the checkpoint left them. Returns
-    ``(model, counters, resumed)``."""
+    ``(model, counters, resumed)``; raises ``StoppedBeforeLearning`` if a stop is asked while the oracle's
+    episodes are being made."""
     own_buffer = uses_demo_buffer(config)
     stats = None
     if resume and (latest / RunLayout.MODEL).exists():
@@ -245,7 +255,8 @@ def _start(config: TrainConfig, preset: Preset, envs: _RunEnvs, latest: Path, si
         if own_buffer or envs.demo_starts is not None:
             # The demonstrations' own buffer and states are not checkpointed: the same seeded oracle episodes
             # make them again (their points at env step 0 were kept).
-            stats = _make_demonstrations(model, config, preset, envs.eval, own_buffer, resumed=True)
+            stats = _make_demonstrations(model, config, preset, envs.eval, own_buffer, resumed=True,
+                                         stop_requested=stop_requested)
         if config.dagger_rounds:
             # The labels depend on the policy that visited the states: they are checkpointed, not made again.
             model.attach_labels(_load_labels(latest))
@@ -256,11 +267,11 @@ def _start(config: TrainConfig, preset: Preset, envs: _RunEnvs, latest: Path, si
             sink.discard_after(-1)
         model, counters, resumed = build_model(config, preset, envs.train, device), Counters(), False
         if config.demonstrations:
-            stats = _make_demonstrations(model, config, preset, envs.eval, own_buffer)
+            stats = _make_demonstrations(model, config, preset, envs.eval, own_buffer, stop_requested=stop_requested)
             sink.write([MetricPoint("train/demonstration_env_steps", float(stats.env_steps), 0, 0, 0.0),
                         MetricPoint("train/demonstration_successes", float(stats.successes), 0, 0, 0.0)])
         if config.dagger_rounds:
-            sink.write(_dagger(model, config, preset, envs.eval))
+            sink.write(_dagger(model, config, preset, envs.eval, stop_requested))
     if envs.demo_starts is not None:
         envs.demo_starts.set_trajectories(stats.trajectories)
         if counters.demo_start_k is not None:
@@ -329,7 +340,7 @@ class _Discard:
 
 
 def _make_demonstrations(model: SAC, config: TrainConfig, preset: Preset, env: gym.Env, own_buffer: bool,
-                         resumed: bool = False):
+                         resumed: bool = False, stop_requested: Callable[[], bool] = lambda: False):
     """The run's oracle episodes: into their own buffer (attached to the model), else into the policy's (but not
     again on a resume: its checkpointed buffer holds them). Returns their stats and states."""
     if own_buffer:
@@ -338,10 +349,12 @@ def _make_demonstrations(model: SAC, config: TrainConfig, preset: Preset, env: g
     else:
         buffer = _Discard() if resumed else model.replay_buffer
     form = STATE_ONLY_ORACLE if config.dagger_rounds else {}  # the labels' oracle form for the demonstrations too
-    return add_oracle_demonstrations(model, env, config.demonstrations, config.seed, buffer=buffer, **form)
+    return add_oracle_demonstrations(model, env, config.demonstrations, config.seed, buffer=buffer,
+                                     stop_requested=stop_requested, **form)
 
 
-def _dagger(model: DemoSAC, config: TrainConfig, preset: Preset, env: gym.Env) -> list[MetricPoint]:
+def _dagger(model: DemoSAC, config: TrainConfig, preset: Preset, env: gym.Env,
+            stop_requested: Callable[[], bool] = lambda: False) -> list[MetricPoint]:
     """The BC pretraining, then ``dagger_rounds`` rounds of DAgger (Ross et al. 2011): the clone runs
     ``dagger_episodes`` episodes from the run's demonstration starts after its demonstrations' (its deterministic
     action, the full start spread), the state-only oracle labels every state it visits, and the clone is
@@ -355,7 +368,7 @@ def _dagger(model: DemoSAC, config: TrainConfig, preset: Preset, env: gym.Env) -
     steps = successes = 0
     for round_ in range(config.dagger_rounds):
         first = config.demonstrations + round_ * config.dagger_episodes
-        stats = label_rollouts(model, env, config.dagger_episodes, config.seed, first, labels)
+        stats = label_rollouts(model, env, config.dagger_episodes, config.seed, first, labels, stop_requested)
         steps += stats.env_steps
         successes += stats.successes
         model.demo_stats["bc_pretrain_loss"] = model.pretrain_bc(config.bc_pretrain_steps, batch_size)
