@@ -79,3 +79,34 @@ def test_bc_ceiling_cartesian_joint_action_is_a_task_its_labelling_oracle_solves
     assert actions.shape == (stats.env_steps, 12) and np.abs(actions).max() <= 1.0
     assert np.abs(actions[:, :3]).max() == 1.0  # the approach saturates the peg arm's 1 cm lead
     env.close()
+
+
+def test_failure_modes_tells_the_end_states_apart_and_runs_on_a_real_run(tmp_path):
+    failure_modes = _script("failure_modes")
+    from envs.assets import PegHoleGeometry
+
+    g = PegHoleGeometry(clearance_mm=2.0)  # bore radius 13 mm, wall 8 mm, 40 mm deep
+
+    def goal(lateral_mm, height_mm, tilt_deg=0.0):
+        tip = np.array([lateral_mm / 1000, 0.0, height_mm / 1000])
+        t = np.radians(tilt_deg)
+        return np.concatenate([tip, tip + 0.06 * np.array([np.sin(t), 0.0, np.cos(t)])])
+
+    assert failure_modes.classify(goal(0.5, 1.0), True, g)[0] == "inserted"
+    assert failure_modes.classify(goal(3.0, 41.0), False, g)[0] == "mouth"      # on the rim, just off the bore
+    assert failure_modes.classify(goal(20.0, 55.0), False, g)[0] == "mouth"     # in front of the opening, within a wall
+    assert failure_modes.classify(goal(35.0, 17.0), False, g)[0] == "beside"    # past the opening, outside the bore
+    assert failure_modes.classify(goal(5.0, 200.0), False, g)[0] == "away"
+    assert failure_modes.classify(goal(60.0, 20.0), False, g)[0] == "beside"
+    assert failure_modes.classify(goal(200.0, 20.0), False, g)[0] == "away"     # below the opening, but far off
+    kind, lateral, height, tilt = failure_modes.classify(goal(3.0, 41.0, tilt_deg=12.0), False, g)
+    assert (round(1000 * lateral, 3), round(1000 * height, 3), round(tilt, 3)) == (3.0, 41.0, 12.0)
+
+    run = tmp_path / "run"
+    train(TrainConfig(action_space="variable_impedance", clearance_mm=2.0, seed=0, preset="smoke", epochs=2), run)
+    command = [sys.executable, str(ROOT / "scripts" / "failure_modes.py"), str(run), "--checkpoint", "final",
+               "--episodes", "2", "--handover", "5"]
+    out = subprocess.run(command, capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    assert "2 episodes: inserted 0, " in out.stdout and "(inserted: Wilson 95% 0.00-0.66)" in out.stdout
+    assert "the oracle inserted after 0 of the 2 failed episodes (5 steps each)" in out.stdout
