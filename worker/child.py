@@ -13,6 +13,7 @@ import json
 import os
 import signal
 import sys
+import time
 import traceback
 from pathlib import Path
 from typing import Any, Callable
@@ -182,6 +183,8 @@ def run_evaluation(db: Database, store: LocalArtifactStore, args: ChildArgs, sto
         key = run_artifact_key(config.run_id, evaluation_model(config.run_id, config.model, store.exists))
         with store.open(key) as f:
             model = SAC.load(f, env=env, device=resolve_device(args.device))
+        # now, not after the episodes: a running run may write a new best or latest checkpoint meanwhile
+        used_model = evaluated_model(store, config.run_id, config.model, key, run_result, model.num_timesteps)
         results_so_far: list[EpisodeResult] = list(done)
 
         def on_episode(result: EpisodeResult, recording, reference) -> None:
@@ -204,28 +207,36 @@ def run_evaluation(db: Database, store: LocalArtifactStore, args: ChildArgs, sto
                             on_episode=on_episode, stop_requested=stop_requested)
     finally:
         env.close()
-    summary = {"kind": config.kind, "model_key": key, "model": evaluated_model(store, config.run_id, config.model, key, run_result),
+    summary = {"kind": config.kind, "model_key": key, "model": used_model,
                "max_episode_steps": preset.env.max_episode_steps, "settings": summarize(results_so_far, config.kind)}
     return Succeeded(summary) if finished else Stopped(summary)
 
 
-def evaluated_model(store: LocalArtifactStore, run_id: int, choice: ModelChoice, key: str, run_result: dict) -> dict:
-    """Which model an evaluation used: the checkpoint (``final``, ``latest``, ``best``), its epoch and env steps
-    (the final model's from the run's result, the others' from the counters saved with them; None where
-    neither is stored), and ``untrained``: the run had no best model because no evaluation of it ever inserted."""
+def evaluated_model(store: LocalArtifactStore, run_id: int, choice: ModelChoice, key: str, run_result: dict,
+                    model_env_steps: int, *, counter_reads: int = 5, wait_s: float = 0.05) -> dict:
+    """Which model an evaluation used: the checkpoint (``final``, ``latest``, ``best``), its env steps (the loaded
+    model's own count, ``model_env_steps``: a running run may have replaced the checkpoint since), its epoch (from
+    the run's result for the final model, else from the counters saved with the checkpoint, where they are this
+    model's: the counters file is replaced a moment after the model, so a few reads ``wait_s`` apart; None where
+    they never match), and ``untrained``: the run had no best model because no evaluation of it ever inserted."""
     used = next((c for c in ("final", "latest", "best") if run_artifact_key(run_id, c) == key), None)
-    epoch = env_steps = None
+    epoch = None
     if used == "final":
-        epoch, env_steps = run_result.get("epochs"), run_result.get("env_steps")
+        if run_result.get("env_steps") in (None, model_env_steps):
+            epoch = run_result.get("epochs")
     else:
         saved = counters_key(run_id, "best" if used == "best" else "latest")
-        if store.exists(saved):
-            counters = json.loads(store.get_bytes(saved))
-            epoch, env_steps = counters.get("epoch"), counters.get("env_steps")
+        for attempt in range(counter_reads):
+            counters = json.loads(store.get_bytes(saved)) if store.exists(saved) else {}
+            if counters.get("env_steps") == model_env_steps:
+                epoch = counters.get("epoch")
+                break
+            if attempt + 1 < counter_reads:
+                time.sleep(wait_s)
     # a finished run without a positive best evaluation never inserted (one of before 2026-12-17 kept its first
     # evaluation's model as "best" even so)
     never = bool(run_result) and not run_result.get("best_success_rate")
-    return {"asked": choice, "used": used, "epoch": epoch, "env_steps": env_steps,
+    return {"asked": choice, "used": used, "epoch": epoch, "env_steps": model_env_steps,
             "untrained": (choice == "best" and used != "best") or never}
 
 

@@ -152,3 +152,27 @@ def test_the_push_offset_counts_the_push_window_and_its_margin_only():
     path[40 + OFFSET_MARGIN_STEPS] = [0.0, 0.03, 0.0]  # the margin's last frame
     assert push_offset_mm(path, reference) == pytest.approx(30.0)
     assert push_offset_mm(path[:8], reference) == 0.0  # ended (inserted) before the push began
+
+
+def test_the_evaluated_model_is_the_loaded_one_even_when_the_running_run_has_saved_a_newer_checkpoint(tmp_path):
+    import json
+
+    from jobs.artifacts import counters_key
+    from storage.artifacts import LocalArtifactStore
+    from worker.child import evaluated_model
+
+    store = LocalArtifactStore(tmp_path)
+    best = run_artifact_key(4, "best")
+    store.put_bytes(best, b"the model")
+    store.put_bytes(counters_key(4, "best"), json.dumps({"epoch": 65, "env_steps": 130_000}).encode())
+    # the worker loaded the 130k best model; then the run saved a better one at 150k
+    loaded = evaluated_model(store, 4, "best", best, {}, 130_000)
+    store.put_bytes(counters_key(4, "best"), json.dumps({"epoch": 75, "env_steps": 150_000}).encode())
+    assert loaded == {"asked": "best", "used": "best", "epoch": 65, "env_steps": 130_000, "untrained": False}
+    # read after the newer counters were written (or between the model's and the counters' replacement): the
+    # loaded model's own count, and no epoch rather than the newer checkpoint's
+    late = evaluated_model(store, 4, "best", best, {}, 130_000, counter_reads=2, wait_s=0.0)
+    assert late["env_steps"] == 130_000 and late["epoch"] is None
+    final = run_artifact_key(4, "final")
+    assert evaluated_model(store, 4, "final", final, {"env_steps": 150_000, "epochs": 75, "best_success_rate": 1.0},
+                           150_000)["epoch"] == 75
