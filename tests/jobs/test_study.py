@@ -109,15 +109,19 @@ def test_a_run_for_tables_overrides_merge_with_the_runs():
 
 
 def test_paper_reduced_gives_each_action_space_its_best_measured_recipe():
-    """docs/RESULTS.md: joint position without the cloning term at a constant rate (sessions 13-16: the anneal
-    learned at one seed of two); variable impedance with BC weight 20 and the anneal (sessions 13, 16);
-    Cartesian impedance as it reached >= 90% at three seeds. The 2 mm runs are queued first."""
+    """docs/RESULTS.md: joint position without the cloning term at a constant rate and the preset's budget
+    (sessions 13-17: the anneal learned at one seed of two); the Cartesian spaces with DAgger after the cloning,
+    BC weight 20 and the anneal, at 60k env steps (session 17: variable impedance at 49/50 with it, 36/50 at best
+    without). The 2 mm runs are queued first."""
     runs = plan("paper-reduced", max_runs=100).runs
     by_space = {r.action_space: r for r in runs}
     jp, ci, vi = by_space["joint_position"], by_space["cartesian_impedance"], by_space["variable_impedance"]
-    assert (jp.bc_weight, jp.bc_pretrain_steps, jp.joint_residual, jp.overrides.learning_rate_final) == (0.0, 0, True, None)
-    assert (ci.bc_weight, ci.bc_pretrain_steps, ci.joint_residual, ci.overrides.learning_rate_final) == (5.0, 10_000, False, None)
-    assert (vi.bc_weight, vi.bc_pretrain_steps, vi.q_filter, vi.overrides.learning_rate_final) == (20.0, 10_000, False, 1e-4)
+    assert (jp.bc_weight, jp.bc_pretrain_steps, jp.dagger_rounds, jp.joint_residual, jp.q_filter) == (0.0, 0, 0, True, True)
+    assert (jp.overrides.learning_rate_final, jp.total_timesteps) == (None, None)  # the demos preset's 150k
+    for cartesian in (ci, vi):
+        assert (cartesian.bc_weight, cartesian.q_filter, cartesian.bc_pretrain_steps, cartesian.joint_residual) == (20.0, False, 10_000, False)
+        assert (cartesian.dagger_rounds, cartesian.dagger_episodes, cartesian.total_timesteps) == (4, 25, 60_000)
+        assert cartesian.overrides.learning_rate_final == 1e-4
     assert {r.demo_batch_share for r in runs} == {0.5} and {r.demo_starts for r in runs} == {0.25}
     assert [r.clearance_mm for r in runs] == [2.0] * 6 + [0.5] * 6
 
