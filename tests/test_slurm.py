@@ -235,7 +235,8 @@ def test_a_worker_at_its_time_limit_stops_warm_and_its_run_resumes_on_another(cl
     assert "SIGTERM received, warm stop" in cluster.log(first), cluster.log(first)
     assert _job_state(first) in ("TIMEOUT", "COMPLETED")
     (second,) = cluster.submit("--count", "1", "--time", "00:15:00", "--idle-exit-s", "3")
-    wait_for(lambda: _job(db, run).status == "succeeded", 600, "the resumed run to finish")
+    # up to the second worker's own limit: beside training runs the rest of the 20k env steps took over 600 s
+    wait_for(lambda: _job(db, run).status == "succeeded", 840, "the resumed run to finish")
     _assert_resumed_once(db, run, second, total=20000)
 
 
