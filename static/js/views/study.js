@@ -10,7 +10,7 @@ const SHORT = { joint_position: "JP", cartesian_impedance: "CI", variable_impeda
 const ORDER = ["learning", "disturbance", "peg_offset", "q_desired", "transfer"];
 const runLinks = (ids) => html`${ids.map((id, i) => html`${i ? " " : ""}<a href="#/runs/${id}">${id}</a>`)}`;
 const counts = (c) => Object.entries(c).map(([k, v]) => `${v} ${k}`).join(", ") || "none";
-const ci = (c) => (c ? `(${fmt(c[0])}–${fmt(c[1])})` : "");
+const ci = (c, d = 2) => (c ? `(${fmt(c[0], d)}–${fmt(c[1], d)})` : "");
 // mean ± std over runs; one run has no spread to show
 const meanStd = (m, s) => (m === null || m === undefined ? "–" : s === null || s === undefined ? `${fmt(m)} (one run)` : `${fmt(m)} ± ${fmt(s)}`);
 const binLabel = (b) => (b.hi_mm === null ? `≥${b.lo_mm}` : `${b.lo_mm}-${b.hi_mm}`);
@@ -20,7 +20,7 @@ function claimsHtml(panel) {
   return html`<ul class="claims">${panel.claims.map((c) => html`<li><span class="verdict ${c.verdict}">${c.verdict}</span> ${c.claim}<br><span class="muted">${c.why}</span></li>`)}</ul>
     ${panel.missing.length ? html`<details class="muted"><summary>waiting for ${panel.missing.length}</summary><ul>${panel.missing.map((m) => html`<li>${m}</li>`)}</ul></details>` : ""}
     ${panel.note ? html`<p class="note">${panel.note}</p>` : ""}
-    ${panel.data.models?.length ? html`<p class="models muted">evaluated models: ${panel.data.models.map((m) => `run ${m.run_id} ${m.used ?? "?"}${m.epoch != null ? ` (epoch ${m.epoch}, ${m.env_steps} env steps)` : ""}${m.untrained ? " untrained" : ""}`).join("; ")}</p>` : ""}`;
+    ${panel.data.models?.length ? html`<p class="models muted">evaluated models: ${panel.data.models.map((m) => `run ${m.run_id} ${m.used ?? "(known when its evaluation ends)"}${m.epoch != null ? ` (epoch ${m.epoch}, ${m.env_steps} env steps)` : ""}${m.untrained ? " untrained" : ""}`).join("; ")}</p>` : ""}`;
 }
 
 function chartBox(id, title) {
@@ -57,8 +57,8 @@ function drawDisturbance(el, panel) {
     lineChart(el.querySelector(`[id="study-disturbance-${c}"]`), `study-disturbance-${c}`, { xLabel: "end-effector offset, mm (bin centre; band: 95% interval)", yLabel: "episode duration, steps", bands });
   }
   el.querySelector(".panel-table").innerHTML = html`<table><thead><tr><th>action space</th><th>clearance</th><th>episodes</th><th>inserted (95%)</th><th title="the same starts without the push">reference inserted</th><th title="of the starts whose reference inserted">recovered (95%)</th><th>duration, mean (95%)</th><th>per bin (mm: mean, n)</th><th>runs</th></tr></thead><tbody>
-    ${groups.map((g) => html`<tr><td>${g.action_space}</td><td>${g.clearance_mm} mm</td><td>${g.episodes}</td><td>${fmt(g.inserted)} ${ci(g.inserted_ci)}</td><td>${g.reference_known ? fmt(g.reference_inserted) : "not stored"}</td><td>${g.reference_known ? html`${fmt(g.recovered)} ${ci(g.recovered_ci)} of ${g.recovered_of}` : "-"}</td><td>${fmt(g.mean_duration, 1)} ${ci(g.mean_duration_ci)}</td>
-      <td>${g.bins.filter((b) => b.episodes).map((b) => `${binLabel(b)}: ${fmt(b.mean_duration, 0)} (${b.episodes})`).join(", ")}</td><td>${runLinks(g.run_ids)}</td></tr>`)}</tbody></table>`;
+    ${groups.map((g) => html`<tr><td>${g.action_space}</td><td>${g.clearance_mm} mm</td><td>${g.episodes}</td><td>${fmt(g.inserted)} ${ci(g.inserted_ci)}</td><td>${g.reference_known ? fmt(g.reference_inserted) : "not stored"}</td><td>${g.reference_known ? html`${fmt(g.recovered)} ${ci(g.recovered_ci)} of ${g.recovered_of}` : "-"}</td><td>${fmt(g.mean_duration, 1)} ${ci(g.mean_duration_ci, 1)}</td>
+      <td class="wrap">${g.bins.filter((b) => b.episodes).map((b) => `${binLabel(b)}: ${fmt(b.mean_duration, 0)} (${b.episodes})`).join(", ")}</td><td>${runLinks(g.run_ids)}</td></tr>`)}</tbody></table>`;
 }
 
 function drawPegOffset(el, panel) {
