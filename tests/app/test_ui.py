@@ -4,6 +4,7 @@ test's tmp dir. Skips, with the reason, only where Chromium or its driver is mis
 them where apt works)."""
 
 import json
+import math
 import os
 import shutil
 import subprocess
@@ -228,6 +229,10 @@ def test_episode_view_shows_actions_distance_and_the_disturbance_window(server, 
     assert actions[1] == pytest.approx([row[0][0] for row in q_target], abs=1e-5)
     distance = chart_data(browser, "episode-distance")
     assert len(distance[0]) == 31 and all(d > 0 for d in distance[1])
+    # the push it recovered from, as the report's q_desired panel names it: force and steps (1-based)
+    force = server.call("GET", f"/api/episodes/{episode_id}")["meta"]["disturbance_force_n"]
+    push = browser.execute_script("const d = document.querySelector('#ep-push'); return d && d.textContent;")
+    assert push and push.startswith(f"{math.hypot(*force):.1f} N on the peg") and "during steps 11-30" in push, push
     shot(browser, tmp_path, "episode")
 
 
