@@ -29,6 +29,8 @@ class RunLayout:
     REPLAY_BUFFER: ClassVar[str] = "replay_buffer.npz"
     LEGACY_REPLAY_BUFFER: ClassVar[str] = "replay_buffer.pkl"  # SB3's pickle, in checkpoints before replay_buffer.npz
     LABELLED_STATES: ClassVar[str] = "labelled_states.npz"  # a DAgger run's labels (dagger_rounds), beside the buffer
+    DEMO_BUFFER: ClassVar[str] = "demo_buffer.npz"  # the demonstrations' own buffer (demo_batch_share > 0), its filled rows
+    DEMO_TRAJECTORIES: ClassVar[str] = "demo_trajectories.npz"  # the inserted demonstrations' states (demo_starts > 0)
 
     @property
     def model(self):

@@ -12,7 +12,8 @@ from torch import nn
 
 from jobs.config import TrainConfig
 from worker.training.demo_sac import DemoSAC, NormalizingExtractor
-from worker.training.demonstrations import add_oracle_demonstrations
+from jobs.artifacts import RunLayout
+from worker.training.demonstrations import DemoTrajectory, add_oracle_demonstrations, load_trajectories, save_trajectories
 from worker.training.policy import FastPolicy
 from worker.training.sinks import read_points
 from worker.training.train import build_model, make_demo_buffer, make_env, train
@@ -196,8 +197,7 @@ def test_a_run_with_every_option_saves_a_zip_that_alone_predicts_what_the_traine
     env.close()
 
 
-def test_resume_of_a_demonstration_run_remakes_its_demonstrations_and_continues(tmp_path):
-    config = TrainConfig(**SMOKE, **ALL_ON, total_timesteps=200)
+def _stopped_demonstration_run(tmp_path, config):
     calls = {"n": 0}
 
     def stop_after_100():
@@ -206,12 +206,60 @@ def test_resume_of_a_demonstration_run_remakes_its_demonstrations_and_continues(
 
     first = train(config, tmp_path / "run", stop_requested=stop_after_100)
     assert first.stopped
+    return RunLayout(tmp_path / "run").latest
+
+
+def test_resume_of_a_demonstration_run_reads_its_demonstrations_from_the_checkpoint_and_continues(tmp_path, monkeypatch):
+    import worker.training.train as training
+
+    config = TrainConfig(**SMOKE, **ALL_ON, total_timesteps=200)
+    latest = _stopped_demonstration_run(tmp_path, config)
+    saved_rows = np.load(latest / RunLayout.DEMO_BUFFER)["observations.observation"]
+    saved_states = load_trajectories(latest / RunLayout.DEMO_TRAJECTORIES)
+    assert len(saved_rows) == 2 * 30 and saved_states == ()  # smoke episodes never insert: no states to start from
+
+    def no_oracle(*args, **kwargs):
+        raise AssertionError("the resume made the demonstrations again")
+
+    monkeypatch.setattr(training, "add_oracle_demonstrations", no_oracle)
+    seen = {}
+    attach = DemoSAC.attach_demonstrations
+    monkeypatch.setattr(DemoSAC, "attach_demonstrations", lambda self, buffer: (seen.setdefault("buffer", buffer), attach(self, buffer)))
     second = train(config, tmp_path / "run", resume=True)
     assert not second.stopped and second.env_steps == 200
+    # the demonstrations' own buffer is the checkpoint's, row for row
+    np.testing.assert_array_equal(seen["buffer"].observations["observation"][: len(saved_rows), 0], saved_rows[:, 0])
+    assert seen["buffer"].pos == len(saved_rows)
     steps = [p.env_steps for p in read_points(tmp_path / "run" / "metrics.jsonl") if p.name == "train/episode_length"]
     assert len(steps) == len(set(steps))  # no episode counted twice
     demo_points = [p for p in read_points(tmp_path / "run" / "metrics.jsonl") if p.name == "train/demonstration_successes"]
     assert len(demo_points) == 1  # reported once, at env step 0
+
+
+def test_demonstration_states_round_trip_through_their_checkpoint_file(tmp_path):
+    rng = np.random.default_rng(0)
+    states = tuple(DemoTrajectory(rng.normal(size=(n, 2, 7)), rng.normal(size=(n, 2, 7)), n - 3) for n in (5, 9, 4))
+    save_trajectories(states, tmp_path / "t.npz")
+    back = load_trajectories(tmp_path / "t.npz")
+    assert [(len(t.q), t.first_success_step) for t in back] == [(5, 2), (9, 6), (4, 1)]
+    for a, b in zip(states, back):
+        np.testing.assert_array_equal(a.q, b.q)
+        np.testing.assert_array_equal(a.qd, b.qd)
+
+
+def test_resume_from_a_checkpoint_without_the_demonstrations_makes_them_again(tmp_path, monkeypatch):
+    """A checkpoint written before it held them (or without the files): the same seeded oracle episodes again."""
+    import worker.training.train as training
+
+    config = TrainConfig(**SMOKE, **ALL_ON, total_timesteps=200)
+    latest = _stopped_demonstration_run(tmp_path, config)
+    (latest / RunLayout.DEMO_BUFFER).unlink()
+    (latest / RunLayout.DEMO_TRAJECTORIES).unlink()
+    made = []
+    real = training.add_oracle_demonstrations
+    monkeypatch.setattr(training, "add_oracle_demonstrations", lambda *a, **k: made.append(1) or real(*a, **k))
+    assert train(config, tmp_path / "run", resume=True).env_steps == 200
+    assert made == [1]
 
 
 @pytest.mark.parametrize("overrides, field", [

@@ -16,7 +16,7 @@ from __future__ import annotations
 import dataclasses
 import os
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -55,6 +55,27 @@ class DemoTrajectory:
     q: np.ndarray  # (steps, 2, 7) rad: both arms before each step, peg arm first
     qd: np.ndarray  # (steps, 2, 7) rad/s
     first_success_step: int  # index of the step after which the peg was first inserted
+
+
+def save_trajectories(trajectories: Sequence[DemoTrajectory], path) -> None:
+    """The trajectories in one uncompressed ``.npz`` (their states end to end, with each one's length and first
+    success step), written atomically: a resumed run starts from them without making the demonstrations again."""
+    path = Path(path)
+    lengths = np.array([len(t.q) for t in trajectories], dtype=np.int64)
+    empty = np.zeros((0, 2, 7))
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        np.savez(f, lengths=lengths, first_success_step=np.array([t.first_success_step for t in trajectories], dtype=np.int64),
+                 q=np.concatenate([t.q for t in trajectories]) if trajectories else empty,
+                 qd=np.concatenate([t.qd for t in trajectories]) if trajectories else empty)
+    os.replace(tmp, path)
+
+
+def load_trajectories(path) -> tuple[DemoTrajectory, ...]:
+    with np.load(path, allow_pickle=False) as npz:
+        ends = np.cumsum(npz["lengths"])
+        q, qd = np.split(npz["q"], ends[:-1]), np.split(npz["qd"], ends[:-1])
+        return tuple(DemoTrajectory(q[i], qd[i], int(step)) for i, step in enumerate(npz["first_success_step"]))
 
 
 def _batched(obs: dict) -> dict:

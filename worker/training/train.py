@@ -40,7 +40,8 @@ from worker.training.curriculum import StartSpreadCurriculum
 from worker.training.demo_sac import CountingSAC, DemoPolicy, DemoSAC, NormalizingExtractor
 from worker.training.demo_starts import DemoStarts
 from worker.training.demonstrations import (
-    STATE_ONLY_ORACLE, LabelledStates, StoppedBeforeLearning, add_oracle_demonstrations, label_rollouts,
+    STATE_ONLY_ORACLE, LabelledStates, StoppedBeforeLearning, add_oracle_demonstrations, label_rollouts, load_trajectories,
+    save_trajectories,
 )
 from worker.training.sinks import JsonlFileSink, MetricPoint, MetricSink
 
@@ -247,16 +248,13 @@ def _start(config: TrainConfig, preset: Preset, envs: _RunEnvs, latest: Path, si
     ``(model, counters, resumed)``; raises ``StoppedBeforeLearning`` if a stop is asked while the oracle's
     episodes are being made."""
     own_buffer = uses_demo_buffer(config)
-    stats = None
+    trajectories: tuple = ()  # the inserted demonstrations' states, for the demonstration starts
     if resume and (latest / RunLayout.MODEL).exists():
         model, counters = _load_checkpoint(latest, envs.train, device, algorithm_class(config))
         sink.discard_after(counters.env_steps)  # points after the checkpoint come again
         resumed = True
         if own_buffer or envs.demo_starts is not None:
-            # The demonstrations' own buffer and states are not checkpointed: the same seeded oracle episodes
-            # make them again (their points at env step 0 were kept).
-            stats = _make_demonstrations(model, config, preset, envs.eval, own_buffer, resumed=True,
-                                         stop_requested=stop_requested)
+            trajectories = _resumed_demonstrations(model, config, preset, envs, latest, own_buffer, stop_requested)
         if config.dagger_rounds:
             # The labels depend on the policy that visited the states: they are checkpointed, not made again.
             model.attach_labels(_load_labels(latest))
@@ -268,12 +266,13 @@ def _start(config: TrainConfig, preset: Preset, envs: _RunEnvs, latest: Path, si
         model, counters, resumed = build_model(config, preset, envs.train, device), Counters(), False
         if config.demonstrations:
             stats = _make_demonstrations(model, config, preset, envs.eval, own_buffer, stop_requested=stop_requested)
+            trajectories = stats.trajectories
             sink.write([MetricPoint("train/demonstration_env_steps", float(stats.env_steps), 0, 0, 0.0),
                         MetricPoint("train/demonstration_successes", float(stats.successes), 0, 0, 0.0)])
         if config.dagger_rounds:
             sink.write(_dagger(model, config, preset, envs.eval, stop_requested))
     if envs.demo_starts is not None:
-        envs.demo_starts.set_trajectories(stats.trajectories)
+        envs.demo_starts.set_trajectories(trajectories)
         if counters.demo_start_k is not None:
             envs.demo_starts.k = counters.demo_start_k  # resumed: where the reverse curriculum was
     if envs.curriculum is not None and counters.curriculum_offset is not None:
@@ -295,7 +294,7 @@ def _hooks(config: TrainConfig, preset: Preset, run_dir: Path, model: SAC, count
             c.curriculum_offset = envs.curriculum.offset
         if envs.demo_starts is not None:
             c.demo_start_k = envs.demo_starts.k
-        _save_checkpoint(run_dir, m, c, best)
+        _save_checkpoint(run_dir, m, c, best, envs.demo_starts.trajectories if envs.demo_starts is not None else None)
 
     state = RunState(sink, counters)
     return TrainingCallbacks(
@@ -351,6 +350,26 @@ def _make_demonstrations(model: SAC, config: TrainConfig, preset: Preset, env: g
     form = STATE_ONLY_ORACLE if config.dagger_rounds else {}  # the labels' oracle form for the demonstrations too
     return add_oracle_demonstrations(model, env, config.demonstrations, config.seed, buffer=buffer,
                                      stop_requested=stop_requested, **form)
+
+
+def _resumed_demonstrations(model: SAC, config: TrainConfig, preset: Preset, envs: _RunEnvs, latest: Path,
+                            own_buffer: bool, stop_requested: Callable[[], bool]) -> tuple:
+    """A resumed run's demonstrations: their own buffer and their states as the checkpoint holds them, or, from a
+    checkpoint written before it held them, the same seeded oracle episodes made again (minutes for 100). Their
+    points at env step 0 were kept either way. Returns the states (those of the episodes that inserted)."""
+    buffer_file, states_file = latest / RunLayout.DEMO_BUFFER, latest / RunLayout.DEMO_TRAJECTORIES
+    if (buffer_file.exists() or not own_buffer) and (states_file.exists() or envs.demo_starts is None):
+        try:
+            if own_buffer:
+                buffer = make_demo_buffer(model, config, preset)
+                replay_buffer.load_filled(buffer, buffer_file)
+                model.attach_demonstrations(buffer)
+            trajectories = load_trajectories(states_file) if envs.demo_starts is not None else ()
+        except Exception as exc:
+            raise CheckpointError(f"checkpoint {latest} has unreadable demonstrations ({type(exc).__name__}: {exc}); "
+                                  f"delete {latest} to restart the run from scratch") from exc
+        return trajectories
+    return _make_demonstrations(model, config, preset, envs.eval, own_buffer, resumed=True, stop_requested=stop_requested).trajectories
 
 
 def _dagger(model: DemoSAC, config: TrainConfig, preset: Preset, env: gym.Env,
@@ -435,9 +454,11 @@ def export_plain_model(model: SAC, path: Path) -> None:
         model.replay_buffer_class, model.replay_buffer_kwargs, model.buffer_size = saved
 
 
-def _save_checkpoint(run_dir: Path, model: SAC, counters: Counters, best: bool) -> None:
+def _save_checkpoint(run_dir: Path, model: SAC, counters: Counters, best: bool, demo_trajectories=None) -> None:
     """Write a checkpoint beside the current one, then swap it in: a crash mid-write leaves the old one whole, and
-    a write that fails (a full disk) removes what it had written."""
+    a write that fails (a full disk) removes what it had written. The latest one also holds what a resume needs
+    to go on without making the demonstrations again: their own buffer and the states the demonstration starts
+    start from (``demo_trajectories``), where the run has them."""
     layout = RunLayout(run_dir)
     root = layout.checkpoints
     root.mkdir(parents=True, exist_ok=True)
@@ -464,6 +485,10 @@ def _save_checkpoint(run_dir: Path, model: SAC, counters: Counters, best: bool) 
         replay_buffer.save_filled(model.replay_buffer, tmp / layout.REPLAY_BUFFER)
         if getattr(model, "labels", None) is not None:
             model.labels.save(tmp / layout.LABELLED_STATES)
+        if getattr(model, "demo_buffer", None) is not None:
+            replay_buffer.save_filled(model.demo_buffer, tmp / layout.DEMO_BUFFER)
+        if demo_trajectories is not None:
+            save_trajectories(demo_trajectories, tmp / layout.DEMO_TRAJECTORIES)
         counters.save(tmp / layout.COUNTERS)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
