@@ -264,9 +264,19 @@ class Worker:
                 log.info("worker %s: job %d cancelled (its data kept)", self.id, job.id)
                 return "cancelled"
             self._settling(lambda: queue.requeue(db, job.id, self.id), "give the job back")
-            log.info("worker %s: job %d checkpointed and given back to the queue", self.id, job.id)
+            log.info("worker %s: job %d %s", self.id, job.id, _stopped_what(job.kind, outcome.result))
             return "queued"
         status = self._settling(lambda: queue.fail(db, job.id, self.id, outcome.error, retry=outcome.retryable,
                                                    backoff_s=o.retry_backoff_s), "record the failure")
         log.error("worker %s: job %d failed (%s): %s", self.id, job.id, status, outcome.error.splitlines()[0])
         return status or "lost"
+
+
+def _stopped_what(kind: str, result: dict | None) -> str:
+    """What a warm stop kept of a job it gave back: a training run's checkpoint, or nothing yet (stopped while
+    its demonstrations or DAgger rounds were made: it starts again from scratch); an evaluation's episodes."""
+    if kind != "train":
+        return "given back to the queue (its finished episodes kept)"
+    if result and not result.get("env_steps") and not result.get("model_key"):
+        return "given back to the queue before its first checkpoint (stopped while making its demonstrations: it starts again from scratch)"
+    return "checkpointed and given back to the queue"

@@ -311,3 +311,12 @@ def test_a_smoke_run_with_every_demonstration_option_runs_through_a_worker_and_i
     assert e.status == "succeeded" and e.result["settings"][0]["episodes"] == 2, e.error
     # a smoke run never inserts, so it has no best model: the evaluation of its "best" used the final model and says so
     assert e.result["model"] == {"asked": "best", "used": "final", "epoch": 10, "env_steps": 300, "untrained": True}
+
+
+def test_a_warm_stop_logs_what_it_kept_of_the_job():
+    from worker.loop import _stopped_what
+
+    assert _stopped_what("train", {"env_steps": 1200, "model_key": None}) == "checkpointed and given back to the queue"
+    # stopped during its demonstrations or DAgger rounds: no checkpoint, the run starts again
+    assert "before its first checkpoint" in _stopped_what("train", {"env_steps": 0, "model_key": None})
+    assert "episodes kept" in _stopped_what("evaluate", {"settings": []})
