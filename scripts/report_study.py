@@ -25,6 +25,12 @@ SHORT = {"joint_position": "JP", "cartesian_impedance": "CI", "variable_impedanc
 COLORS = {"joint_position": "#2f6fde", "cartesian_impedance": "#e8710a", "variable_impedance": "#1e8e3e"}
 
 
+def seeds_label(group: dict) -> str:
+    """How many of a group's runs its curve holds: "2 seeds", or "1 of 2 seeds" while the others have no evaluation."""
+    n, total = sum(1 for r in group["runs"] if r["last"] is not None), len(group["run_ids"])
+    return f"{n} seed{'' if n == 1 else 's'}" if n == total else f"{n} of {total} seeds"
+
+
 def get(url: str, raw: bool = False):
     with urllib.request.urlopen(url, timeout=120) as resp:
         body = resp.read()
@@ -63,11 +69,15 @@ def figures(report: dict, out: Path) -> None:
     cls = _by_clearance(groups) or [2.0]
     fig, axes = plt.subplots(1, len(cls), figsize=(5.5 * len(cls), 3.6), squeeze=False)
     for ax, c in zip(axes[0], cls):
-        for g in (g for g in groups if g["clearance_mm"] == c):
+        drawn = [g for g in groups if g["clearance_mm"] == c and g["env_steps"]["x"]]
+        for g in drawn:
             _band(ax, g["env_steps"]["x"], g["env_steps"]["mean"], g["env_steps"]["std"], COLORS[g["action_space"]],
-                  f"{SHORT[g['action_space']]} ({len(g['run_ids'])} seeds)")
+                  f"{SHORT[g['action_space']]} ({seeds_label(g)})")
         ax.set(title=f"{c:g} mm", xlabel="env steps", ylabel="physical success (evaluation)", ylim=(-0.02, 1.02))
-        ax.legend(fontsize=8)
+        if drawn:
+            ax.legend(fontsize=8)
+        else:
+            ax.text(0.5, 0.5, "no evaluations yet", ha="center", va="center", transform=ax.transAxes, color="grey")
     fig.suptitle(title("learning"), fontsize=10)
     fig.tight_layout()
     fig.savefig(out / "learning.png", dpi=110)

@@ -303,3 +303,16 @@ def test_the_stored_study_recomputed_from_its_data_refutes_nothing():
     panels = module.recompute(stored)
     verdicts = {name: [c["verdict"] for c in p["claims"]] for name, p in panels.items()}
     assert all(v == "inconclusive" for vs in verdicts.values() for v in vs), verdicts
+
+
+def test_the_learning_figure_counts_only_the_seeds_its_curve_holds():
+    import importlib.util
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    spec = importlib.util.spec_from_file_location("report_study", root / "scripts" / "report_study.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    both = {"run_ids": [1, 2], "runs": [{"last": 0.9}, {"last": 0.5}]}
+    one = {"run_ids": [17, 18], "runs": [{"last": 0.93}, {"last": None}]}  # run 18 still queued
+    assert module.seeds_label(both) == "2 seeds" and module.seeds_label(one) == "1 of 2 seeds"

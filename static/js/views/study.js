@@ -14,6 +14,11 @@ const ci = (c, d = 2) => (c ? `(${fmt(c[0], d)}–${fmt(c[1], d)})` : "");
 // mean ± std over runs; one run has no spread to show
 const meanStd = (m, s) => (m === null || m === undefined ? "–" : s === null || s === undefined ? `${fmt(m)} (one run)` : `${fmt(m)} ± ${fmt(s)}`);
 const binLabel = (b) => (b.hi_mm === null ? `≥${b.lo_mm}` : `${b.lo_mm}-${b.hi_mm}`);
+// how many of a group's runs its curve holds: "2 seeds", or "1 of 2 seeds" while the others have no evaluation
+const seedsLabel = (g) => {
+  const n = g.runs.filter((r) => r.last !== null && r.last !== undefined).length, total = g.run_ids.length;
+  return n === total ? `${n} seed${n === 1 ? "" : "s"}` : `${n} of ${total} seeds`;
+};
 const clearances = (items) => [...new Set(items.map((g) => g.clearance_mm))].sort((a, b) => b - a);
 
 function claimsHtml(panel) {
@@ -36,7 +41,7 @@ function drawLearning(el, panel, xAxis) {
     const box = el.querySelector(`[id="study-learning-${c}"]`);
     if (!mine.length) { box.innerHTML = html`<p class="muted">no evaluations yet</p>`; continue; }
     const grid = mine.reduce((a, b) => (b[xAxis].x[b[xAxis].x.length - 1] > a[xAxis].x[a[xAxis].x.length - 1] ? b : a))[xAxis].x;
-    const bands = mine.map((g) => ({ label: `${SHORT[g.action_space] ?? g.action_space} (${g.run_ids.length} seed${g.run_ids.length === 1 ? "" : "s"})`, x: grid, ...resample(g[xAxis], grid) }));
+    const bands = mine.map((g) => ({ label: `${SHORT[g.action_space] ?? g.action_space} (${seedsLabel(g)})`, x: grid, ...resample(g[xAxis], grid) }));
     lineChart(box, `study-learning-${c}`, { xLabel: xAxis === "epoch" ? "epochs" : "env steps", yLabel: "physical success", yRange: [0, 1], bands });
   }
   el.querySelector(".panel-table").innerHTML = html`<table><thead><tr><th>action space</th><th>clearance</th><th>last evaluation, mean ± std over runs</th><th title="interquartile mean over runs, 95% stratified bootstrap interval (rliable)">IQM (95%)</th><th>last ${panel.data.converge_k} evaluations pooled (95%)</th><th title="a run converged: its last ${panel.data.converge_k} evaluations all >= ${panel.data.converged_at}">converged runs</th><th>env steps trained</th><th>runs</th></tr></thead><tbody>
