@@ -3,6 +3,8 @@ offset bins with an open last one, means and standard deviations, Wilson interva
 when their data does: reproduced, refuted only with qualified runs and separated intervals, inconclusive
 otherwise."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -290,15 +292,10 @@ def test_q_desired_reacts_only_when_it_departs_from_the_reference():
 def test_the_stored_study_recomputed_from_its_data_refutes_nothing():
     """docs/results/session6: the 40k-step paper-reduced study in which no run inserted once, whose report (the
     code of then) marked all nine comparisons refuted."""
-    import importlib.util
     import json
-    from pathlib import Path
 
-    root = Path(__file__).resolve().parents[2]
-    spec = importlib.util.spec_from_file_location("report_study", root / "scripts" / "report_study.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    stored = json.loads((root / "docs" / "results" / "session6" / "report.json").read_text())
+    module = _report_study_script()
+    stored = json.loads((ROOT / "docs" / "results" / "session6" / "report.json").read_text())
     assert sum(c["verdict"] == "refuted" for p in stored["panels"].values() for c in p["claims"]) == 8  # as stored
     panels = module.recompute(stored)
     verdicts = {name: [c["verdict"] for c in p["claims"]] for name, p in panels.items()}
@@ -306,13 +303,20 @@ def test_the_stored_study_recomputed_from_its_data_refutes_nothing():
 
 
 def test_the_learning_figure_counts_only_the_seeds_its_curve_holds():
-    import importlib.util
-    from pathlib import Path
-
-    root = Path(__file__).resolve().parents[2]
-    spec = importlib.util.spec_from_file_location("report_study", root / "scripts" / "report_study.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = _report_study_script()
     both = {"run_ids": [1, 2], "runs": [{"last": 0.9}, {"last": 0.5}]}
     one = {"run_ids": [17, 18], "runs": [{"last": 0.93}, {"last": None}]}  # run 18 still queued
     assert module.seeds_label(both) == "2 seeds" and module.seeds_label(one) == "1 of 2 seeds"
+
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _report_study_script():
+    """scripts/report_study.py, loaded as a module (scripts/ is not a package)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("report_study", ROOT / "scripts" / "report_study.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
