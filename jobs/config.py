@@ -46,6 +46,11 @@ class SacSettings(_Strict):
         description="anneal the learning rate linearly from learning_rate to this over the run's env-step budget "
                     "(None: constant, SB3's default)",
     )
+    learning_rate_final_at: float | None = Field(
+        default=None, gt=0.0, le=1.0,
+        description="instead of the anneal: the rate stays learning_rate until an evaluation's physical success "
+                    "reaches this, then is learning_rate_final for the rest of the run (needs learning_rate_final)",
+    )
     batch_size: int = Field(ge=1, le=65536)
     buffer_size: int = Field(ge=100, le=10_000_000, description="transitions")
     learning_starts: int = Field(ge=1, description="env steps before the first gradient step")
@@ -59,6 +64,14 @@ class SacSettings(_Strict):
     net_arch_qf: list[Annotated[int, Field(ge=1, le=4096)]] = Field(min_length=1, max_length=8, description="hidden layer sizes")
     n_sampled_goal: int = Field(ge=1, le=16)
     goal_selection_strategy: Literal["future", "final", "episode"] = "future"
+
+    @field_validator("learning_rate_final_at")
+    @classmethod
+    def _switch_needs_final(cls, v, info):
+        # (absent from info.data: learning_rate_final itself was invalid, and says so)
+        if v is not None and "learning_rate_final" in info.data and info.data["learning_rate_final"] is None:
+            raise ValueError(f"learning_rate_final_at={v} needs learning_rate_final (the rate it switches to; got None)")
+        return v
 
     @field_validator("ent_coef")
     @classmethod
@@ -118,6 +131,7 @@ class SacOverrides(_Strict):
 
     learning_rate: float | None = None
     learning_rate_final: float | None = None
+    learning_rate_final_at: float | None = None
     batch_size: int | None = None
     buffer_size: int | None = None
     learning_starts: int | None = None

@@ -35,7 +35,8 @@ def test_the_best_model_is_saved_only_by_an_evaluation_that_inserted_and_beat_th
     state = RunState(ListSink(), Counters())
     hooks = PeriodicEvaluation(state, every_epochs=1, evaluate=evaluate,
                                save_checkpoint=lambda m, c, best: saved.append((c.epoch, c.best_success_rate, best)))
-    hooks.model = SimpleNamespace(num_timesteps=0, gradient_steps_done=0)
+    hooks.model = SimpleNamespace(num_timesteps=0, gradient_steps_done=0,
+                                  actor=SimpleNamespace(optimizer=SimpleNamespace(param_groups=[{"lr": 1e-3}])))
     for epoch in range(6):
         state.counters.epoch = epoch
         hooks.run()
@@ -174,6 +175,58 @@ def test_learning_rate_final_anneals_over_the_whole_budget_across_a_resume(tmp_p
     env.close()
 
 
+def test_learning_rate_final_at_switches_the_rate_after_the_evaluation_that_reaches_it(tmp_path, monkeypatch):
+    """``learning_rate_final_at``: the rate stays ``learning_rate`` (no anneal) until an evaluation's physical
+    success reaches it, then is ``learning_rate_final``: logged as ``train/learning_rate``, held by the saved zip
+    (plain ``SAC.load``). The smoke preset never inserts, so the evaluations' rates are given here (the one layer
+    replaced; training, checkpoints and the zip are real)."""
+    from stable_baselines3 import SAC
+
+    from worker.training import train as train_module
+    from worker.training.callbacks import EvalOutcome
+
+    rates = iter([0.0, 0.95, 0.0, 0.0, 0.0])  # evaluations at epochs 2, 4, 6, 8 and 10 (the end)
+    monkeypatch.setattr(train_module, "evaluate_policy_success", lambda *a: EvalOutcome(
+        success_rate=(r := next(rates)), mean_episode_length=30.0, physical_success_rate=r, max_penetration_mm=0.0))
+    config = TrainConfig(**SMOKE, overrides={"learning_rate": 1e-3, "learning_rate_final": 1e-4, "learning_rate_final_at": 0.9})
+    sink = ListSink()
+    result = train(config, tmp_path / "run", sink=sink)
+    logged = [p.value for p in sink.points if p.name == "train/learning_rate"]
+    # the first evaluation (0.0) leaves it; the second (0.95) switches it from the next gradient phase on, and a
+    # worse evaluation after that does not switch it back
+    assert logged == [pytest.approx(1e-3), pytest.approx(1e-3), pytest.approx(1e-4), pytest.approx(1e-4), pytest.approx(1e-4)]
+    env = make_env(config, config.resolved_preset())
+    model = SAC.load(result.model_path, env=env)
+    assert [g["lr"] for g in model.actor.optimizer.param_groups] == [pytest.approx(1e-4)]
+    assert model.lr_schedule(1.0) == pytest.approx(1e-4)
+    env.close()
+
+
+def test_learning_rate_final_at_is_switched_again_on_a_resume(tmp_path):
+    """A resumed run whose checkpointed best evaluation had reached ``learning_rate_final_at`` trains at
+    ``learning_rate_final`` (the switch is decided from the checkpoint's counters); below it, at ``learning_rate``."""
+    from stable_baselines3 import SAC
+
+    config = TrainConfig(**SMOKE, overrides={"learning_rate": 1e-3, "learning_rate_final": 1e-4, "learning_rate_final_at": 0.5})
+    env = make_env(config, config.resolved_preset())
+    for best, expected in ((0.4, 1e-3), (0.5, 1e-4)):
+        run, calls = tmp_path / f"best{best}", {"n": 0}
+
+        def stop_after_150_steps():
+            calls["n"] += 1
+            return calls["n"] >= 150
+
+        assert train(config, run, stop_requested=stop_after_150_steps).stopped
+        counters_path = run / "checkpoints" / "latest" / "counters.json"
+        counters = Counters.load(counters_path)
+        assert counters.best_success_rate < 0.5  # the smoke run never inserts: the counters below are this test's
+        counters.best_success_rate = best
+        counters.save(counters_path)
+        final = SAC.load(train(config, run, resume=True).model_path, env=env)
+        assert [g["lr"] for g in final.critic.optimizer.param_groups] == [pytest.approx(expected)]
+    env.close()
+
+
 def test_epoch_budget_and_a_custom_sink(tmp_path):
     sink = ListSink()
     result = train(TrainConfig(**SMOKE, epochs=3), tmp_path / "run", sink=sink)
@@ -198,6 +251,11 @@ def test_epoch_budget_and_a_custom_sink(tmp_path):
         ({"overrides": {"learning_rate": "fast"}}, "overrides.learning_rate", "valid number"),
         ({"overrides": {"learning_rate_final": 0.0}}, "overrides.learning_rate_final", "greater than 0"),
         ({"overrides": {"learning_rate_final": 2.0}}, "overrides.learning_rate_final", "less than or equal to 1"),
+        ({"overrides": {"learning_rate_final_at": 0.9}}, "overrides.learning_rate_final_at",
+         "learning_rate_final_at=0.9 needs learning_rate_final (the rate it switches to; got None)"),
+        ({"overrides": {"learning_rate_final": 1e-4, "learning_rate_final_at": 0.0}}, "overrides.learning_rate_final_at", "greater than 0"),
+        ({"overrides": {"learning_rate_final": 1e-4, "learning_rate_final_at": 1.5}}, "overrides.learning_rate_final_at",
+         "less than or equal to 1"),
         ({"overrides": {"learning_starts": 10}}, "overrides.learning_starts", "learning_starts must be > max_episode_steps (30) (got 10)"),
         ({"overrides": {"goal_selection_strategy": "random"}}, "overrides.goal_selection_strategy", "'future', 'final' or 'episode'"),
     ],

@@ -13,7 +13,7 @@ import dataclasses
 import json
 import time
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
@@ -141,14 +141,17 @@ class _EveryEpochs(BaseCallback):
 class PeriodicEvaluation(_EveryEpochs):
     """Every ``every_epochs`` epochs (at the next rollout's start, after the episode's gradient steps):
     ``evaluate(model) -> EvalOutcome``, its metrics with ``extra_metrics()``'s, and the best checkpoint
-    (``save_checkpoint(model, counters, best=True)``) when it beat the last best."""
+    (``save_checkpoint(model, counters, best=True)``) when it beat the last best; then ``on_evaluated(model,
+    counters)`` (the learning-rate switch)."""
 
     last_epoch_field = "last_eval_epoch"
 
     def __init__(self, state: RunState, *, every_epochs: int, evaluate: Callable, save_checkpoint: Callable,
-                 extra_metrics: Callable[[], dict[str, float]] | None = None) -> None:
+                 extra_metrics: Callable[[], dict[str, float]] | None = None,
+                 on_evaluated: Callable[[Any, Counters], None] | None = None) -> None:
         super().__init__(state, every_epochs)
         self.evaluate, self.save_checkpoint, self.extra_metrics = evaluate, save_checkpoint, extra_metrics
+        self.on_evaluated = on_evaluated
 
     def run(self) -> None:
         state, c = self.state, self.state.counters
@@ -163,6 +166,8 @@ class PeriodicEvaluation(_EveryEpochs):
             state.point(self.model, "eval/max_penetration_mm", outcome.max_penetration_mm),
             state.point(self.model, "eval/mean_episode_length", outcome.mean_episode_length),
             state.point(self.model, "train/gradient_steps", c.gradient_steps),
+            # the rate of the last gradient phase (constant, annealed or switched: ``learning_rate_final_at``)
+            state.point(self.model, "train/learning_rate", float(self.model.actor.optimizer.param_groups[0]["lr"])),
             # what the demonstration terms did over the last training phase (DemoSAC.demo_stats)
             *(state.point(self.model, f"train/{k}", v) for k, v in extra.items()),
         ])
@@ -171,6 +176,8 @@ class PeriodicEvaluation(_EveryEpochs):
         if outcome.physical_success_rate > max(c.best_success_rate, 0.0):
             c.best_success_rate = outcome.physical_success_rate
             self.save_checkpoint(self.model, c, best=True)
+        if self.on_evaluated is not None:
+            self.on_evaluated(self.model, c)
 
 
 class PeriodicCheckpoint(_EveryEpochs):

@@ -25,7 +25,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 from stable_baselines3 import SAC, HerReplayBuffer
-from stable_baselines3.common.utils import LinearSchedule
+from stable_baselines3.common.utils import FloatSchedule, LinearSchedule
 
 import envs
 from worker.training import replay_buffer
@@ -116,9 +116,20 @@ def learning_rate_schedule(s: SacSettings) -> float | LinearSchedule:
     ``learning_rate_final`` over the budget (SB3 evaluates it at every gradient phase from the progress
     ``1 - num_timesteps / total``, which a resumed run computes from the whole budget again). An SB3 class, so
     that a zip that saved it loads with plain ``SAC.load``."""
-    if s.learning_rate_final is None:
-        return s.learning_rate
+    if s.learning_rate_final is None or s.learning_rate_final_at is not None:
+        return s.learning_rate  # constant (a switch at a success is made by ``switch_learning_rate``)
     return LinearSchedule(s.learning_rate, s.learning_rate_final, 1.0)
+
+
+def switch_learning_rate(model: SAC, s: SacSettings, counters: Counters) -> None:
+    """``learning_rate_final_at``: once the run's best evaluation reached it, the rate is ``learning_rate_final``
+    from the next gradient phase on. Decided from the counters (the best success is checkpointed), so that a
+    resumed run switches again; the model's ``learning_rate`` is changed too, from which SB3's load rebuilds the
+    schedule (an SB3 class: the zip still loads with plain ``SAC.load``)."""
+    if s.learning_rate_final_at is None or counters.best_success_rate < s.learning_rate_final_at:
+        return
+    model.learning_rate = s.learning_rate_final
+    model.lr_schedule = FloatSchedule(s.learning_rate_final)
 
 
 def joint_residual_spec() -> dict:
@@ -199,6 +210,7 @@ def train(
             # no checkpoint written; a resume starts the run from scratch.
             return TrainResult(run_dir=run_dir, env_steps=0, epochs=0, gradient_steps=0, wall_time_s=0.0,
                                best_success_rate=-1.0, final_success_rate=None, model_path=None, stopped=True)
+        switch_learning_rate(model, preset.sac, counters)  # a resumed run that had switched
         hooks = _hooks(config, preset, run_dir, model, counters, envs, sink, stop_requested, on_progress)
         callbacks = hooks.callbacks()
         callbacks.init_callback(model)  # also when nothing is left to learn (a finished run resumed)
@@ -303,7 +315,8 @@ def _hooks(config: TrainConfig, preset: Preset, run_dir: Path, model: SAC, count
                                 on_progress=on_progress),
         stop=StopOnRequest(state, stop_requested),
         evaluation=PeriodicEvaluation(state, every_epochs=preset.eval.every_epochs, evaluate=evaluate,
-                                      save_checkpoint=save_checkpoint, extra_metrics=lambda: getattr(model, "demo_stats", {})),
+                                      save_checkpoint=save_checkpoint, extra_metrics=lambda: getattr(model, "demo_stats", {}),
+                                      on_evaluated=lambda m, c: switch_learning_rate(m, preset.sac, c)),
         checkpoints=PeriodicCheckpoint(state, every_epochs=preset.checkpoint_every_epochs, save_checkpoint=save_checkpoint),
     )
 
