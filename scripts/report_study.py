@@ -2,10 +2,13 @@
 panel drawn as the report view draws it, and a markdown table of the paper's claims with their verdicts.
 
     .venv/bin/python scripts/report_study.py 1 --url http://127.0.0.1:8765 --out docs/results/session6
+    .venv/bin/python scripts/report_study.py 1 --url http://127.0.0.1:8765 --clearance-mm 2 --out docs/results/paper-reduced
     .venv/bin/python scripts/report_study.py --recompute docs/results/session6/report.json
 
 Writes ``report.json``, ``<panel>.csv``, ``<panel>.png`` and ``claims.md`` under ``--out``. Needs matplotlib
 for the figures (``pip install -e '.[plot]'``); without it the JSON, CSVs and table still come.
+``--clearance-mm`` (repeatable): the report of the study's runs at those clearances only (the API's
+``?clearance_mm=``), a finished part of a study judged while the rest trains.
 
 ``--recompute``: the verdicts today's report code (``app.services.study_report``) gives on the data of a stored
 report.json, printed as the claims table (and written to ``claims.md`` under ``--out``, where given). A stored
@@ -63,7 +66,9 @@ def figures(report: dict, out: Path) -> None:
     import matplotlib.pyplot as plt
 
     p = report["panels"]
-    title = lambda name: f"{p[name]['title']}: {p[name]['verdict']}"  # noqa: E731
+    scope = (report.get("scope") or {}).get("clearance_mm")
+    part = "" if not scope else " (the " + " and ".join(f"{c:g} mm" for c in scope) + " runs)"
+    title = lambda name: f"{p[name]['title']}{part}: {p[name]['verdict']}"  # noqa: E731
 
     groups = p["learning"]["data"]["groups"]
     cls = _by_clearance(groups) or [2.0]
@@ -237,7 +242,8 @@ def recompute(stored: dict) -> dict:
                      "disturbance_n": q.get("disturbance_n"), "q_desired": arr, "disturbance_active": active, "reference_q_desired": None}
     return {
         "learning": learning_panel(runs, series, converged=settings.converged, converge_k=settings.converge_k,
-                                   budget_env_steps=settings.budget_env_steps),
+                                   budget_env_steps=settings.budget_env_steps,
+                                   scope=(stored.get("scope") or {}).get("clearance_mm")),
         "disturbance": disturbance_panel(runs, evals, episodes, edges=settings.disturbance_bins_mm, recovered=settings.recovered,
                                          applies=applies("disturbance"), **common),
         "peg_offset": peg_offset_panel(runs, evals, episodes, applies=applies("peg_offset"), **common),
@@ -252,6 +258,8 @@ def main() -> None:
     parser.add_argument("--url", default="http://127.0.0.1:8000")
     parser.add_argument("--out", type=Path)
     parser.add_argument("--recompute", type=Path, help="a stored report.json: print today's verdicts on its data")
+    parser.add_argument("--clearance-mm", type=float, action="append", default=[],
+                        help="only the runs at this clearance (repeatable): a finished part of the study")
     args = parser.parse_args()
     if args.recompute is not None:
         panels = recompute(json.loads(args.recompute.read_text()))
@@ -264,17 +272,20 @@ def main() -> None:
     if args.study is None or args.out is None:
         parser.error("give a study id and --out (or --recompute REPORT_JSON)")
     args.out.mkdir(parents=True, exist_ok=True)
-    report = get(f"{args.url}/api/studies/{args.study}/report")
+    query = "".join(f"{'&' if i else '?'}clearance_mm={c:g}" for i, c in enumerate(args.clearance_mm))
+    report = get(f"{args.url}/api/studies/{args.study}/report{query}")
     (args.out / "report.json").write_text(json.dumps(report, indent=1))
     for name in report["panels"]:
-        (args.out / f"{name}.csv").write_text(get(f"{args.url}/api/studies/{args.study}/report/{name}.csv", raw=True))
+        (args.out / f"{name}.csv").write_text(get(f"{args.url}/api/studies/{args.study}/report/{name}.csv{query}", raw=True))
     (args.out / "claims.md").write_text(claims_table(report))
     try:
         figures(report, args.out)
     except ImportError:
         print("matplotlib is missing (pip install -e '.[plot]'): no figures")
     s = report["study"]
-    print(f"study {s['id']} ({s['definition']}): {s['status']}, runs {s['runs']}, evaluations {s['evaluations']}")
+    print(f"study {s['id']} ({s['definition']}): {s['status']}, runs {s['runs']}, evaluations {s['evaluations']}"
+          + (f"; this report: the runs at {', '.join(f'{c:g} mm' for c in args.clearance_mm)} ({len(report['scope']['runs'])})"
+             if args.clearance_mm else ""))
     print(claims_table(report))
 
 

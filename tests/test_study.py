@@ -186,6 +186,33 @@ def test_smoke_study_runs_its_evaluations_on_success_and_fills_every_panel(api, 
     assert api.raw("GET", f"/api/studies/{s['id']}/report/nonsense.csv")[0] == 422
 
 
+def test_a_report_of_one_clearance_holds_its_runs_and_their_evaluations_only(api, smoke_study):
+    """``?clearance_mm=2``: the 2 mm runs and their evaluations (a finished part of a study judged while the rest
+    trains); the claim about 0.5 mm is not judged; the study itself is reported whole; a clearance the study
+    does not have is a 422 naming the field, the value and what is allowed."""
+    s = smoke_study
+    runs = {i: api.call("GET", f"/api/runs/{i}") for i in s["run_ids"]}
+    at_2mm = sorted(i for i, r in runs.items() if r["clearance_mm"] == 2.0)
+    report = api.call("GET", f"/api/studies/{s['id']}/report?clearance_mm=2")
+    panels = report["panels"]
+    assert report["scope"] == {"clearance_mm": [2.0], "runs": at_2mm} and report["study"]["runs"] == {"succeeded": 6}
+    assert sorted(i for g in panels["learning"]["data"]["groups"] for i in g["run_ids"]) == at_2mm
+    assert {g["clearance_mm"] for g in panels["disturbance"]["data"]["groups"]} == {2.0}
+    assert len(panels["peg_offset"]["data"]["points"]) == 9 and runs[panels["q_desired"]["data"]["run_id"]]["clearance_mm"] == 2.0
+    second = panels["learning"]["claims"][1]
+    assert second["verdict"] == "inconclusive" and second["why"] == "not judged: this report holds the runs at 2 mm only"
+    assert panels["learning"]["csv_url"].endswith("/report/learning.csv?clearance_mm=2")
+    code, data = api.raw("GET", f"/api/studies/{s['id']}/report/peg_offset.csv?clearance_mm=2")
+    rows = list(csv.reader(io.StringIO(data.decode())))
+    assert code == 200 and len(rows) - 1 == 9 and {r[1] for r in rows[1:]} == {"2.0"}
+    whole = api.call("GET", f"/api/studies/{s['id']}/report")
+    assert whole["scope"] == {"clearance_mm": None, "runs": sorted(s["run_ids"])}
+    code, body = api.raw("GET", f"/api/studies/{s['id']}/report?clearance_mm=1")
+    error = json.loads(body)["detail"][0]
+    assert code == 422 and error["loc"] == ["query", "clearance_mm"] and error["input"] == 1.0
+    assert "one of the study's clearances [2.0, 0.5]" in error["msg"]
+
+
 @pytest.mark.skipif(not (CHROMIUM and DRIVER), reason="needs Debian's chromium and chromium-driver (make test installs them where apt works)")
 def test_report_view_draws_every_panel(api, smoke_study, browser, tmp_path):  # noqa: F811 (the browser fixture)
     browser.get(api.base + f"/#/studies/{smoke_study['id']}")
@@ -207,6 +234,17 @@ def test_report_view_draws_every_panel(api, smoke_study, browser, tmp_path):  # 
     assert set(map(int, links)) == set(smoke_study["run_ids"])
     browser.execute_script("window.scrollTo(0, 0)")
     shot(browser, tmp_path, "study")
+    # the report of the 2 mm runs only: the 0.5 mm claim is not judged, the links and the CSVs are of that part
+    browser.execute_script("const s = document.querySelector('#study-scope'); s.value = '2'; s.dispatchEvent(new Event('change'));")
+    why = wait_js(browser, "const li = document.querySelectorAll('[data-panel=learning] .claims li')[1]; const t = li && li.innerText;"
+                           " return t && t.includes('not judged') && t;", what="the 2 mm report")
+    assert "this report holds the runs at 2 mm only" in why
+    csv_href = browser.execute_script("return document.querySelector('[data-panel=peg_offset] a.csv').getAttribute('href')")
+    assert csv_href.endswith("/report/peg_offset.csv?clearance_mm=2")
+    links = browser.execute_script("return [...document.querySelectorAll('[data-panel=peg_offset] a[href^=\"#/runs/\"]')].map(a => a.textContent)")
+    at_2mm = {i for i in smoke_study["run_ids"] if api.call("GET", f"/api/runs/{i}")["clearance_mm"] == 2.0}
+    assert set(map(int, links)) == at_2mm
+    assert "Report of the 2 mm runs (3)" in browser.execute_script("return document.querySelector('#study-provenance').innerText")
     assert console_errors(browser) == []
     browser.get(api.base + "/#/studies")
     row = wait_js(browser, f"const a = document.querySelector('#studies a[href=\"#/studies/{smoke_study['id']}\"]'); return a && a.closest('tr').innerText;")

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import collections
 import datetime as dt
-from typing import Any, Iterator
+from typing import Any, Iterator, Sequence
 
 import numpy as np
 from sqlalchemy import select, update
@@ -140,10 +140,20 @@ class StudyService:
 
     # --- the report ----------------------------------------------------------------------------------
 
-    def report(self, study_id: int) -> dict:
+    def report(self, study_id: int, clearance_mm: Sequence[float] | None = None) -> dict:
+        """The study's report; with ``clearance_mm``, of the runs at those clearances only (and their evaluations):
+        a part of the study that has finished can be judged while the rest trains (a claim about a clearance
+        outside it is not judged)."""
         study = self.row(study_id)
-        jobs = self._jobs(study_id)
-        runs_jobs = [j for j in jobs if j.kind == "train"]
+        all_jobs = self._jobs(study_id)
+        runs_jobs = [j for j in all_jobs if j.kind == "train"]
+        scope = self._scope(runs_jobs, clearance_mm)
+        if scope is not None:
+            runs_jobs = [j for j in runs_jobs if float(j.clearance_mm) in scope]
+            kept = {j.id for j in runs_jobs}
+            jobs = [j for j in all_jobs if (j.id if j.kind == "train" else j.run_id) in kept]
+        else:
+            jobs = all_jobs
         presets = {j.id: validate_train_config(j.config).resolved_preset() for j in runs_jobs}
         runs = [RunInfo(id=j.id, action_space=j.action_space, clearance_mm=float(j.clearance_mm), seed=int(j.seed),
                         status=j.status, max_episode_steps=presets[j.id].env.max_episode_steps, code=(j.provenance or {}).get("code"),
@@ -169,29 +179,44 @@ class StudyService:
                                             applies_to("disturbance"))
         panels = {
             "learning": learning_panel(runs, series, converged=settings.converged, converge_k=settings.converge_k,
-                                       budget_env_steps=settings.budget_env_steps),
+                                       budget_env_steps=settings.budget_env_steps, scope=scope),
             "disturbance": disturbance,
             "peg_offset": peg_offset_panel(runs, evals, episodes, applies=applies_to("peg_offset"), **common),
             "q_desired": q_desired_panel(runs, self._q_desired(runs, evals, episodes), jp_missing, **common),
             "transfer": transfer_panel(runs, evals, episodes, applies=applies_to("transfer"), **common),
         }
+        query = "" if scope is None else "?" + "&".join(f"clearance_mm={c:g}" for c in scope)
         for name, panel in panels.items():
-            panel["csv_url"] = f"/api/studies/{study_id}/report/{name}.csv"
+            panel["csv_url"] = f"/api/studies/{study_id}/report/{name}.csv{query}"
         provenance = collections.Counter((j.provenance or {}).get("code") or "unknown" for j in jobs if j.status != JobStatus.QUEUED)
         versions = {}
         for j in jobs:
             for key in ("python", "torch", "stable_baselines3", "gymnasium", "pybullet", "numpy"):
                 if j.provenance and j.provenance.get(key):
                     versions.setdefault(key, set()).add(j.provenance[key])
-        return {"study": self._out(study, jobs), "panels": panels,
+        return {"study": self._out(study, all_jobs), "panels": panels,
+                "scope": {"clearance_mm": None if scope is None else sorted(scope, reverse=True),
+                          "runs": sorted(j.id for j in runs_jobs)},
                 "provenance": {"code": dict(provenance), **{k: sorted(v) for k, v in versions.items()},
                                "hosts": sorted({(j.provenance or {}).get("host") for j in jobs if j.provenance and j.provenance.get("host")})},
                 "generated_at": dt.datetime.now(dt.timezone.utc)}
 
-    def csv(self, study_id: int, panel: str) -> Iterator[str]:
+    @staticmethod
+    def _scope(runs_jobs: list[Job], clearance_mm: Sequence[float] | None) -> tuple[float, ...] | None:
+        """The clearances a report is restricted to (None: the whole study); each must be one of the study's."""
+        if not clearance_mm:
+            return None
+        allowed = sorted({float(j.clearance_mm) for j in runs_jobs}, reverse=True)
+        for value in clearance_mm:
+            if float(value) not in allowed:
+                raise InvalidInput.one(["query", "clearance_mm"], f"clearance_mm must be one of the study's clearances {allowed}",
+                                       value, message=f"clearance_mm={value:g} is not one of the study's clearances {allowed}")
+        return tuple(sorted({float(v) for v in clearance_mm}, reverse=True))
+
+    def csv(self, study_id: int, panel: str, clearance_mm: Sequence[float] | None = None) -> Iterator[str]:
         if panel not in STUDY_PANELS:
             raise InvalidInput.one(["path", "panel"], f"panel must be one of {list(STUDY_PANELS)}", panel)
-        data = self.report(study_id)
+        data = self.report(study_id, clearance_mm)
         jobs = {j.id: j for j in self._jobs(study_id)}
         code_of = {i: (j.provenance or {}).get("code") for i, j in jobs.items()}
         header, rows = panel_rows(data["panels"][panel], code_of)

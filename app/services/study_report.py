@@ -306,10 +306,12 @@ def judge_runs(runs: list[RunInfo], series: dict[int, dict[str, tuple[np.ndarray
 
 
 def learning_panel(runs: list[RunInfo], series: dict[int, dict[str, tuple[np.ndarray, np.ndarray]]], *,
-                   converged: float, converge_k: int = 3, budget_env_steps: int = 4_000_000, points: int = 100) -> dict:
+                   converged: float, converge_k: int = 3, budget_env_steps: int = 4_000_000, points: int = 100,
+                   scope: Sequence[float] | None = None) -> dict:
     """Success vs env steps and vs epochs, mean +- std over seeds per action space and clearance; per run its last
     ``converge_k`` evaluations (rates with intervals) and whether it converged. ``series[run_id][x_axis] = (x, y)``
-    of the run's evaluation physical success rate."""
+    of the run's evaluation physical success rate. ``scope``: the clearances the report is restricted to (``runs``
+    are theirs); a claim about another clearance is not judged."""
     judged = judge_runs(runs, series, converged=converged, converge_k=converge_k)
     groups: dict[tuple[str, float], list[RunInfo]] = {}
     for r in runs:
@@ -344,8 +346,9 @@ def learning_panel(runs: list[RunInfo], series: dict[int, dict[str, tuple[np.nda
                       "last_k_episodes": pooled["n"], "converged_runs": n_conv, "n_runs": len(members),
                       "converged": 2 * n_conv >= len(members) and n_conv > 0},
         })
-    claims = [_learning_claim(CLAIMS["learning"][0], stats, judged, 2.0, set(SPACES), converged, converge_k, budget_env_steps),
-              _learning_claim(CLAIMS["learning"][1], stats, judged, 0.5, {"joint_position"}, converged, converge_k, budget_env_steps)]
+    claims = [_learning_claim(CLAIMS["learning"][0], stats, judged, 2.0, set(SPACES), converged, converge_k, budget_env_steps, scope),
+              _learning_claim(CLAIMS["learning"][1], stats, judged, 0.5, {"joint_position"}, converged, converge_k, budget_env_steps,
+                              scope)]
     for claim, clearance in zip(claims, (2.0, 0.5)):
         notes = cap_notes(r for r in runs if float(r.clearance_mm) == clearance)
         if notes:
@@ -371,8 +374,14 @@ def _space_status(st: dict, judged: dict[int, Judged], converged: float, budget:
     return "not converged", text
 
 
+def scope_text(scope: Sequence[float]) -> str:
+    return " and ".join(f"{c:g} mm" for c in sorted(scope, reverse=True))
+
+
 def _learning_claim(text: str, stats: dict, judged: dict[int, Judged], clearance: float, should: set[str], converged: float,
-                    converge_k: int, budget: int) -> dict:
+                    converge_k: int, budget: int, scope: Sequence[float] | None = None) -> dict:
+    if scope is not None and clearance not in scope:
+        return _claim(text, "inconclusive", f"not judged: this report holds the runs at {scope_text(scope)} only")
     needed = {s: stats.get((s, clearance)) for s in SPACES}
     waiting = _missing_runs(r for st in needed.values() if st is not None for r in st["members"])
     if waiting:
@@ -673,6 +682,10 @@ def _peg_claims(points: list[dict], missing: list[str], any_points: bool) -> lis
     why1 = "; ".join(parts)
     if any(side == -1 for side in sides):
         first = _claim(texts[0], "refuted", "a rate rises with the offset or at the smaller clearance beyond its interval: " + why1)
+    elif sides and all(side == 1 for side in sides) and len(clearances) < 2:
+        # the offsets part holds, the clearance part has nothing to compare
+        first = _claim(texts[0], "inconclusive", f"the offsets' part holds ({why1}); the clearance's part needs converged runs at "
+                                                 f"two clearances (here {clearances[0]:g} mm only)")
     elif sides and all(side == 1 for side in sides):
         first = _claim(texts[0], "reproduced", why1)
     else:

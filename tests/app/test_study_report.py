@@ -74,6 +74,16 @@ def test_learning_all_three_converge_at_2mm_is_reproduced():
     assert p["data"]["groups"][0]["final"]["converged_runs"] == 0 and p["claims"][0]["verdict"] != "reproduced"
 
 
+def test_a_report_restricted_to_2mm_does_not_judge_the_claim_at_0_5mm():
+    runs = _runs()
+    series = {r.id: _series([1.0, 1.0, 1.0] if r.action_space == "joint_position" else [0.1, 0.0, 0.2]) for r in runs}
+    whole = learning_panel(runs, series, converged=0.9, converge_k=3, budget_env_steps=BUDGET)
+    assert whole["claims"][1]["why"] == "the study has no JP, CI, VCI runs at 0.5 mm"
+    p = learning_panel(runs, series, converged=0.9, converge_k=3, budget_env_steps=BUDGET, scope=(2.0,))
+    assert [c["verdict"] for c in p["claims"]] == ["refuted", "inconclusive"]
+    assert p["claims"][1]["why"] == "not judged: this report holds the runs at 2 mm only"
+
+
 def test_learning_all_zeros_is_inconclusive_not_refuted():
     runs = _runs(clearances=(2.0, 0.5))
     series = {r.id: _series([0.0, 0.0, 0.0], steps=(20_000, 30_000, 40_000)) for r in runs}
@@ -216,6 +226,12 @@ def test_peg_offset_verdicts_flip_with_the_data():
     jp = next(x for x in p["data"]["points"] if x["action_space"] == "joint_position" and x["clearance_mm"] == 2.0 and x["offset_mm"] == 2.5)
     assert jp["success"] == 1.0 and jp["n"] == 100 and jp["success_ci"] == wilson(100, 100) and jp["runs"] == 2
     assert p["claims"][1]["probability_of_improvement"]["JP>CI"]["poi"] == 1.0
+    # the same runs at 2 mm only: the offsets' part holds, the clearance's part cannot be judged
+    runs_2mm = [r for r in runs if r.clearance_mm == 2.0]
+    p2 = peg_offset_panel(runs_2mm, _evals(runs_2mm, "peg_offset"), _peg_data(runs_2mm, falling), judged=_trained(runs_2mm),
+                          budget_env_steps=BUDGET)
+    assert [c["verdict"] for c in p2["claims"]] == ["inconclusive", "reproduced"]
+    assert "the clearance's part needs converged runs at two clearances (here 2 mm only)" in p2["claims"][0]["why"]
     # everything zero: nothing decreases, nothing ranks: inconclusive, never refuted
     p = peg_offset_panel(runs, evals, _peg_data(runs, lambda s, c, o: 0.0), judged=_trained(runs, False, 1000), budget_env_steps=BUDGET)
     assert [c["verdict"] for c in p["claims"]] == ["inconclusive", "inconclusive"]

@@ -111,11 +111,16 @@ function drawTransfer(el, panel) {
 const DRAW = { learning: drawLearning, disturbance: drawDisturbance, peg_offset: drawPegOffset, q_desired: drawQDesired, transfer: drawTransfer };
 
 export async function render(root, { id }) {
-  let report = await api.get(`/api/studies/${id}/report`);
+  let scope = "";  // "": every run of the study; else one clearance (GET .../report?clearance_mm=)
+  const reportUrl = () => `/api/studies/${id}/report${scope ? `?clearance_mm=${scope}` : ""}`;
+  let report = await api.get(reportUrl());
   const s = report.study;
+  const clearances = s.spec.grid?.clearance_mm ?? [];
   root.innerHTML = html`<h1>Study ${id}${s.name ? `: ${s.name}` : ""} <span class="muted">(${s.definition})</span></h1>
     <div class="card"><dl class="kv"><dt>status</dt><dd id="study-status"></dd><dt>progress</dt><dd id="study-progress"></dd>
-      <dt>runs</dt><dd id="study-runs"></dd><dt>evaluations</dt><dd id="study-evals"></dd><dt>definition</dt><dd class="muted">${s.spec.description}</dd></dl>
+      <dt>runs</dt><dd id="study-runs"></dd><dt>evaluations</dt><dd id="study-evals"></dd><dt>definition</dt><dd class="muted">${s.spec.description}</dd>
+      <dt>report of</dt><dd><select id="study-scope" title="judge a finished part of the study while the rest trains: a claim about another clearance is not judged">
+        <option value="">every run</option>${clearances.length > 1 ? clearances.map((c) => html`<option value="${c}">the ${c} mm runs</option>`) : ""}</select></dd></dl>
       <p><button id="study-cancel" class="secondary">Cancel study</button></p></div>
     ${ORDER.map((name) => html`<section class="card panel" data-panel="${name}"><h2><span class="title"></span> <span class="verdict"></span></h2>
       <div class="panel-claims"></div>
@@ -126,7 +131,12 @@ export async function render(root, { id }) {
   root.querySelector("#study-cancel").onclick = async () => {
     if (!confirm("Cancel every unfinished job of this study?")) return;
     await api.post(`/api/studies/${id}/cancel`);
-    report = await api.get(`/api/studies/${id}/report`);
+    report = await api.get(reportUrl());
+    draw();
+  };
+  root.querySelector("#study-scope").onchange = async (e) => {
+    scope = e.target.value;
+    report = await api.get(reportUrl());
     draw();
   };
   for (const sec of root.querySelectorAll("section.panel")) {
@@ -149,16 +159,17 @@ export async function render(root, { id }) {
       const v = sec.querySelector("h2 .verdict");
       v.className = `verdict ${panel.verdict}`; v.textContent = panel.verdict;
       sec.querySelector(".panel-claims").innerHTML = claimsHtml(panel);
+      sec.querySelector(".csv").href = panel.csv_url;
       if (name === "learning") DRAW.learning(sec, panel, xSel.value); else DRAW[name](sec, panel);
     }
     const p = report.provenance;
     root.querySelector("#study-provenance").innerHTML = html`Provenance: code ${Object.entries(p.code).map(([k, v]) => `${k} (${v} jobs)`).join(", ") || "–"};
-      ${["python", "torch", "stable_baselines3", "gymnasium", "pybullet", "numpy"].filter((k) => p[k]).map((k) => `${k} ${p[k].join("/")}`).join(", ")}; hosts ${(p.hosts || []).join(", ") || "–"}. Report made ${when(report.generated_at)}.`;
+      ${["python", "torch", "stable_baselines3", "gymnasium", "pybullet", "numpy"].filter((k) => p[k]).map((k) => `${k} ${p[k].join("/")}`).join(", ")}; hosts ${(p.hosts || []).join(", ") || "–"}. Report of ${scope ? `the ${scope} mm runs (${report.scope.runs.length})` : "every run"}, made ${when(report.generated_at)}.`;
   }
   draw();
   every(root, REFRESH_MS * 3, async () => {
     if (report.study.status === "finished" || report.study.status === "cancelled") return;
-    report = await api.get(`/api/studies/${id}/report`);
+    report = await api.get(reportUrl());
     if (root.isConnected) draw();
   });
   return () => stop(root);
