@@ -37,10 +37,11 @@ def lifespan():
 # Bodies whose validity depends on more than one field or on the data (at most one of total_timesteps and
 # epochs; a preset whose overrides must stay consistent; a grid whose combinations must each be a valid run;
 # an evaluation's settings per kind; the JSON series needs a name where the CSV does not; an import's body must
-# be a bundle, not any bytes): JSON Schema cannot say so, so a schema-valid request may be refused with a 422
-# naming the rule. docs/API.md lists them.
+# be a bundle, not any bytes; a report's clearance must be one of its study's): JSON Schema cannot say so, so a
+# schema-valid request may be refused with a 422 naming the rule. docs/API.md lists them.
 CROSS_FIELD_RULES = {("POST", "/api/runs"), ("POST", "/api/sweeps"), ("POST", "/api/runs/{run_id}/evaluations"),
-                     ("GET", "/api/runs/{run_id}/metrics"), ("POST", "/api/studies"), ("POST", "/api/imports")}
+                     ("GET", "/api/runs/{run_id}/metrics"), ("POST", "/api/studies"), ("POST", "/api/imports"),
+                     ("GET", "/api/studies/{study_id}/report"), ("GET", "/api/studies/{study_id}/report/{panel}.csv")}
 
 
 @schema.parametrize()
