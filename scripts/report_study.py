@@ -284,7 +284,7 @@ def main() -> None:
         print("matplotlib is missing (pip install -e '.[plot]'): no figures")
     s = report["study"]
     print(f"study {s['id']} ({s['definition']}): {s['status']}, runs {s['runs']}, evaluations {s['evaluations']}"
-          + (f"; this report: the runs at {', '.join(f'{c:g} mm' for c in args.clearance_mm)} ({len(report['scope']['runs'])})"
+          + (f"; this report: the runs at {', '.join(f'{c:g} mm' for c in args.clearance_mm)} ({len(report['scope']['run_ids'])})"
              if args.clearance_mm else ""))
     print(claims_table(report))
 

@@ -195,7 +195,7 @@ def test_a_report_of_one_clearance_holds_its_runs_and_their_evaluations_only(api
     at_2mm = sorted(i for i, r in runs.items() if r["clearance_mm"] == 2.0)
     report = api.call("GET", f"/api/studies/{s['id']}/report?clearance_mm=2")
     panels = report["panels"]
-    assert report["scope"] == {"clearance_mm": [2.0], "runs": at_2mm} and report["study"]["runs"] == {"succeeded": 6}
+    assert report["scope"] == {"clearance_mm": [2.0], "run_ids": at_2mm} and report["study"]["runs"] == {"succeeded": 6}
     assert sorted(i for g in panels["learning"]["data"]["groups"] for i in g["run_ids"]) == at_2mm
     assert {g["clearance_mm"] for g in panels["disturbance"]["data"]["groups"]} == {2.0}
     assert len(panels["peg_offset"]["data"]["points"]) == 9 and runs[panels["q_desired"]["data"]["run_id"]]["clearance_mm"] == 2.0
@@ -206,7 +206,7 @@ def test_a_report_of_one_clearance_holds_its_runs_and_their_evaluations_only(api
     rows = list(csv.reader(io.StringIO(data.decode())))
     assert code == 200 and len(rows) - 1 == 9 and {r[1] for r in rows[1:]} == {"2.0"}
     whole = api.call("GET", f"/api/studies/{s['id']}/report")
-    assert whole["scope"] == {"clearance_mm": None, "runs": sorted(s["run_ids"])}
+    assert whole["scope"] == {"clearance_mm": None, "run_ids": sorted(s["run_ids"])}
     code, body = api.raw("GET", f"/api/studies/{s['id']}/report?clearance_mm=1")
     error = json.loads(body)["detail"][0]
     assert code == 422 and error["loc"] == ["query", "clearance_mm"] and error["input"] == 1.0

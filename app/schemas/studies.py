@@ -68,6 +68,6 @@ class StudyReport(BaseModel):
     study: StudyOut
     panels: dict[StudyPanel, StudyPanelOut]
     scope: dict[str, Any] = Field(description="clearance_mm: the clearances the report is restricted to (null: the whole study); "
-                                              "runs: the training runs it holds")
+                                              "run_ids: the training runs it holds")
     provenance: dict[str, Any] = Field(description="code versions (with job counts), library versions and hosts of the jobs that ran")
     generated_at: dt.datetime

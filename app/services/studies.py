@@ -196,7 +196,7 @@ class StudyService:
                     versions.setdefault(key, set()).add(j.provenance[key])
         return {"study": self._out(study, all_jobs), "panels": panels,
                 "scope": {"clearance_mm": None if scope is None else sorted(scope, reverse=True),
-                          "runs": sorted(j.id for j in runs_jobs)},
+                          "run_ids": sorted(j.id for j in runs_jobs)},
                 "provenance": {"code": dict(provenance), **{k: sorted(v) for k, v in versions.items()},
                                "hosts": sorted({(j.provenance or {}).get("host") for j in jobs if j.provenance and j.provenance.get("host")})},
                 "generated_at": dt.datetime.now(dt.timezone.utc)}

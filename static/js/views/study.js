@@ -164,7 +164,7 @@ export async function render(root, { id }) {
     }
     const p = report.provenance;
     root.querySelector("#study-provenance").innerHTML = html`Provenance: code ${Object.entries(p.code).map(([k, v]) => `${k} (${v} jobs)`).join(", ") || "–"};
-      ${["python", "torch", "stable_baselines3", "gymnasium", "pybullet", "numpy"].filter((k) => p[k]).map((k) => `${k} ${p[k].join("/")}`).join(", ")}; hosts ${(p.hosts || []).join(", ") || "–"}. Report of ${scope ? `the ${scope} mm runs (${report.scope.runs.length})` : "every run"}, made ${when(report.generated_at)}.`;
+      ${["python", "torch", "stable_baselines3", "gymnasium", "pybullet", "numpy"].filter((k) => p[k]).map((k) => `${k} ${p[k].join("/")}`).join(", ")}; hosts ${(p.hosts || []).join(", ") || "–"}. Report of ${scope ? `the ${scope} mm runs (${report.scope.run_ids.length})` : "every run"}, made ${when(report.generated_at)}.`;
   }
   draw();
   every(root, REFRESH_MS * 3, async () => {
