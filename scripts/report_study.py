@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import textwrap
 import urllib.request
 from pathlib import Path
 
@@ -68,7 +69,8 @@ def figures(report: dict, out: Path) -> None:
     p = report["panels"]
     scope = (report.get("scope") or {}).get("clearance_mm")
     part = "" if not scope else " (the " + " and ".join(f"{c:g} mm" for c in scope) + " runs)"
-    title = lambda name: f"{p[name]['title']}{part}: {p[name]['verdict']}"  # noqa: E731
+    # wrapped: a one-panel figure is narrower than the longest titles
+    title = lambda name: "\n".join(textwrap.wrap(f"{p[name]['title']}{part}: {p[name]['verdict']}", 75))  # noqa: E731
 
     groups = p["learning"]["data"]["groups"]
     cls = _by_clearance(groups) or [2.0]

@@ -49,6 +49,8 @@ class StudyClaim(BaseModel):
     claim: str
     verdict: Verdict
     why: str = Field(description="the numbers that decided the verdict")
+    judged: bool = Field(True, description="false: the claim is outside the report's scope (another clearance; its verdict "
+                                           "is inconclusive and does not make the panel's)")
     status: dict[str, str] | None = Field(None, description="learning: per action space converged / not converged / undecided")
     probability_of_improvement: dict[str, dict[str, Any]] | None = Field(
         None, description="pairwise claims: P(a run of the first scores higher than one of the second) over runs, with its interval")
@@ -57,7 +59,8 @@ class StudyPanelOut(BaseModel):
     panel: StudyPanel
     title: str
     claim: str = Field(description="the paper's claims for the panel, in words")
-    verdict: Verdict = Field(description="pending if any claim is, else refuted if any is, else inconclusive if any is, else reproduced")
+    verdict: Verdict = Field(description="of its judged claims: pending if any is, else refuted if any is, else inconclusive if any "
+                                         "is, else reproduced")
     claims: list[StudyClaim]
     missing: list[str] = Field(description="the jobs the panel still waits for")
     data: dict[str, Any]

@@ -235,7 +235,8 @@ def _claim(text: str, verdict: str, why: str, **data) -> dict:
 
 
 def _panel(panel: str, title: str, claims: list[dict], data: dict, missing: list[str], **extra) -> dict:
-    verdicts = [c["verdict"] for c in claims]
+    # a claim outside the report's scope (``judged: False``) does not make the panel's verdict, unless no claim is in it
+    verdicts = [c["verdict"] for c in claims if c.get("judged", True)] or ["inconclusive"]
     for v in ("pending", "refuted", "inconclusive"):
         if v in verdicts:
             verdict = v
@@ -381,7 +382,7 @@ def scope_text(scope: Sequence[float]) -> str:
 def _learning_claim(text: str, stats: dict, judged: dict[int, Judged], clearance: float, should: set[str], converged: float,
                     converge_k: int, budget: int, scope: Sequence[float] | None = None) -> dict:
     if scope is not None and clearance not in scope:
-        return _claim(text, "inconclusive", f"not judged: this report holds the runs at {scope_text(scope)} only")
+        return _claim(text, "inconclusive", f"not judged: this report holds the runs at {scope_text(scope)} only", judged=False)
     needed = {s: stats.get((s, clearance)) for s in SPACES}
     waiting = _missing_runs(r for st in needed.values() if st is not None for r in st["members"])
     if waiting:

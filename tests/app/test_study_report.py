@@ -81,7 +81,12 @@ def test_a_report_restricted_to_2mm_does_not_judge_the_claim_at_0_5mm():
     assert whole["claims"][1]["why"] == "the study has no JP, CI, VCI runs at 0.5 mm"
     p = learning_panel(runs, series, converged=0.9, converge_k=3, budget_env_steps=BUDGET, scope=(2.0,))
     assert [c["verdict"] for c in p["claims"]] == ["refuted", "inconclusive"]
-    assert p["claims"][1]["why"] == "not judged: this report holds the runs at 2 mm only"
+    assert p["claims"][1]["why"] == "not judged: this report holds the runs at 2 mm only" and p["claims"][1]["judged"] is False
+    assert p["verdict"] == "refuted"  # the panel's verdict is its judged claim's (the whole study's: refuted too, by claim 1)
+    all_converge = {r.id: _series([1.0, 1.0, 1.0]) for r in runs}
+    p = learning_panel(runs, all_converge, converged=0.9, converge_k=3, budget_env_steps=BUDGET, scope=(2.0,))
+    assert [c["verdict"] for c in p["claims"]] == ["reproduced", "inconclusive"] and p["verdict"] == "reproduced"
+    assert learning_panel(runs, all_converge, converged=0.9, converge_k=3, budget_env_steps=BUDGET)["verdict"] == "inconclusive"
 
 
 def test_learning_all_zeros_is_inconclusive_not_refuted():
