@@ -133,15 +133,19 @@ def figures(report: dict, out: Path) -> None:
     q = p["q_desired"]["data"]
     if q.get("arms"):
         fig, axes = plt.subplots(1, len(q["arms"]), figsize=(5.5 * len(q["arms"]), 3.6), squeeze=False)
+        reference = {a["arm"]: a["joints"] for a in q.get("reference") or []}
         for ax, arm in zip(axes[0], q["arms"]):
             for j, values in enumerate(arm["joints"]):
-                ax.plot(q["steps"], values, label=f"q{j + 1}", lw=1.2)
+                line, = ax.plot(q["steps"], values, label=f"q{j + 1}", lw=1.2)
+                ref = (reference.get(arm["arm"]) or [None] * (j + 1))[j]
+                if ref:  # the same start without the push, dashed (as the report view draws it)
+                    ax.plot(range(1, len(ref) + 1), ref, color=line.get_color(), lw=0.8, ls="--", alpha=0.7)
             if q.get("window"):
                 ax.axvspan(q["window"][0] + 1, q["window"][1], color="#e8710a", alpha=0.12, label="push")
             ax.set(title=f"arm {arm['arm']} ({'peg' if arm['arm'] == 0 else 'hole'}), run {q['run_id']}", xlabel="step",
                    ylabel="q_desired, rad")
             ax.legend(fontsize=7, ncol=4)
-        fig.suptitle(f"{title('q_desired')} (push {q.get('disturbance_n') or 0:.1f} N)", fontsize=10)
+        fig.suptitle(f"{title('q_desired')} (push {q.get('disturbance_n') or 0:.1f} N; dashed: the same start without it)", fontsize=10)
         fig.tight_layout()
         fig.savefig(out / "q_desired.png", dpi=110)
         plt.close(fig)
