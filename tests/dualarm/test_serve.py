@@ -91,13 +91,16 @@ def test_sigkill_of_serve_ends_its_worker_job_and_replay_server_and_gives_the_jo
 def test_a_taken_port_is_a_clear_error_not_a_silent_move(tmp_path):
     import socket
 
-    port = free_port()
     for setting, env_port in (("DUALARM_VISER_PORT", {"DUALARM_VISER_PORT": None}), ("DUALARM_PORT", {"DUALARM_PORT": None})):
         with socket.socket() as taken:
             taken.bind(("127.0.0.1", 0))
             taken.listen()
             busy = taken.getsockname()[1]
-            env = _serve_env(tmp_path, port, free_port())
+            # the other port free and not the taken one (the kernel may hand out a just-released number again)
+            port, viser = free_port(), free_port()
+            while busy in (port, viser) or port == viser:
+                port, viser = free_port(), free_port()
+            env = _serve_env(tmp_path, port, viser)
             env.update({k: str(busy) for k in env_port})
             out = subprocess.run([sys.executable, "-m", "dualarm.cli", "serve"], env=env, capture_output=True, text=True, timeout=60)
         assert out.returncode == 2, out.stderr
