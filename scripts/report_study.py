@@ -195,7 +195,9 @@ def recompute(stored: dict) -> dict:
             runs.append(RunInfo(id=rid, action_space=g["action_space"], clearance_mm=g["clearance_mm"], seed=seed,
                                 status="succeeded", max_episode_steps=cap, eval_episodes=10))
             y = [m for _, m in reached]
-            last = g["final"]["per_run"].get(str(rid), g["final"].get("mean"))
+            # each run's own last evaluation: in "runs" (today's reports) or "final.per_run" (older ones)
+            own = {str(r["run_id"]): r["last"] for r in g.get("runs", [])} or g["final"].get("per_run", {})
+            last = own.get(str(rid), g["final"].get("mean"))
             if y and last is not None:
                 y[-1] = last
             series[rid] = {"env_steps": (np.array([x for x, _ in reached], dtype=float), np.array(y, dtype=float))}
