@@ -19,22 +19,21 @@ def _flag(name: str) -> str:
 
 
 def _add_field(group, name: str, field) -> None:
-    """One ``TrainConfig`` field as an option: its flag, type, choices, default and help from the model."""
+    """One ``TrainConfig`` field as an option: its flag, type, choices, default and help from the model. An option
+    not given is left out of the config (``argparse.SUPPRESS``), so that the preset's run options
+    (``jobs/presets/recipe.toml``) and then the field's default apply, as they do to an API request without it."""
     annotation, help_ = field.annotation, field.description
-    if annotation is bool:  # a switch away from its default
-        if field.default:
-            group.add_argument(f"--no-{name.replace('_', '-')}", dest=name, action="store_false",
-                               help=f"switch off (on by default): {help_}")
-        else:
-            group.add_argument(_flag(name), action="store_true", help=help_)
+    if annotation is bool:  # --x / --no-x: a preset may switch on what is off by default, and a run off again
+        group.add_argument(_flag(name), action=argparse.BooleanOptionalAction, default=argparse.SUPPRESS,
+                           help=f"{help_} ({'on' if field.default else 'off'} by default, or the preset's)")
         return
     options = {"help": help_}
     if field.is_required():
         options["required"] = True
     else:
-        options["default"] = field.default
+        options["default"] = argparse.SUPPRESS
         if field.default is not None:
-            options["help"] = f"{help_} (default %(default)s)"
+            options["help"] = f"{help_} (default {field.default}, or the preset's)"
     args = [a for a in get_args(annotation) if a is not type(None)]
     if get_origin(annotation) is Literal:
         options["choices"] = list(get_args(annotation))
@@ -73,9 +72,9 @@ def parse_overrides(pairs: list[str]) -> dict:
 
 def run_config_from_args(args: argparse.Namespace, model: type[TrainConfig] = TrainConfig) -> dict:
     """The config the options name (a dict for ``model``, which validates it)."""
-    config = {name: getattr(args, name) for name in model.model_fields if name not in ("overrides", *BUDGET)}
+    config = {name: getattr(args, name) for name in model.model_fields if name not in ("overrides", *BUDGET) and hasattr(args, name)}
     config["overrides"] = parse_overrides(args.set or [])
     for name in BUDGET:
-        if getattr(args, name) is not None:
+        if getattr(args, name, None) is not None:
             config[name] = getattr(args, name)
     return config

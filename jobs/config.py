@@ -102,6 +102,17 @@ class Budget(_Strict):
         return self
 
 
+# The run options a preset's ``[run]`` / ``[[run_for]]`` may not give: what names the run itself.
+_RUN_IDENTITY = ("action_space", "clearance_mm", "seed", "preset")
+
+
+class PresetRunFor(_Strict):
+    """Run options a preset gives the runs of some action spaces (``[[run_for]]``), over its ``[run]``."""
+
+    only: dict[Literal["action_space"], list[ActionSpace]] = Field(min_length=1, description='e.g. action_space = ["joint_position"]')
+    set: dict[str, Any] = Field(min_length=1, description="training-config fields those runs get by default")
+
+
 class Preset(_Strict):
     name: str
     description: str
@@ -110,11 +121,34 @@ class Preset(_Strict):
     eval: EvalSettings
     budget: Budget
     checkpoint_every_epochs: PositiveInt
+    # Run options this preset gives a run that does not set them itself (a recipe: docs/TRAINING.md "Presets").
+    run: dict[str, Any] = Field(default_factory=dict, description="run options every run of this preset gets by default")
+    run_for: list[PresetRunFor] = Field(default_factory=list, max_length=16,
+                                        description="run options by action space, over run (a later one wins a key)")
 
     @model_validator(mode="after")
     def _consistent(self):
         _check_learning_starts(self.sac.learning_starts, self.env.max_episode_steps)
+        for where, options in [("run", self.run), *((f"run_for[{i}].set", c.set) for i, c in enumerate(self.run_for))]:
+            for key in options:
+                if key in _RUN_IDENTITY or key not in TrainConfig.model_fields:
+                    allowed = sorted(set(TrainConfig.model_fields) - set(_RUN_IDENTITY))
+                    raise ValueError(f"{where}: {key!r} is not a run option a preset can give (allowed: {allowed})")
         return self
+
+    def run_options(self, action_space: Any) -> dict[str, Any]:
+        """The run options this preset gives a run of ``action_space`` (``overrides`` merged key by key)."""
+        out = dict(self.run)
+        for case in self.run_for:
+            if action_space in case.only["action_space"]:
+                for key, value in case.set.items():
+                    out[key] = {**out[key], **value} if key == "overrides" and isinstance(out.get(key), dict) else value
+        return out
+
+    def settings(self) -> dict[str, Any]:
+        """What the preset sets of the run's training (env, SAC, evaluation, budget, checkpoints), as JSON:
+        its run options are the run's own and are shown with them."""
+        return self.model_dump(mode="json", exclude={"run", "run_for"})
 
 
 def _check_learning_starts(learning_starts: int, max_episode_steps: int) -> None:
@@ -228,6 +262,30 @@ class TrainConfig(_Strict):
     overrides: SacOverrides = SacOverrides()
     _env: EnvConfig = PrivateAttr()  # built once, by the validation that checks it
 
+    @model_validator(mode="before")
+    @classmethod
+    def _preset_run_options(cls, data: Any) -> Any:
+        """The preset's run options (``[run]``, ``[[run_for]]``) for every option the run does not give itself;
+        its overrides merge key by key under the run's (an override the run gives wins, ``None`` gives none)."""
+        if not isinstance(data, dict):
+            return data
+        name = data.get("preset", cls.model_fields["preset"].default)
+        if name not in PRESET_NAMES:
+            return data  # the field's own error says what is allowed
+        options = load_preset(name).run_options(data.get("action_space"))
+        if not options:
+            return data
+        if any(data.get(k) is not None for k in ("total_timesteps", "epochs")):
+            options = {k: v for k, v in options.items() if k not in ("total_timesteps", "epochs")}  # the run's budget
+        out = {**options, **data}
+        if "overrides" in options and "overrides" in data:
+            given = data["overrides"]
+            if isinstance(given, SacOverrides):
+                given = given.set_fields()
+            if isinstance(given, dict):  # anything else: the field's own error
+                out["overrides"] = {**options["overrides"], **{k: v for k, v in given.items() if v is not None}}
+        return out
+
     @model_validator(mode="after")
     def _validate(self):
         if self.total_timesteps is not None and self.epochs is not None:
@@ -239,7 +297,14 @@ class TrainConfig(_Strict):
         # The env's own rules and messages (clearance range, offsets, forces), from the fields both models declare.
         self._env = EnvConfig(**{name: getattr(self, name) for name in RUN_ENV_FIELDS},
                               terminate_on_success=preset.env.terminate_on_success)
-        self._check_demo_options(preset)
+        try:
+            self._check_demo_options(preset)
+        except ValueError as exc:
+            given = load_preset(self.preset).run_options(self.action_space)
+            if not given:
+                raise
+            raise ValueError(f"{exc} (the {self.preset} preset gives a {self.action_space} run "
+                             f"{', '.join(f'{k}={v}' for k, v in given.items())} unless it sets them itself)") from None
         return self
 
     def env_config(self) -> EnvConfig:
@@ -362,12 +427,31 @@ def load_preset(name: str) -> Preset:
 
 
 def load_preset_file(path: Path) -> Preset:
-    with open(path, "rb") as f:
-        data = tomllib.load(f)
+    data = _preset_data(path)
     try:
         return Preset.model_validate({"name": path.stem, **data})
     except ValueError as exc:
         raise ValueError(f"invalid preset file {path}: {exc}") from exc
+
+
+def _preset_data(path: Path, seen: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """A preset file's data; ``base = "<name>"`` starts from that preset's (its env, sac and eval tables merged
+    key by key, every other value replaced)."""
+    if path in seen:
+        raise ValueError(f"invalid preset file {path}: its bases form a cycle ({' -> '.join(p.stem for p in (*seen, path))})")
+    with open(path, "rb") as f:
+        data = tomllib.load(f)
+    base = data.pop("base", None)
+    if base is None:
+        return data
+    if base not in PRESET_NAMES:
+        raise ValueError(f"invalid preset file {path}: base must be one of {list(PRESET_NAMES)} (got {base!r})")
+    out = _preset_data(PRESET_DIR / f"{base}.toml", (*seen, path))
+    for key in ("run", "run_for"):  # a base's run options are not inherited: a preset says its own
+        out.pop(key, None)
+    for key, value in data.items():
+        out[key] = {**out[key], **value} if key in ("env", "sac", "eval") and key in out else value
+    return out
 
 
 # The options that make a run another experiment than its action space, clearance, preset and seed say, and

@@ -41,7 +41,7 @@ DEFAULT_MAX_ATTEMPTS = 3  # attempts before a job ends failed, where a request n
 JobKind = Literal["train", "evaluate"]
 JOB_KINDS = get_args(JobKind)
 
-PresetName = Literal["paper", "fast", "demos", "smoke"]
+PresetName = Literal["paper", "fast", "demos", "recipe", "smoke"]
 PRESET_NAMES = get_args(PresetName)
 
 EvalKind = Literal["standard", "disturbance", "peg_offset", "transfer", "disturbance_recovery"]

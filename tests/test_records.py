@@ -37,10 +37,22 @@ def test_a_new_field_arrives_in_the_command_line_without_another_edit():
     required = ["--action-space", "joint_position", "--clearance-mm", "2", "--seed", "1"]
     config, parser = _parse(Extended, required + ["--tuning-knob", "0.7", "--fancy-switch"])
     assert config["tuning_knob"] == 0.7 and config["fancy_switch"] is True
-    assert "a new option (default 0.5)" in parser.format_help()
+    assert "a new option (default 0.5, or the preset's)" in parser.format_help()
+    assert "--fancy-switch, --no-fancy-switch" in parser.format_help()
     config, _ = _parse(Extended, required)
-    assert config["tuning_knob"] == 0.5 and config["fancy_switch"] is False
-    Extended(**config)  # what the options give is a valid config of the model
+    assert "tuning_knob" not in config and "fancy_switch" not in config  # not given: the preset's, else the default
+    made = Extended(**config)  # what the options give is a valid config of the model
+    assert made.tuning_knob == 0.5 and made.fancy_switch is False
+
+
+def test_options_not_given_leave_the_presets_run_options_and_those_given_win():
+    required = ["--action-space", "cartesian_impedance", "--clearance-mm", "2", "--seed", "1", "--preset", "recipe"]
+    recipe = TrainConfig(**_parse(TrainConfig, required)[0])
+    assert (recipe.demonstrations, recipe.bc_weight, recipe.critic_layer_norm, recipe.q_filter, recipe.total_timesteps) == (100, 20.0, True, False, 60_000)
+    mine = TrainConfig(**_parse(TrainConfig, required + ["--no-critic-layer-norm", "--q-filter", "--bc-weight", "5",
+                                                         "--epochs", "20", "--set", "gamma=0.95"])[0])
+    assert (mine.demonstrations, mine.bc_weight, mine.critic_layer_norm, mine.q_filter) == (100, 5.0, False, True)
+    assert (mine.total_timesteps, mine.epochs, mine.overrides.gamma, mine.overrides.learning_rate_final) == (None, 20, 0.95, 1e-4)
 
 
 def test_every_field_is_an_option_and_each_value_comes_through():

@@ -13,7 +13,7 @@ from jobs.vocabulary import (
     CHECKPOINTS, CURRICULA, EVAL_KINDS, GRID_KEYS, MODEL_CHOICES, PRESET_NAMES, RUN_SORT_COLUMNS, STUDY_PANELS, UNFINISHED, X_AXES,
     JobStatusName,
 )
-from jobs.config import TrainConfig
+from jobs.config import TrainConfig, load_preset
 from jobs.study import definitions
 
 router = APIRouter(prefix="/api", tags=["service"])
@@ -37,7 +37,8 @@ async def meta():
                 evaluation_kinds=list(EVAL_KINDS), model_choices=list(MODEL_CHOICES), checkpoints=list(CHECKPOINTS),
                 x_axes=list(X_AXES), run_sort_columns=list(RUN_SORT_COLUMNS), grid_keys=list(GRID_KEYS),
                 cartesian_orientations=list(CARTESIAN_ORIENTATIONS), joint_targets=list(JOINT_TARGETS), curricula=list(CURRICULA),
-                studies=definitions(), study_panels=list(STUDY_PANELS), run_defaults=run_defaults())
+                studies=definitions(), study_panels=list(STUDY_PANELS), run_defaults=run_defaults(),
+                preset_run_options={p: {a: load_preset(p).run_options(a) for a in ACTION_SPACES} for p in PRESET_NAMES})
 
 
 def run_defaults() -> dict:

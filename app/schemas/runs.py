@@ -72,7 +72,8 @@ class RunConfigOut(BaseModel):
     overrides applied), and which of them differ from their defaults."""
 
     config: dict[str, Any] = Field(description="the training config as stored")
-    defaults: dict[str, Any] = Field(description="each option's default (where it has one)")
+    defaults: dict[str, Any] = Field(description="each option's default (where it has one): the field's, or the one the "
+                                                 "preset gives a run of this action space (its [run], [[run_for]])")
     preset: dict[str, Any] = Field(description="the preset in effect: env, sac, eval, budget, checkpoint_every_epochs")
     preset_defaults: dict[str, Any] = Field(description="the preset as its file gives it, before the run's budget and overrides")
     changed: list[str] = Field(description="options away from their defaults, and preset values the run overrides "

@@ -51,3 +51,6 @@ class Meta(BaseModel):
     run_defaults: dict[str, Any] = Field(
         default_factory=dict, description="each training-config field's default (TrainConfig), for the UI's run form; "
                                           "required fields (action_space, clearance_mm, seed) have none")
+    preset_run_options: dict[str, dict[str, dict[str, Any]]] = Field(
+        default_factory=dict, description="per preset and action space, the run options the preset gives a run that does "
+                                          "not set them itself (jobs/presets/<name>.toml [run], [[run_for]]; {} for none)")

@@ -165,15 +165,18 @@ class RunService:
 
     def config(self, run_id: int) -> RunConfigOut:
         config = TrainConfig.model_validate(self.get(run_id).config)
-        in_effect = config.resolved_preset().model_dump(mode="json")
-        defaults = load_preset(config.preset).model_dump(mode="json")
-        changed = [k for k, field in TrainConfig.model_fields.items()
+        in_effect = config.resolved_preset().settings()
+        preset = load_preset(config.preset)
+        defaults = preset.settings()
+        # an option's default: the field's, or the one the preset gives a run of this action space (recipe.toml)
+        option_defaults = {k: f.default for k, f in TrainConfig.model_fields.items() if not f.is_required() and k != "overrides"}
+        option_defaults.update({k: v for k, v in preset.run_options(config.action_space).items() if k != "overrides"})
+        changed = [k for k in TrainConfig.model_fields
                    if k not in ("overrides", "action_space", "clearance_mm", "seed", "preset")
-                   and getattr(config, k) != field.default]
+                   and getattr(config, k) != option_defaults[k]]
         changed += [f"{section}.{k}" for section, values in in_effect.items() if isinstance(values, dict)
                     for k, v in values.items() if defaults[section].get(k) != v]
         changed += [k for k in ("checkpoint_every_epochs",) if in_effect[k] != defaults[k]]
-        option_defaults = {k: f.default for k, f in TrainConfig.model_fields.items() if not f.is_required() and k != "overrides"}
         return RunConfigOut(config=config.model_dump(mode="json"), defaults=option_defaults, preset=in_effect,
                             preset_defaults=defaults, changed=changed)
 

@@ -41,7 +41,7 @@ def test_create_get_list_filter_sort_page(fresh):
         ({**SMOKE, "clearance_mm": 0}, "clearance_mm", "greater than 0"),
         ({**SMOKE, "action_space": "torque"}, "action_space", "'joint_position', 'cartesian_impedance' or 'variable_impedance'"),
         ({**SMOKE, "seed": -1}, "seed", "greater than or equal to 0"),
-        ({**SMOKE, "preset": "huge"}, "preset", "'paper', 'fast', 'demos' or 'smoke'"),
+        ({**SMOKE, "preset": "huge"}, "preset", "'paper', 'fast', 'demos', 'recipe' or 'smoke'"),
         ({**SMOKE, "total_timesteps": 0}, "total_timesteps", "greater than or equal to 1"),
         ({**SMOKE, "epochs": 10**9}, "epochs", "less than or equal to"),
         ({**SMOKE, "colour": "red"}, "colour", "Extra inputs are not permitted"),
@@ -159,6 +159,31 @@ def test_a_runs_config_in_effect_marks_what_differs_from_the_defaults(fresh):
     assert c["preset"]["eval"]["episodes"] == 1 and c["preset"]["budget"]["total_timesteps"] == 600
     assert set(c["changed"]) == {"demonstrations", "total_timesteps", "sac.net_arch_pi", "eval.episodes", "budget.total_timesteps"}
     assert fresh.get("/api/runs/424242/config").status_code == 404
+
+
+def test_a_recipe_run_gets_the_presets_options_and_its_config_says_which_are_its_own(fresh):
+    """jobs/presets/recipe.toml: the options a request leaves out are the preset's for its action space; the
+    config view takes those as the run's defaults, so that only what the request changed is marked."""
+    body = {"action_space": "variable_impedance", "clearance_mm": 2.0, "seed": 3, "preset": "recipe", "bc_weight": 5.0,
+            "overrides": {"gamma": 0.95}}
+    run = fresh.post("/api/runs", json=body).json()
+    assert run["name"].startswith("variable_impedance-2mm-recipe-seed3-demos100-share0.5-bc5-pre10000-dagger4-")
+    config = run["config"]
+    assert (config["demonstrations"], config["bc_weight"], config["dagger_rounds"], config["total_timesteps"]) == (100, 5.0, 4, 60_000)
+    assert (config["overrides"]["gamma"], config["overrides"]["learning_rate_final"]) == (0.95, 1e-4)
+    c = fresh.get(f"/api/runs/{run['id']}/config").json()
+    assert (c["defaults"]["demonstrations"], c["defaults"]["bc_weight"], c["defaults"]["q_filter"]) == (100, 20.0, False)
+    assert set(c["changed"]) == {"bc_weight", "sac.gamma", "sac.learning_rate_final", "budget.total_timesteps"}
+    assert "run" not in c["preset"] and "run_for" not in c["preset_defaults"]  # shown as the run's options instead
+    meta = fresh.get("/api/meta").json()["preset_run_options"]
+    assert meta["recipe"]["joint_position"]["overrides"] == {"learning_rate_final": 3e-4, "learning_rate_final_at": 0.9}
+    assert meta["paper"] == {"joint_position": {}, "cartesian_impedance": {}, "variable_impedance": {}}
+    # a rule the request breaks with the preset's options: the 422 names the field and says what the preset gave
+    bad = fresh.post("/api/runs", json={**body, "demonstrations": 0})
+    assert bad.status_code == 422
+    detail = bad.json()["detail"][0]
+    assert "demo_batch_share=0.5 needs demonstrations > 0" in detail["msg"]
+    assert "the recipe preset gives a variable_impedance run demonstrations=100" in detail["msg"]
 
 
 def test_a_runs_config_is_typed_and_an_old_one_still_lists(fresh):

@@ -141,6 +141,34 @@ def test_submit_a_run_through_the_form_then_table_and_live_curve(server, browser
     shot(browser, tmp_path, "run")
 
 
+def test_the_run_form_fills_in_the_presets_run_options_by_action_space(server, browser, tmp_path):
+    """The recipe preset (jobs/presets/recipe.toml) gives each action space its options: the form shows them as
+    what the request will send, and fills them in again when the preset or the action space changes."""
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support.ui import Select
+
+    browser.get(server.base + "/#/submit")
+    wait_js(browser, "return document.querySelector('#run-form') !== null", what="the submit form")
+    form = browser.find_element(By.ID, "run-form")
+    value = lambda name: form.find_element(By.NAME, name).get_attribute("value")
+    checked = lambda name: form.find_element(By.NAME, name).is_selected()
+    assert value("demonstrations") == "0" and browser.find_element(By.ID, "preset-options").text == ""
+    Select(form.find_element(By.NAME, "action_space")).select_by_visible_text("variable_impedance")
+    Select(form.find_element(By.NAME, "preset")).select_by_visible_text("recipe")
+    assert (value("demonstrations"), value("demo_batch_share"), value("bc_weight"), value("bc_pretrain_steps")) == ("100", "0.5", "20", "10000")
+    assert (value("dagger_rounds"), value("total_timesteps")) == ("4", "60000")
+    assert checked("critic_layer_norm") and checked("normalize_observations") and not checked("q_filter")
+    assert json.loads(value("overrides")) == {"learning_rate_final": 1e-4}
+    assert "filled in from the recipe preset: demonstrations" in browser.find_element(By.ID, "preset-options").text
+    shot(browser, tmp_path, "submit-recipe")
+    Select(form.find_element(By.NAME, "action_space")).select_by_visible_text("joint_position")
+    assert (value("bc_weight"), value("bc_pretrain_steps"), value("dagger_rounds"), value("total_timesteps")) == ("0", "0", "0", "")
+    assert checked("joint_residual") and checked("q_filter")
+    assert json.loads(value("overrides")) == {"learning_rate_final": 3e-4, "learning_rate_final_at": 0.9}
+    Select(form.find_element(By.NAME, "preset")).select_by_visible_text("smoke")  # back to the defaults
+    assert (value("demonstrations"), value("overrides"), checked("joint_residual"), checked("q_filter")) == ("0", "", False, True)
+
+
 def test_a_422_message_shows_next_to_the_bad_field(server, browser, tmp_path):
     from selenium.webdriver.common.by import By
 

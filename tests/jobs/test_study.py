@@ -1,8 +1,12 @@
 """Study definitions: the built-ins are valid and of the sizes they say; overrides merge; every bad input is
 an error naming its field."""
 
+import json
+from pathlib import Path
+
 import pytest
 
+from jobs.config import TrainConfig
 from jobs.evaluation import MAX_EPISODES, EvaluationConfig
 from jobs.study import StudyError, merge, plan
 from jobs.vocabulary import STUDY_NAMES
@@ -108,22 +112,27 @@ def test_a_run_for_tables_overrides_merge_with_the_runs():
                    "cartesian_impedance": (0.9, 3e-4, None), "variable_impedance": (0.9, 3e-4, None)}
 
 
-def test_paper_reduced_gives_each_action_space_its_best_measured_recipe():
-    """docs/RESULTS.md: joint position without the cloning term at a constant rate and the preset's budget
-    (sessions 13-17: the anneal learned at one seed of two); the Cartesian spaces with DAgger after the cloning,
-    BC weight 20 and the anneal, at 60k env steps (session 17: variable impedance at 49/50 with it, 36/50 at best
-    without). The 2 mm runs are queued first."""
+def test_paper_reduced_runs_the_recipe_preset_the_options_its_2mm_half_ran_with():
+    """The study's runs are the recipe preset's (jobs/presets/recipe.toml), which holds what sessions 16-19 gave
+    the study as tables over the demos preset: each run's options are the ones its 2 mm half ran with (read from
+    that half's bundle, docs/results/paper-reduced/bundles/session19-study.tar.gz), but for the preset's name and
+    joint position's learning-rate switch (session 19-20). The 2 mm runs are queued first."""
+    import tarfile
+
+    bundle = Path(__file__).parents[2] / "docs" / "results" / "paper-reduced" / "bundles" / "session19-study.tar.gz"
+    with tarfile.open(bundle) as tar:
+        ran = [json.load(tar.extractfile(f"files/runs/{i}/config.json"))["config"] for i in range(1, 7)]
     runs = plan("paper-reduced", max_runs=100).runs
-    by_space = {r.action_space: r for r in runs}
-    jp, ci, vi = by_space["joint_position"], by_space["cartesian_impedance"], by_space["variable_impedance"]
-    assert (jp.bc_weight, jp.bc_pretrain_steps, jp.dagger_rounds, jp.joint_residual, jp.q_filter) == (0.0, 0, 0, True, True)
-    assert (jp.overrides.learning_rate_final, jp.total_timesteps) == (None, None)  # the demos preset's 150k
-    for cartesian in (ci, vi):
-        assert (cartesian.bc_weight, cartesian.q_filter, cartesian.bc_pretrain_steps, cartesian.joint_residual) == (20.0, False, 10_000, False)
-        assert (cartesian.dagger_rounds, cartesian.dagger_episodes, cartesian.total_timesteps) == (4, 25, 60_000)
-        assert cartesian.overrides.learning_rate_final == 1e-4
-    assert {r.demo_batch_share for r in runs} == {0.5} and {r.demo_starts for r in runs} == {0.25}
-    assert [r.clearance_mm for r in runs] == [2.0] * 6 + [0.5] * 6
+    assert [r.clearance_mm for r in runs] == [2.0] * 6 + [0.5] * 6 and {r.preset for r in runs} == {"recipe"}
+    now = {(r.action_space, r.seed): r.model_dump(mode="json") for r in runs if r.clearance_mm == 2.0}
+    assert len(ran) == len(now) == 6
+    for stored in ran:
+        then = TrainConfig.model_validate(stored).model_dump(mode="json")  # every option given: the demos preset adds none
+        expected = {**then, "preset": "recipe"}
+        if then["action_space"] == "joint_position":
+            assert then["overrides"]["learning_rate_final"] is None  # a constant rate, then
+            expected["overrides"] = {**then["overrides"], "learning_rate_final": 3e-4, "learning_rate_final_at": 0.9}
+        assert now[(then["action_space"], then["seed"])] == expected
 
 
 def test_unknown_definition():

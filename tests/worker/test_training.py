@@ -14,6 +14,7 @@ from jobs.config import TrainConfig, load_preset
 from worker.training import replay_buffer
 from worker.training.callbacks import Counters
 from jobs.config import load_preset_file
+from jobs.vocabulary import PRESET_NAMES
 from worker.training.sinks import ListSink, read_points
 from worker.training.train import build_model, make_env, train
 
@@ -243,7 +244,7 @@ def test_epoch_budget_and_a_custom_sink(tmp_path):
         ({"initial_offset": -1}, "initial_offset", "Input should be greater than or equal to 0"),
         ({"total_timesteps": 10**10}, "total_timesteps", "less than or equal to 1000000000"),
         ({"action_space": "torque"}, "action_space", "Input should be 'joint_position', 'cartesian_impedance' or 'variable_impedance'"),
-        ({"preset": "huge"}, "preset", "Input should be 'paper', 'fast', 'demos' or 'smoke'"),
+        ({"preset": "huge"}, "preset", "Input should be 'paper', 'fast', 'demos', 'recipe' or 'smoke'"),
         ({"seed": -1}, "seed", "greater than or equal to 0"),
         ({"total_timesteps": 10, "epochs": 2}, "", "at most one of total_timesteps or epochs"),
         ({"overrides": {"lr": 0.1}}, "overrides.lr", "Extra inputs are not permitted"),
@@ -269,9 +270,11 @@ def test_invalid_configs_name_the_field_and_what_is_allowed(changes, field, mess
 
 
 def test_presets_load_and_the_paper_preset_is_the_paper():
-    for name in ("paper", "fast", "demos", "smoke"):
+    for name in PRESET_NAMES:
         assert load_preset(name).name == name
     p = load_preset("paper")
+    assert (p.run, p.run_for) == ({}, [])  # no run options: a paper run is plain SB3 SAC + HER unless it asks
+    assert not TrainConfig(**{**SMOKE, "preset": "paper"}).uses_demo_sac()
     s = p.sac
     assert (s.learning_rate, s.batch_size, s.buffer_size, s.learning_starts, s.tau) == (1e-5, 256, 800_000, 10_000, 0.005)
     assert (s.train_freq, s.train_freq_unit, s.gradient_steps) == (1, "episode", 1000)

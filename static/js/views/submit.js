@@ -60,7 +60,24 @@ export async function render(root, { query: p }) {
   for (const f of root.querySelectorAll("form")) fieldErrorSpans(f);
 
   const runForm = root.querySelector("#run-form");
-  setDefaults(runForm, m.run_defaults);
+  // The options: their defaults, then the preset's run options for the action space (the recipe preset's), shown
+  // in the form as what the request will send; changing the preset or the action space fills them in again.
+  const presetOptions = () => {
+    const { preset, ...defaults } = m.run_defaults;  // the select's own choice stays
+    setDefaults(runForm, defaults);
+    const given = (m.preset_run_options[runForm.elements.preset.value] || {})[runForm.elements.action_space.value] || {};
+    setDefaults(runForm, given);
+    runForm.elements.overrides.value = given.overrides ? JSON.stringify(given.overrides) : "";
+    runForm.elements.total_timesteps.value = given.total_timesteps ?? "";
+    const note = runForm.querySelector("#preset-options");
+    note.textContent = Object.keys(given).length
+      ? `filled in from the ${runForm.elements.preset.value} preset: ${Object.keys(given).join(", ")}` : "";
+  };
+  runForm.insertAdjacentHTML("afterbegin", html`<p class="muted" id="preset-options"></p>`);
+  runForm.elements.preset.value = m.run_defaults.preset;
+  presetOptions();
+  runForm.elements.preset.onchange = presetOptions;
+  runForm.elements.action_space.onchange = presetOptions;
   const clone = p.get("clone");
   if (clone) await fillFrom(runForm, clone);
   runForm.onsubmit = async (ev) => {
