@@ -75,6 +75,7 @@ class RunConfigOut(BaseModel):
     defaults: dict[str, Any] = Field(description="each option's default (where it has one): the field's, or the one the "
                                                  "preset gives a run of this action space (its [run], [[run_for]])")
     preset: dict[str, Any] = Field(description="the preset in effect: env, sac, eval, budget, checkpoint_every_epochs")
-    preset_defaults: dict[str, Any] = Field(description="the preset as its file gives it, before the run's budget and overrides")
+    preset_defaults: dict[str, Any] = Field(description="the preset as its file gives it, before the run's budget and overrides "
+                                                        "(with the overrides and budget of the preset's own run options, if any)")
     changed: list[str] = Field(description="options away from their defaults, and preset values the run overrides "
                                            "(as paths, e.g. 'demonstrations', 'sac.net_arch_pi', 'budget.total_timesteps')")

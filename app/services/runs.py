@@ -167,7 +167,11 @@ class RunService:
         config = TrainConfig.model_validate(self.get(run_id).config)
         in_effect = config.resolved_preset().settings()
         preset = load_preset(config.preset)
-        defaults = preset.settings()
+        try:  # the preset as a run that gives nothing but its identity gets it: with its own run options' overrides and budget
+            defaults = TrainConfig(action_space=config.action_space, clearance_mm=config.clearance_mm, seed=config.seed,
+                                   preset=config.preset).resolved_preset().settings()
+        except ValueError:  # (a preset's options that no longer make a valid run of this one: the file's values)
+            defaults = preset.settings()
         # an option's default: the field's, or the one the preset gives a run of this action space (recipe.toml)
         option_defaults = {k: f.default for k, f in TrainConfig.model_fields.items() if not f.is_required() and k != "overrides"}
         option_defaults.update({k: v for k, v in preset.run_options(config.action_space).items() if k != "overrides"})

@@ -173,7 +173,8 @@ def test_a_recipe_run_gets_the_presets_options_and_its_config_says_which_are_its
     assert (config["overrides"]["gamma"], config["overrides"]["learning_rate_final"]) == (0.95, 1e-4)
     c = fresh.get(f"/api/runs/{run['id']}/config").json()
     assert (c["defaults"]["demonstrations"], c["defaults"]["bc_weight"], c["defaults"]["q_filter"]) == (100, 20.0, False)
-    assert set(c["changed"]) == {"bc_weight", "sac.gamma", "sac.learning_rate_final", "budget.total_timesteps"}
+    assert set(c["changed"]) == {"bc_weight", "sac.gamma"}  # the anneal and the 60k budget are the preset's own
+    assert (c["preset_defaults"]["sac"]["learning_rate_final"], c["preset_defaults"]["budget"]["total_timesteps"]) == (1e-4, 60_000)
     assert "run" not in c["preset"] and "run_for" not in c["preset_defaults"]  # shown as the run's options instead
     meta = fresh.get("/api/meta").json()["preset_run_options"]
     assert meta["recipe"]["joint_position"]["overrides"] == {"learning_rate_final": 3e-4, "learning_rate_final_at": 0.9}

@@ -36,7 +36,7 @@ export function configTable(c) {
     : [row(section, values, c.preset_defaults[section])]));
   return html`<table class="config"><thead><tr><th>option</th><th>value</th><th></th></tr></thead><tbody>${options}
     <tr><th colspan="3">the ${c.config.preset} preset in effect (its budget and this run's overrides applied)</th></tr>${preset}</tbody></table>
-    <p class="muted">marked: away from its default (the option's, or the preset file's)</p>`;
+    <p class="muted">marked: away from its default (the option's, or the preset's)</p>`;
 }
 
 export async function render(root, { id }) {
