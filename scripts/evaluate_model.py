@@ -58,7 +58,7 @@ def main() -> None:
         parser.error(f"--stiffness {args.stiffness}: only a variable_impedance run has stiffness actions "
                      f"(this run: {options['action_space']})")
     oracle = InsertionOracle(env) if len(stiffness) else None
-    held, first, final, stiffness_gap, stiffness_own = [], [], [], [], []
+    held, physical, first, final, stiffness_gap, stiffness_own = [], [], [], [], [], []
     for i in range(args.episodes):
         obs, info = env.reset(seed=args.seed + i)
         if oracle is not None:
@@ -78,10 +78,12 @@ def main() -> None:
             if info["is_success"] and first_success is None:
                 first_success = info["step"]
         held.append(info["is_success"])
+        physical.append(info["is_physical_success"])  # and no contact deeper than half the clearance while inserted
         first.append(first_success)
         final.append(info["goal_distance_mm"])
     reached = [f for f in first if f is not None]
     low, high = wilson(int(np.sum(held)), args.episodes)
+    p_low, p_high = wilson(int(np.sum(physical)), args.episodes)
     print(f"model {path} ({model.num_timesteps} env steps), env {options}, stiffness actions: {args.stiffness}")
     if stiffness_gap:
         gap = np.mean(stiffness_gap, axis=0)
@@ -91,6 +93,7 @@ def main() -> None:
               + " ".join(f"{g:+.2f}" for g in np.mean(stiffness_own, axis=0)))
     print(
         f"{args.episodes} episodes: inserted at the end {int(np.sum(held))}/{args.episodes} (Wilson 95% {low:.2f}-{high:.2f}), "
+        f"physically (the service's success) {int(np.sum(physical))}/{args.episodes} ({p_low:.2f}-{p_high:.2f}), "
         f"inserted at some step {len(reached) / args.episodes:.0%}, "
         f"first insertion at step median {np.median(reached) if reached else float('nan'):.0f} "
         f"(min {min(reached) if reached else '-'}, max {max(reached) if reached else '-'}), "

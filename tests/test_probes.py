@@ -55,7 +55,7 @@ def test_evaluate_model_reports_wilson_counts_and_refuses_a_stiffness_probe_with
                "--episodes", "2"]
     out = subprocess.run(command, capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert out.returncode == 0, out.stderr
-    assert "2 episodes: inserted at the end 0/2 (Wilson 95% 0.00-0.66)" in out.stdout
+    assert "2 episodes: inserted at the end 0/2 (Wilson 95% 0.00-0.66), physically (the service's success) 0/2 (0.00-0.66)" in out.stdout
     refused = subprocess.run([*command, "--stiffness", "nominal"], capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert refused.returncode == 2
     assert "--stiffness nominal: only a variable_impedance run has stiffness actions (this run: cartesian_impedance)" in refused.stderr
