@@ -46,6 +46,10 @@ class EnvConfig:
     cartesian_orientation: ``action`` (the paper: the policy commands the end-effector rotation too) |
         ``fixed`` (an easier, non-paper setting for Cartesian spaces: each arm's controller holds its
         end-effector pointing at the other arm's base, and the policy commands position only).
+    physical_reward: the reward needs the step's deepest contact to be shallower than the physical bound too
+        (``PegInHoleTask.max_physical_penetration_m``: half the clearance), so that pressing into the wall while
+        inserted earns nothing; ``compute_reward`` then reads ``info["penetration_mm"]`` (HER must keep each
+        transition's info). Off: the paper's reward, on the pose alone.
     joint_target: for ``joint_position``: ``absolute`` (the paper: the action is the desired joint
         configuration, ``q_home + 1.0 rad * a``) | ``delta`` (a change of the current one, ``q + 0.05 rad * a``;
         not the paper's). Ignored by the Cartesian spaces.
@@ -61,6 +65,7 @@ class EnvConfig:
     record: bool = False
     cartesian_orientation: str = "action"
     joint_target: str = "absolute"
+    physical_reward: bool = False
 
     def __post_init__(self) -> None:
         _check_choice("action_space", self.action_space, ACTION_SPACES)
@@ -71,6 +76,7 @@ class EnvConfig:
         _check_range("peg_offset_mm", self.peg_offset_mm, 0.0, PEG_OFFSET_MM_MAX)
         _check_bool("terminate_on_success", self.terminate_on_success)
         _check_bool("record", self.record)
+        _check_bool("physical_reward", self.physical_reward)
         _check_choice("cartesian_orientation", self.cartesian_orientation, CARTESIAN_ORIENTATIONS)
         _check_choice("joint_target", self.joint_target, JOINT_TARGETS)
         if self.cartesian_orientation == "fixed" and self.action_space == "joint_position":

@@ -60,6 +60,17 @@ ARM_OBS_LAYOUT = {
 ARM_OBS_DIM = max(s.stop for s in ARM_OBS_LAYOUT.values())
 
 
+def _penetrations_m(info, shape: tuple) -> np.ndarray:
+    """``info["penetration_mm"]`` (m) of one info dict, or of each of a sequence of them shaped like the rewards."""
+    infos = [info] if isinstance(info, dict) else (None if info is None else list(np.ravel(np.asarray(info, dtype=object))))
+    if infos is None or len(infos) != max(1, int(np.prod(shape))) or not all(isinstance(i, dict) and "penetration_mm" in i
+                                                                               for i in infos):
+        raise ValueError("physical_reward=True: compute_reward needs each transition's info with 'penetration_mm' "
+                         f"(one per goal, {int(np.prod(shape)) or 1} here; got {type(info).__name__}); "
+                         "a HER buffer must keep the infos (worker.training.replay_buffer.ContactHerReplayBuffer)")
+    return np.asarray([float(i["penetration_mm"]) for i in infos]).reshape(shape) / 1000.0
+
+
 class DualArmPegInHoleEnv(gym.Env):
     """Observation (Dict): ``observation`` (56,) = for the peg arm then the hole arm
     ``[q / pi (7), q_dot / rated speed (7), tau / rated torque (7) (applied), ee_pos (3) m, ee_quat (4) xyzw,
@@ -67,7 +78,8 @@ class DualArmPegInHoleEnv(gym.Env):
     ``achieved_goal`` / ``desired_goal`` (6,) m (see ``envs.task``).
     Action: ``[peg arm action, hole arm action]`` in [-1, 1] (values outside are clipped), each sized by
     its controller: 7 (joint_position), 6 (cartesian_impedance), 12 (variable_impedance).
-    Reward: 1.0 on success else 0.0. Terminates on success if ``terminate_on_success``; the 400-step
+    Reward: 1.0 on success else 0.0 (with ``physical_reward``, 0.0 also where the step's deepest contact reached
+    half the clearance). Terminates on success if ``terminate_on_success``; the 400-step
     limit is the registered TimeLimit.
     """
 
@@ -79,7 +91,6 @@ class DualArmPegInHoleEnv(gym.Env):
         self.episode_config = self.config
         self.geometry = PegHoleGeometry(clearance_mm=self.config.clearance_mm)
         self.task = PegInHoleTask(self.geometry)
-        self.compute_reward = self.task.compute_reward
 
         self.sim = Simulation(PROFILES[self.config.controller_profile])
         client = self.sim.client  # the arms hold the client: they are the simulation layer's too
@@ -199,7 +210,7 @@ class DualArmPegInHoleEnv(gym.Env):
             self._max_penetration_inserted_m = max(self._max_penetration_inserted_m, penetration)
         info = self._info(obs["achieved_goal"], penetration_m=penetration, disturbance_active=disturbed, success=inserted)
         success = info["is_success"]
-        reward = float(success)
+        reward = self.compute_reward(obs["achieved_goal"], self._desired_goal, info)
         terminated = success and self.episode_config.terminate_on_success
         if self._recorder is not None:
             self._record_frame()
@@ -215,6 +226,17 @@ class DualArmPegInHoleEnv(gym.Env):
 
     def close(self) -> None:
         self.sim.close()
+
+    def compute_reward(self, achieved_goal, desired_goal, info=None) -> np.ndarray | float:
+        """The task's sparse reward (stateless, vectorised: HER relabels with it); with ``physical_reward``, also
+        0.0 where the transition's deepest contact (``info["penetration_mm"]``, one info per goal) reached the
+        physical bound. Without ``physical_reward`` the infos are ignored."""
+        reward = self.task.compute_reward(achieved_goal, desired_goal, info)
+        if not self.config.physical_reward:
+            return reward
+        depth_m = _penetrations_m(info, np.shape(reward))
+        physical = depth_m < self.task.max_physical_penetration_m
+        return float(reward * physical) if np.ndim(reward) == 0 else (reward * physical).astype(np.float32)
 
     def joint_state(self) -> dict[str, np.ndarray]:
         """Both arms' joint positions and velocities now (``{"q": (2, 7), "qd": (2, 7)}``, peg arm first): what

@@ -259,6 +259,21 @@ class TrainConfig(_Strict):
                     "configuration plus a learned change at the delta form's scale (0.05 rad per unit); the action stays "
                     "q_desired. Ignored by the Cartesian spaces (as joint_target is)",
     )
+    physical_reward: bool = Field(
+        default=False,
+        description="the reward counts an insertion only while the step's deepest contact stays under half the clearance "
+                    "(the physical success's bound), HER's relabelled rewards too; off: the paper's pose-only reward",
+    )
+    clearance_mm_start: float | None = Field(
+        default=None, gt=0.0, le=CLEARANCE_MM_MAX,
+        description="a clearance curriculum: train in this wider hole until an evaluation (at clearance_mm, as always) "
+                    "inserts in clearance_switch_at of its episodes, then at clearance_mm (None: clearance_mm throughout)",
+    )
+    clearance_switch_at: float = Field(
+        default=0.9, gt=0.0, le=1.0,
+        description="the evaluation's inserted share (at clearance_mm) at which a clearance curriculum moves its "
+                    "training to clearance_mm (needs clearance_mm_start)",
+    )
     overrides: SacOverrides = SacOverrides()
     _env: EnvConfig = PrivateAttr()  # built once, by the validation that checks it
 
@@ -297,6 +312,7 @@ class TrainConfig(_Strict):
         # The env's own rules and messages (clearance range, offsets, forces), from the fields both models declare.
         self._env = EnvConfig(**{name: getattr(self, name) for name in RUN_ENV_FIELDS},
                               terminate_on_success=preset.env.terminate_on_success)
+        self._check_clearance_curriculum()
         try:
             self._check_demo_options(preset)
         except ValueError as exc:
@@ -325,6 +341,15 @@ class TrainConfig(_Strict):
         """Whether the run needs the demonstration-aware SAC (any recipe option on) rather than plain SB3 SAC."""
         return bool(self.demo_batch_share or self.bc_weight or self.bc_pretrain_steps or self.dagger_rounds or self.demo_starts
                     or self.critic_layer_norm or self.normalize_observations or self.applies_joint_residual())
+
+    def _check_clearance_curriculum(self) -> None:
+        if self.clearance_mm_start is not None and self.clearance_mm_start <= self.clearance_mm:
+            raise ValueError(f"clearance_mm_start={self.clearance_mm_start:g} must be wider than clearance_mm="
+                             f"{self.clearance_mm:g} (a clearance curriculum starts in the easier hole)")
+        default_switch = type(self).model_fields["clearance_switch_at"].default
+        if self.clearance_mm_start is None and self.clearance_switch_at != default_switch:
+            raise ValueError(f"clearance_switch_at={self.clearance_switch_at:g} needs clearance_mm_start (the wider "
+                             "hole it switches from; got None)")
 
     def _check_demo_options(self, preset: Preset) -> None:
         if self.joint_residual and self.action_space == "joint_position" and self.joint_target != "absolute":
@@ -475,6 +500,9 @@ _NAME_MARKS = {
     "normalize_observations": lambda v: "norm",
     "joint_residual": lambda v: "residual",
     "q_filter": lambda v: "noqfilter",
+    "physical_reward": lambda v: "physrew",
+    "clearance_mm_start": lambda v: f"from{v:g}mm",
+    "clearance_switch_at": lambda v: f"at{v:g}",
 }
 
 
@@ -491,6 +519,8 @@ def run_name(job) -> str:
         if key in ("joint_target", "joint_residual") and c.get("action_space") != "joint_position":
             continue
         if key == "dagger_episodes" and not c.get("dagger_rounds"):
+            continue
+        if key == "clearance_switch_at" and c.get("clearance_mm_start") is None:
             continue
         if key in c and c[key] != fields[key].default:
             name += "-" + mark(c[key])

@@ -124,6 +124,10 @@ def recipe(cfg: dict) -> str:
             parts.append(label)
     if cfg.get("joint_residual") and cfg.get("action_space") == "joint_position":
         parts.append("residual joint actor")
+    if cfg.get("physical_reward"):
+        parts.append("physical reward")
+    if cfg.get("clearance_mm_start") is not None:
+        parts.append(f"from {cfg['clearance_mm_start']:g} mm until inserted {cfg.get('clearance_switch_at', 0.9):g}")
     overrides = {k: v for k, v in (cfg.get("overrides") or {}).items() if v is not None}
     if overrides:
         parts.append(", ".join(f"{k} {v}" for k, v in sorted(overrides.items())))

@@ -110,3 +110,27 @@ def test_failure_modes_tells_the_end_states_apart_and_runs_on_a_real_run(tmp_pat
     assert out.returncode == 0, out.stderr
     assert "2 episodes: inserted 0, " in out.stdout and "(inserted: Wilson 95% 0.00-0.66)" in out.stdout
     assert "the oracle inserted after 0 of the 2 failed episodes (5 steps each)" in out.stdout
+
+
+def test_warm_start_probe_starts_from_the_given_model_in_the_new_setting(tmp_path):
+    """The probe's run starts from the saved model's networks and entropy coefficient (a fresh SAC's is 1.0) and
+    trains in the setting it is given (0.5 mm, physical reward)."""
+    import json
+
+    import torch
+    from stable_baselines3 import SAC
+
+    run = tmp_path / "source"
+    train(TrainConfig(action_space="cartesian_impedance", clearance_mm=2.0, seed=0, preset="smoke", epochs=4), run)
+    source = float(torch.exp(SAC.load(run / "model.zip", device="cpu").log_ent_coef.detach()))
+    assert abs(source - 1.0) > 0.01
+    out_dir = tmp_path / "probe"
+    command = [sys.executable, str(ROOT / "scripts" / "warm_start_probe.py"), str(run / "model.zip"), str(out_dir),
+               "--clearance", "0.5", "--physical-reward", "--total-timesteps", "60", "--preset", "smoke",
+               "--action-space", "cartesian_impedance"]
+    out = subprocess.run(command, capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    assert f"ent_coef {source:.4g}" in out.stdout
+    assert json.loads(out.stdout.strip().splitlines()[-1])["env_steps"] == 60
+    config = json.loads((out_dir / "config.json").read_text())["config"]
+    assert (config["clearance_mm"], config["physical_reward"]) == (0.5, True)

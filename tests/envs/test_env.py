@@ -368,3 +368,48 @@ def test_the_observation_layout_names_each_arms_features(make_env):
         np.testing.assert_allclose(block[ARM_OBS_LAYOUT["ee_pos"]], u._states[arm_index].ee_pos, atol=1e-6)
         assert np.linalg.norm(block[ARM_OBS_LAYOUT["ee_quat"]]) == pytest.approx(1.0, abs=1e-5)
     assert np.abs(state["qd"]).max() > 1e-3 and np.abs(u.arms[0].applied_torque).max() > 1e-3  # not a trivial state
+
+
+def test_physical_reward_needs_the_contact_to_stay_under_half_the_clearance(make_env):
+    """``physical_reward``: an inserted pose earns 1.0 only where the transition's deepest contact
+    (``info["penetration_mm"]``) is under the physical bound (half the clearance: 0.25 mm at 0.5 mm), batched as
+    HER relabels; without the option the same infos change nothing; missing infos are an error that says why."""
+    plain, physical = make_env(clearance_mm=0.5), make_env(clearance_mm=0.5, physical_reward=True)
+    obs, _ = physical.reset(seed=0)
+    desired = np.tile(obs["desired_goal"], (4, 1))
+    achieved = desired.copy()
+    achieved[3] = obs["achieved_goal"]  # not inserted
+    infos = np.array([{"penetration_mm": d} for d in (0.1, 0.25, 0.3, 0.0)], dtype=object)
+    assert physical.unwrapped.compute_reward(achieved, desired, infos).tolist() == [1.0, 0.0, 0.0, 0.0]
+    assert plain.unwrapped.compute_reward(achieved, desired, infos).tolist() == [1.0, 1.0, 1.0, 0.0]
+    assert physical.unwrapped.compute_reward(desired[0], desired[0], {"penetration_mm": 0.2}) == 1.0
+    for bad in (None, [{}] * 4, [{"penetration_mm": 0.0}] * 3):
+        with pytest.raises(ValueError, match="physical_reward=True: compute_reward needs each transition's info"):
+            physical.unwrapped.compute_reward(achieved, desired, bad)
+    with pytest.raises(ValueError, match="physical_reward must be true or false"):
+        make_env(physical_reward=1)
+
+
+def test_physical_reward_is_zero_while_a_pushed_peg_sinks_into_the_wall(make_env):
+    """Real contacts: the oracle inserts at 0.3 mm (bound 0.15 mm), then the peg arm's shoulder target is led 0.1
+    rad past the oracle's, pressing the peg into the wall; the inserted steps with a contact at or past the bound
+    earn 0.0 with ``physical_reward`` (each step's reward is ``compute_reward`` of its own goals and info), the
+    gentle inserted steps 1.0."""
+    from envs.oracle import InsertionOracle
+
+    env = make_env(action_space="joint_position", clearance_mm=0.3, terminate_on_success=False, physical_reward=True)
+    env.reset(seed=1)
+    oracle = InsertionOracle(env)
+    oracle.reset()
+    rewards, inserted_at = {"gentle": [], "deep": []}, None
+    for step in range(400):
+        action = oracle.act()
+        if inserted_at is not None and step > inserted_at + 20:
+            action[1] = min(1.0, action[1] + 0.1)  # the peg arm's joint 2 (shoulder): the push
+        obs, reward, _, _, info = env.step(action)
+        assert reward == env.unwrapped.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)
+        if info["is_success"]:
+            inserted_at = step if inserted_at is None else inserted_at
+            rewards["deep" if info["penetration_mm"] >= 0.15 else "gentle"].append(reward)
+    assert len(rewards["gentle"]) > 20 and set(rewards["gentle"]) == {1.0}
+    assert len(rewards["deep"]) > 20 and set(rewards["deep"]) == {0.0}

@@ -593,3 +593,178 @@ def test_a_checkpoint_written_before_the_row_format_still_resumes(tmp_path):
 
     with np.load(latest / "replay_buffer.npz") as npz:
         assert json.loads(npz["header"].tobytes().decode())["rows"] == held
+
+
+# --- physical_reward: HER relabels with each transition's contact depth ----------------------------------------
+
+def _contact_buffer(env, size=200):
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    vec = DummyVecEnv([lambda: env])
+    return replay_buffer.ContactHerReplayBuffer(size, env.observation_space, env.action_space, env=vec,
+                                                n_sampled_goal=4, goal_selection_strategy="future")
+
+
+def _inserted_episode(buffer, env, depths_mm):
+    """One episode whose every step is at the inserted pose, each with its contact depth (and its env reward)."""
+    obs, _ = env.reset(seed=0)
+    inserted = {k: v.copy() for k, v in obs.items()}
+    inserted["achieved_goal"] = inserted["desired_goal"].copy()
+    batch = {k: v[None] for k, v in inserted.items()}
+    for i, depth in enumerate(depths_mm):
+        info = {"penetration_mm": depth, "is_success": True, "TimeLimit.truncated": i == len(depths_mm) - 1}
+        reward = env.unwrapped.compute_reward(inserted["achieved_goal"], inserted["desired_goal"], info)
+        buffer.add(batch, batch, np.zeros((1, *env.action_space.shape), np.float32), np.array([reward], np.float32),
+                   np.array([i == len(depths_mm) - 1]), [info])
+
+
+def test_a_contact_buffer_relabels_with_the_depth_each_transition_had_and_checkpoints_it(tmp_path):
+    """Every relabelled goal of an inserted episode is a success by pose; with ``physical_reward`` the buffer's
+    rewards are 0.0 on the rows that pressed past half the clearance and 1.0 on the gentle ones, also after its
+    rows went through a checkpoint; a checkpoint without the depths is refused; a plain HER buffer (no infos) would
+    not relabel at all."""
+    env = gym_env(clearance_mm=0.5, physical_reward=True)
+    try:
+        for depth, expected in ((0.1, 1.0), (0.3, 0.0)):
+            buf = _contact_buffer(env)
+            _inserted_episode(buf, env, [depth] * 20)
+            assert set(buf.sample(64).rewards.flatten().tolist()) == {expected}
+            replay_buffer.save_filled(buf, tmp_path / f"{depth}.npz")
+            fresh = _contact_buffer(env)
+            replay_buffer.load_filled(fresh, tmp_path / f"{depth}.npz")
+            assert [row[0] for row in fresh.infos[:20]] == [{"penetration_mm": depth}] * 20
+            assert set(fresh.sample(64).rewards.flatten().tolist()) == {expected}
+        from stable_baselines3 import HerReplayBuffer
+        from stable_baselines3.common.vec_env import DummyVecEnv
+
+        plain = HerReplayBuffer(200, env.observation_space, env.action_space, env=DummyVecEnv([lambda: env]))
+        _inserted_episode(plain, env, [0.1] * 20)
+        with pytest.raises(ValueError, match="needs each transition's info with 'penetration_mm'"):
+            plain.sample(64)
+        replay_buffer.save_filled(plain, tmp_path / "plain.npz")
+        with pytest.raises(ValueError, match="holds no penetration_mm per transition"):
+            replay_buffer.load_filled(_contact_buffer(env), tmp_path / "plain.npz")
+    finally:
+        env.close()
+
+
+def gym_env(**options):
+    import gymnasium as gym
+
+    import envs
+
+    return gym.make(envs.ENV_ID, max_episode_steps=30, **options)
+
+
+def test_a_physical_reward_run_keeps_the_contact_depths_in_its_buffers_and_resumes(tmp_path):
+    """A run with ``physical_reward`` (and its demonstrations in their own buffer) trains through: both its buffers
+    keep every row's contact depth, its checkpoint holds them, and a stopped run resumes from it."""
+    config = TrainConfig(**{**SMOKE, "clearance_mm": 0.5}, physical_reward=True, demonstrations=2, demo_batch_share=0.5)
+    assert build_model(config, config.resolved_preset(), make_env(config, config.resolved_preset()), "cpu").replay_buffer_class \
+        is replay_buffer.ContactHerReplayBuffer
+    calls = {"n": 0}
+
+    def stop_after_100_steps():
+        calls["n"] += 1
+        return calls["n"] >= 100
+
+    run = tmp_path / "run"
+    assert train(config, run, stop_requested=stop_after_100_steps).stopped
+    latest = run / "checkpoints" / "latest"
+    with np.load(latest / "replay_buffer.npz") as npz:
+        depths, rows = npz["infos.penetration_mm"], npz["rewards"].shape
+    assert depths.shape == rows and rows[0] > 60 and np.all(depths >= 0.0)
+    with np.load(latest / "demo_buffer.npz") as npz:
+        assert npz["infos.penetration_mm"].shape == (60, 1)  # 2 demonstrations of 30 steps
+    result = train(config, run, resume=True)
+    assert not result.stopped and result.env_steps == 300
+    assert "physrew" in __import__("jobs.config", fromlist=["run_name"]).run_name(config.model_dump())
+
+
+# --- clearance_mm_start: a clearance curriculum ----------------------------------------------------------------
+
+def test_the_clearance_schedule_moves_training_to_the_run_clearance_at_the_next_reset():
+    from worker.training.curriculum import ClearanceSchedule
+
+    env = ClearanceSchedule(gym_env(clearance_mm=2.0), gym_env(clearance_mm=0.5))
+    try:
+        env.reset(seed=0)
+        assert env.clearance_mm == 2.0 and env.unwrapped.geometry.clearance_mm == 2.0
+        env.switch()
+        env.step(env.action_space.sample())
+        assert env.clearance_mm == 2.0  # the episode in progress ends in the hole it began in
+        env.reset(seed=1)
+        assert env.clearance_mm == 0.5 and env.unwrapped.geometry.clearance_mm == 0.5 and env.switched
+        resumed = ClearanceSchedule(gym_env(clearance_mm=2.0), gym_env(clearance_mm=0.5), switched=True)
+        resumed.reset(seed=0)
+        assert resumed.clearance_mm == 0.5
+        resumed.close()
+    finally:
+        env.close()
+
+
+def test_a_clearance_curriculum_trains_wide_until_an_evaluation_inserts_enough(tmp_path, monkeypatch):
+    """``clearance_mm_start``: training episodes in the wider hole until an evaluation (at the run's clearance)
+    inserts in ``clearance_switch_at`` of its episodes, then at the run's clearance for good (a worse evaluation
+    does not move it back); logged as ``train/clearance_mm`` with each evaluation; the switch's env steps are in
+    the counters, and a resume from them trains at the run's clearance. The smoke preset never inserts, so the
+    evaluations' rates are given here (the one layer replaced)."""
+    from worker.training import train as train_module
+    from worker.training.callbacks import EvalOutcome
+
+    rates = iter([0.0, 0.8, 0.0, 0.0, 0.0])  # evaluations at epochs 2, 4, 6, 8 and 10 (the end)
+    monkeypatch.setattr(train_module, "evaluate_policy_success", lambda *a: EvalOutcome(
+        success_rate=(r := next(rates)), mean_episode_length=30.0, physical_success_rate=0.0, max_penetration_mm=0.0))
+    config = TrainConfig(**{**SMOKE, "clearance_mm": 0.5}, clearance_mm_start=2.0, clearance_switch_at=0.75)
+    sink = ListSink()
+    train(config, tmp_path / "run", sink=sink)
+    # switched by the second evaluation (inserted 0.8 >= 0.75; its physical 0.0 does not matter): the episode then
+    # under way (epoch 5) was already reset into 2 mm, so the third evaluation (epoch 6) logs the first at 0.5 mm
+    assert [p.value for p in sink.points if p.name == "train/clearance_mm"] == [2.0, 2.0, 0.5, 0.5, 0.5]
+    counters = Counters.load(tmp_path / "run" / "checkpoints" / "latest" / "counters.json")
+    assert counters.clearance_switched_at == 120  # 4 episodes of 30 steps
+
+    calls = {"n": 0}
+
+    def stop_after_100_steps():
+        calls["n"] += 1
+        return calls["n"] >= 100
+
+    monkeypatch.setattr(train_module, "evaluate_policy_success", lambda *a: EvalOutcome(
+        success_rate=0.0, mean_episode_length=30.0, physical_success_rate=0.0, max_penetration_mm=0.0))
+    run = tmp_path / "resumed"
+    assert train(config, run, stop_requested=stop_after_100_steps).stopped
+    path = run / "checkpoints" / "latest" / "counters.json"
+    saved = Counters.load(path)
+    assert saved.clearance_switched_at is None
+    saved.clearance_switched_at = 60
+    saved.save(path)
+    sink = ListSink()
+    train(config, run, resume=True, sink=sink)
+    assert {p.value for p in sink.points if p.name == "train/clearance_mm"} == {0.5}
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"clearance_mm_start": 0.5}, "clearance_mm_start=0.5 must be wider than clearance_mm=0.5"),
+        ({"clearance_mm_start": 0.2}, "clearance_mm_start=0.2 must be wider than clearance_mm=0.5"),
+        ({"clearance_mm_start": 11.0}, "less than or equal to 10"),
+        ({"clearance_switch_at": 0.5}, "clearance_switch_at=0.5 needs clearance_mm_start"),
+        ({"clearance_mm_start": 2.0, "clearance_switch_at": 0.0}, "greater than 0"),
+        ({"physical_reward": "yes"}, "physical_reward"),
+    ],
+)
+def test_clearance_curriculum_and_physical_reward_errors_name_the_field(changes, message):
+    with pytest.raises(ValidationError) as err:
+        TrainConfig(**{**SMOKE, "clearance_mm": 0.5}, **changes)
+    assert message in str(err.value)
+
+
+def test_a_clearance_curriculum_is_in_the_run_name():
+    from jobs.config import run_name
+
+    base = {**SMOKE, "clearance_mm": 0.5}
+    assert run_name(TrainConfig(**base, clearance_mm_start=2.0).model_dump()).endswith("-from2mm")
+    assert run_name(TrainConfig(**base, clearance_mm_start=2.0, clearance_switch_at=0.8).model_dump()).endswith("-from2mm-at0.8")
+    assert "from" not in run_name(TrainConfig(**base).model_dump())

@@ -34,6 +34,7 @@ class Counters:
     last_checkpoint_epoch: int = 0
     curriculum_offset: float | None = None  # the start spread of a curriculum run (worker.training.curriculum)
     demo_start_k: int | None = None  # steps before insertion of a demo_starts run's starts (worker.training.demo_starts)
+    clearance_switched_at: int | None = None  # env steps at which a clearance curriculum moved to the run's clearance
 
     def save(self, path: Path) -> None:
         path.write_text(json.dumps(dataclasses.asdict(self), indent=1))
@@ -142,7 +143,7 @@ class PeriodicEvaluation(_EveryEpochs):
     """Every ``every_epochs`` epochs (at the next rollout's start, after the episode's gradient steps):
     ``evaluate(model) -> EvalOutcome``, its metrics with ``extra_metrics()``'s, and the best checkpoint
     (``save_checkpoint(model, counters, best=True)``) when it beat the last best; then ``on_evaluated(model,
-    counters)`` (the learning-rate switch)."""
+    counters)`` (the learning-rate switch, the clearance curriculum's)."""
 
     last_epoch_field = "last_eval_epoch"
 

@@ -67,3 +67,35 @@ class StartSpreadCurriculum(gym.Wrapper):
             self.offset = min(self.target, round(self.offset + STEP, 6))
         elif rate <= LOWER_BELOW:
             self.offset = max(min(START, self.target), round(self.offset - STEP, 6))
+
+
+class ClearanceSchedule(gym.Wrapper):
+    """A clearance curriculum (the run option ``clearance_mm_start``): training episodes in a wider hole (``start``,
+    an env of its own) until ``switch()``, then in the run's own (``target``), from the next reset on. The
+    evaluations are never this env's: they stay at the run's clearance throughout. Both envs share the spaces
+    and the stateless reward, so the policy, the buffers and HER's relabelling carry over the switch."""
+
+    def __init__(self, start: gym.Env, target: gym.Env, switched: bool = False) -> None:
+        super().__init__(start)
+        self._start, self._target = start, target
+        self.switched = self._pending = False
+        if switched:
+            self.switch()
+
+    @property
+    def clearance_mm(self) -> float:
+        """The clearance of the episodes now being trained on."""
+        return self.env.unwrapped.config.clearance_mm
+
+    def switch(self) -> None:
+        """Train at the run's clearance from the next episode on (the one in progress ends where it began)."""
+        self.switched = self._pending = True
+
+    def reset(self, **kwargs):
+        if self._pending:
+            self.env, self._pending = self._target, False
+        return self.env.reset(**kwargs)
+
+    def close(self) -> None:
+        self._start.close()
+        self._target.close()

@@ -5,8 +5,8 @@ dict per slot): a run's first checkpoint costs the buffer's full capacity whethe
 or 800,000. This writes only the first ``size`` rows of every array (all of them once the buffer has wrapped)
 with the HER bookkeeping (episode starts and lengths, the write position) into one uncompressed ``.npz``, and
 restores them into the fresh buffer of a loaded model. Sizes measured: docs/BENCHMARKS.md ("Replay buffer
-checkpoints"). Infos are not stored: the project's HER buffers do not copy info dicts (``copy_info_dict`` off),
-and ``compute_reward`` ignores them.
+checkpoints"). Infos are not stored by a plain HER buffer (``copy_info_dict`` off: ``compute_reward`` ignores
+them); ``ContactHerReplayBuffer`` (the env's ``physical_reward``) keeps one number of each, stored as a row array.
 """
 
 from __future__ import annotations
@@ -27,16 +27,49 @@ LEGACY_FILE_NAME = RunLayout.LEGACY_REPLAY_BUFFER  # SB3's pickle: checkpoints w
 ROW_ARRAYS = ("actions", "rewards", "dones", "timeouts", "ep_start", "ep_length")
 
 
+class ContactHerReplayBuffer(HerReplayBuffer):
+    """A HER buffer that keeps, of each transition's info, what the env's ``physical_reward`` needs to relabel it:
+    ``penetration_mm`` (the step's deepest contact). SB3 passes the kept infos to ``compute_reward`` for every
+    relabelled goal (``copy_info_dict``); one small dict per row rather than the env's whole info."""
+
+    INFO_KEYS = ("penetration_mm",)
+
+    def __init__(self, *args, **kwargs) -> None:
+        kwargs["copy_info_dict"] = True
+        super().__init__(*args, **kwargs)
+
+    def add(self, obs, next_obs, action, reward, done, infos) -> None:
+        # "TimeLimit.truncated" is read by SB3's own add (a time limit is not a terminal state); kept rows need only
+        # INFO_KEYS (the time limits are the ``timeouts`` array).
+        kept = [{**{k: float(info[k]) for k in self.INFO_KEYS},
+                 "TimeLimit.truncated": bool(info.get("TimeLimit.truncated", False))} for info in infos]
+        super().add(obs, next_obs, action, reward, done, kept)
+
+    def info_rows(self, n: int) -> dict[str, np.ndarray]:
+        """The first ``n`` rows' kept infos as arrays ``(n, n_envs)``, per key."""
+        return {k: np.array([[row[e].get(k, 0.0) for e in range(self.n_envs)] for row in self.infos[:n]], dtype=np.float64)
+                for k in self.INFO_KEYS}
+
+    def set_info_rows(self, arrays: dict[str, np.ndarray]) -> None:
+        n = len(next(iter(arrays.values())))
+        for i in range(n):
+            for e in range(self.n_envs):
+                self.infos[i, e] = {k: float(arrays[k][i, e]) for k in self.INFO_KEYS}
+
+
 def filled_rows(buffer: HerReplayBuffer) -> int:
     return buffer.buffer_size if buffer.full else buffer.pos
 
 
 def save_filled(buffer: HerReplayBuffer, path: Path) -> int:
     """Write the filled rows of ``buffer`` to ``path`` (atomically: a temp file, then a rename). Returns bytes."""
-    if buffer.copy_info_dict:
+    contact = isinstance(buffer, ContactHerReplayBuffer)
+    if buffer.copy_info_dict and not contact:
         raise ValueError("a HER buffer that copies info dicts cannot be checkpointed by rows (its infos are not stored)")
     n = filled_rows(buffer)
     arrays = {name: getattr(buffer, name)[:n] for name in ROW_ARRAYS}
+    if contact:
+        arrays.update({f"infos.{k}": v for k, v in buffer.info_rows(n).items()})
     arrays.update({f"observations.{k}": v[:n] for k, v in buffer.observations.items()})
     arrays.update({f"next_observations.{k}": v[:n] for k, v in buffer.next_observations.items()})
     header = {"format": FORMAT, "version": VERSION, "rows": n, "buffer_size": buffer.buffer_size, "n_envs": buffer.n_envs,
@@ -64,6 +97,12 @@ def load_filled(buffer: HerReplayBuffer, path: Path) -> None:
         for k in buffer.observations:
             buffer.observations[k][:n] = npz[f"observations.{k}"]
             buffer.next_observations[k][:n] = npz[f"next_observations.{k}"]
+        if isinstance(buffer, ContactHerReplayBuffer):
+            missing = [k for k in buffer.INFO_KEYS if f"infos.{k}" not in npz.files]
+            if missing:
+                raise ValueError(f"{path} holds no {', '.join(missing)} per transition, which this run's reward "
+                                 "(physical_reward) relabels with")
+            buffer.set_info_rows({k: npz[f"infos.{k}"] for k in buffer.INFO_KEYS})
     buffer.pos, buffer.full = header["pos"], header["full"]
     buffer._current_ep_start = np.asarray(header["current_ep_start"], dtype=np.int64)
 

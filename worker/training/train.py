@@ -36,7 +36,7 @@ from worker.training.callbacks import (
     evaluate_policy_success,
 )
 from jobs.config import Preset, SacSettings, TrainConfig
-from worker.training.curriculum import StartSpreadCurriculum
+from worker.training.curriculum import ClearanceSchedule, StartSpreadCurriculum
 from worker.training.demo_sac import CountingSAC, DemoPolicy, DemoSAC, NormalizingExtractor
 from worker.training.demo_starts import DemoStarts
 from worker.training.demonstrations import (
@@ -61,8 +61,12 @@ class TrainResult:
     learn_wall_time_s: float = 0.0  # inside SB3's learn() (with the hooks), this call only
 
 
-def make_env(config: TrainConfig, preset: Preset) -> gym.Env:
-    return gym.make(envs.ENV_ID, max_episode_steps=preset.env.max_episode_steps, **config.env_options())
+def make_env(config: TrainConfig, preset: Preset, clearance_mm: float | None = None) -> gym.Env:
+    """The run's env (at ``clearance_mm`` instead of the run's own where given: a clearance curriculum's start)."""
+    options = config.env_options()
+    if clearance_mm is not None:
+        options["clearance_mm"] = clearance_mm
+    return gym.make(envs.ENV_ID, max_episode_steps=preset.env.max_episode_steps, **options)
 
 
 def algorithm_class(config: TrainConfig) -> type[SAC]:
@@ -101,7 +105,7 @@ def build_model(config: TrainConfig, preset: Preset, env: gym.Env, device: str) 
         train_freq=(s.train_freq, s.train_freq_unit),
         gradient_steps=s.gradient_steps,
         ent_coef=s.ent_coef,
-        replay_buffer_class=HerReplayBuffer,
+        replay_buffer_class=her_buffer_class(config),
         replay_buffer_kwargs={"n_sampled_goal": s.n_sampled_goal, "goal_selection_strategy": s.goal_selection_strategy},
         policy_kwargs=policy_kwargs,
         seed=config.seed,
@@ -149,6 +153,11 @@ def joint_residual_spec() -> dict:
     }
 
 
+def her_buffer_class(config: TrainConfig) -> type[HerReplayBuffer]:
+    """SB3's HER buffer, or for ``physical_reward`` the one that keeps the contact depth its relabelling needs."""
+    return replay_buffer.ContactHerReplayBuffer if config.physical_reward else HerReplayBuffer
+
+
 def uses_demo_buffer(config: TrainConfig) -> bool:
     """The demonstrations go into a buffer of their own (sampled at ``demo_batch_share`` of every batch) rather
     than into the policy's."""
@@ -158,7 +167,7 @@ def uses_demo_buffer(config: TrainConfig) -> bool:
 def make_demo_buffer(model: SAC, config: TrainConfig, preset: Preset) -> HerReplayBuffer:
     """An empty HER buffer like the policy's, sized for the run's demonstrations."""
     s = preset.sac
-    return HerReplayBuffer(
+    return her_buffer_class(config)(
         # one row more than the episodes can fill: a HER buffer that wraps exactly at an episode's end computes
         # that episode's length as 0 and never samples it
         config.demonstrations * preset.env.max_episode_steps + 1, model.observation_space, model.action_space,
@@ -211,6 +220,8 @@ def train(
             return TrainResult(run_dir=run_dir, env_steps=0, epochs=0, gradient_steps=0, wall_time_s=0.0,
                                best_success_rate=-1.0, final_success_rate=None, model_path=None, stopped=True)
         switch_learning_rate(model, preset.sac, counters)  # a resumed run that had switched
+        if envs.clearance is not None and counters.clearance_switched_at is not None:
+            envs.clearance.switch()  # ... and a clearance curriculum that had
         hooks = _hooks(config, preset, run_dir, model, counters, envs, sink, stop_requested, on_progress)
         callbacks = hooks.callbacks()
         callbacks.init_callback(model)  # also when nothing is left to learn (a finished run resumed)
@@ -230,23 +241,28 @@ def train(
 
 @dataclasses.dataclass
 class _RunEnvs:
-    """A run's two envs: the training env (wrapped by the start-spread curriculum and the demonstration starts
-    where the config asks) and the evaluation env (always the run's own, full start spread)."""
+    """A run's two envs: the training env (wrapped by the clearance and start-spread curricula and the
+    demonstration starts where the config asks) and the evaluation env (always the run's own: its clearance,
+    the full start spread)."""
 
     train: gym.Env
     eval: gym.Env
     curriculum: StartSpreadCurriculum | None = None
     demo_starts: DemoStarts | None = None
+    clearance: ClearanceSchedule | None = None
 
     @classmethod
     def make(cls, config: TrainConfig, preset: Preset) -> "_RunEnvs":
         env = make_env(config, preset)
-        curriculum = demo_starts = None
+        curriculum = demo_starts = clearance = None
+        if config.clearance_mm_start is not None:
+            env = clearance = ClearanceSchedule(make_env(config, preset, config.clearance_mm_start), env)
         if config.curriculum == "start_spread":
             env = curriculum = StartSpreadCurriculum(env, target=config.initial_offset)
         if config.demo_starts > 0:
             env = demo_starts = DemoStarts(env, share=config.demo_starts, seed=config.seed)
-        return cls(train=env, eval=make_env(config, preset), curriculum=curriculum, demo_starts=demo_starts)
+        return cls(train=env, eval=make_env(config, preset), curriculum=curriculum, demo_starts=demo_starts,
+                   clearance=clearance)
 
     def close(self) -> None:
         self.train.close()
@@ -309,14 +325,28 @@ def _hooks(config: TrainConfig, preset: Preset, run_dir: Path, model: SAC, count
         _save_checkpoint(run_dir, m, c, best, envs.demo_starts.trajectories if envs.demo_starts is not None else None)
 
     state = RunState(sink, counters)
+
+    def extra_metrics() -> dict[str, float]:
+        extra = dict(getattr(model, "demo_stats", {}))
+        if envs.clearance is not None:
+            extra["clearance_mm"] = envs.clearance.clearance_mm  # the training episodes' clearance until now
+        return extra
+
+    def after_evaluation(m, c: Counters) -> None:
+        switch_learning_rate(m, preset.sac, c)
+        if (envs.clearance is not None and c.clearance_switched_at is None
+                and state.last_success_rate >= config.clearance_switch_at):
+            c.clearance_switched_at = m.num_timesteps
+            envs.clearance.switch()
+
     return TrainingCallbacks(
         state=state,
         episodes=EpisodeMetrics(state, total_timesteps=preset.budget.total_timesteps, total_epochs=preset.budget.epochs,
                                 on_progress=on_progress),
         stop=StopOnRequest(state, stop_requested),
         evaluation=PeriodicEvaluation(state, every_epochs=preset.eval.every_epochs, evaluate=evaluate,
-                                      save_checkpoint=save_checkpoint, extra_metrics=lambda: getattr(model, "demo_stats", {}),
-                                      on_evaluated=lambda m, c: switch_learning_rate(m, preset.sac, c)),
+                                      save_checkpoint=save_checkpoint, extra_metrics=extra_metrics,
+                                      on_evaluated=after_evaluation),
         checkpoints=PeriodicCheckpoint(state, every_epochs=preset.checkpoint_every_epochs, save_checkpoint=save_checkpoint),
     )
 

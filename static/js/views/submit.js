@@ -34,6 +34,9 @@ export async function render(root, { query: p }) {
       <label>critic LayerNorm <input name="critic_layer_norm" type="checkbox"></label>
       <label>normalize observations <input name="normalize_observations" type="checkbox"></label>
       <label>joint residual (joint position) <input name="joint_residual" type="checkbox"></label>
+      <label>physical reward (contact under half the clearance) <input name="physical_reward" type="checkbox"></label>
+      <label>clearance curriculum: start at (mm, blank: none) <input name="clearance_mm_start" type="number" step="any"></label>
+      <label>... switch at evaluation inserted share <input name="clearance_switch_at" type="number" step="any" min="0" max="1"></label>
       <label>training disturbance (N) <input name="disturbance_n" type="number" step="any"></label>
       <label>training peg offset (mm) <input name="peg_offset_mm" type="number" step="any"></label>
       <label>preset overrides (JSON) <textarea name="overrides" rows="2" placeholder='{"net_arch_pi": [128, 128]}'></textarea></label>
@@ -112,8 +115,9 @@ export async function render(root, { query: p }) {
 function setDefaults(form, defaults) {
   for (const [name, value] of Object.entries(defaults)) {
     const el = form.elements[name];
-    if (!el || value === null || typeof value === "object") continue;  // a blank budget; no overrides
-    if (el.type === "checkbox") el.checked = value === true;
+    if (!el || (value !== null && typeof value === "object")) continue;  // no overrides
+    if (value === null) el.value = "";  // a blank budget, no clearance curriculum
+    else if (el.type === "checkbox") el.checked = value === true;
     else el.value = String(value);
   }
 }
