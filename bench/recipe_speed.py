@@ -3,8 +3,9 @@
 Every variant trains on the same filled buffers (random episodes of the run's env: the cost of an update does not
 depend on what the transitions are), ``--steps`` gradient steps of batch 256 per timing, the variants in alternating
 order over ``--repeats`` rounds so that drift in the machine's speed falls on all alike; figures are means. No env
-steps are timed: this is the update's cost alone (what the BC term, the second buffer, LayerNorm and the
-standardisation add), the part that bounds a run at one gradient step per env step.
+steps are timed: this is the update's cost alone (what the BC term, the second buffer, LayerNorm, the
+standardisation and the physical reward's relabelling from kept infos add), the part that bounds a run at one
+gradient step per env step.
 
     .venv/bin/python bench/recipe_speed.py [--action-space joint_position] [--steps 300] [--repeats 3]
 """
@@ -34,6 +35,9 @@ VARIANTS = {
     "+ BC on the sampled action": {**RECIPE, "bc_weight": 5.0, "q_filter": False, "bc_on_samples": True},
     "all (+ residual actor for JP)": {**RECIPE, "bc_weight": 5.0, "q_filter": False, "critic_layer_norm": True,
                                       "normalize_observations": True, "joint_residual": True},
+    # the relabelling reads each row's kept contact depth (a copied info per relabelled goal)
+    "all + physical reward": {**RECIPE, "bc_weight": 5.0, "q_filter": False, "critic_layer_norm": True,
+                              "normalize_observations": True, "joint_residual": True, "physical_reward": True},
 }
 
 
