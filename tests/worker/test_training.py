@@ -699,6 +699,15 @@ def test_the_clearance_schedule_moves_training_to_the_run_clearance_at_the_next_
         resumed.reset(seed=0)
         assert resumed.clearance_mm == 0.5
         resumed.close()
+        # the run's clearance env is seeded from the run's own stream at the switch: two runs of one seed agree
+        starts = []
+        for _ in range(2):
+            twin = ClearanceSchedule(gym_env(clearance_mm=2.0), gym_env(clearance_mm=0.5))
+            twin.reset(seed=3)
+            twin.switch()
+            starts.append(twin.reset()[0]["observation"])
+            twin.close()
+        assert np.array_equal(starts[0], starts[1])
     finally:
         env.close()
 

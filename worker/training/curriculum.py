@@ -94,6 +94,8 @@ class ClearanceSchedule(gym.Wrapper):
     def reset(self, **kwargs):
         if self._pending:
             self.env, self._pending = self._target, False
+            if kwargs.get("seed") is None:  # the run's env was seeded, this one never: seed it from that one's stream
+                kwargs["seed"] = int(self._start.unwrapped.np_random.integers(2**31 - 1))
         return self.env.reset(**kwargs)
 
     def close(self) -> None:
