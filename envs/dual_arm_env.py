@@ -210,7 +210,8 @@ class DualArmPegInHoleEnv(gym.Env):
             self._max_penetration_inserted_m = max(self._max_penetration_inserted_m, penetration)
         info = self._info(obs["achieved_goal"], penetration_m=penetration, disturbance_active=disturbed, success=inserted)
         success = info["is_success"]
-        reward = self.compute_reward(obs["achieved_goal"], self._desired_goal, info)
+        # compute_reward's value for this step's goals and info, without the goal distance once more:
+        reward = self.task.sparse_reward(success, penetration if self.config.physical_reward else None)
         terminated = success and self.episode_config.terminate_on_success
         if self._recorder is not None:
             self._record_frame()
@@ -231,12 +232,9 @@ class DualArmPegInHoleEnv(gym.Env):
         """The task's sparse reward (stateless, vectorised: HER relabels with it); with ``physical_reward``, also
         0.0 where the transition's deepest contact (``info["penetration_mm"]``, one info per goal) reached the
         physical bound. Without ``physical_reward`` the infos are ignored."""
-        reward = self.task.compute_reward(achieved_goal, desired_goal, info)
-        if not self.config.physical_reward:
-            return reward
-        depth_m = _penetrations_m(info, np.shape(reward))
-        physical = depth_m < self.task.max_physical_penetration_m
-        return float(reward * physical) if np.ndim(reward) == 0 else (reward * physical).astype(np.float32)
+        success = self.task.is_success(achieved_goal, desired_goal)
+        depth_m = _penetrations_m(info, np.shape(success)) if self.config.physical_reward else None
+        return self.task.sparse_reward(success, depth_m)
 
     def joint_state(self) -> dict[str, np.ndarray]:
         """Both arms' joint positions and velocities now (``{"q": (2, 7), "qd": (2, 7)}``, peg arm first): what

@@ -63,8 +63,15 @@ class PegInHoleTask:
     def compute_reward(self, achieved_goal, desired_goal, info=None) -> np.ndarray | float:
         """Sparse reward: 1.0 on success, else 0.0. Stateless and vectorised (HER relabels with it):
         inputs (6,) give a float, inputs (n, 6) give an array (n,). ``info`` is ignored."""
-        reward = self.is_success(achieved_goal, desired_goal).astype(np.float32)
-        return float(reward) if reward.ndim == 0 else reward
+        return self.sparse_reward(self.is_success(achieved_goal, desired_goal))
+
+    def sparse_reward(self, success, depth_m=None) -> np.ndarray | float:
+        """The reward of given successes: 1.0 where inserted, else 0.0; where the contact depths (m, shaped like
+        ``success``) are given, also 0.0 where they reached the physical bound. A float for one, else float32."""
+        reward = np.asarray(success, dtype=np.float32)
+        if depth_m is not None:
+            reward = reward * (np.asarray(depth_m) < self.max_physical_penetration_m)
+        return float(reward) if reward.ndim == 0 else reward.astype(np.float32)
 
     # --- evaluation knobs ------------------------------------------------------------------------
 

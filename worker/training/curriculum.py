@@ -73,12 +73,14 @@ class ClearanceSchedule(gym.Wrapper):
     """A clearance curriculum (the run option ``clearance_mm_start``): training episodes in a wider hole (``start``,
     an env of its own) until ``switch()``, then in the run's own (``target``), from the next reset on. The
     evaluations are never this env's: they stay at the run's clearance throughout. Both envs share the spaces
-    and the stateless reward, so the policy, the buffers and HER's relabelling carry over the switch."""
+    and the stateless reward, so the policy, the buffers and HER's relabelling carry over the switch (with
+    ``physical_reward``, HER relabels with the current env's bound, half its clearance: after the switch the
+    wide hole's deeper contacts earn nothing either)."""
 
     def __init__(self, start: gym.Env, target: gym.Env, switched: bool = False) -> None:
         super().__init__(start)
         self._start, self._target = start, target
-        self.switched = self._pending = False
+        self._pending = False
         if switched:
             self.switch()
 
@@ -87,9 +89,14 @@ class ClearanceSchedule(gym.Wrapper):
         """The clearance of the episodes now being trained on."""
         return self.env.unwrapped.config.clearance_mm
 
+    @property
+    def switched(self) -> bool:
+        """Whether ``switch()`` was called (its episodes at the run's clearance begin, or began, at a reset)."""
+        return self._pending or self.env is self._target
+
     def switch(self) -> None:
         """Train at the run's clearance from the next episode on (the one in progress ends where it began)."""
-        self.switched = self._pending = True
+        self._pending = True
 
     def reset(self, **kwargs):
         if self._pending:
