@@ -102,6 +102,17 @@ class Budget(_Strict):
         return self
 
 
+def lay_over(base: dict[str, Any], options: dict[str, Any]) -> dict[str, Any]:
+    """Run options laid over others (a preset's ``[[run_for]]`` over its ``[run]``, a run's over its preset's, a
+    study's ``[[run_for]]`` over a grid point): each replaces, but ``overrides`` merge key by key (a table that
+    anneals the learning rate keeps the other overrides). Returns a new dict."""
+    out = dict(base)
+    for key, value in options.items():
+        merge = key == "overrides" and isinstance(value, dict) and isinstance(out.get(key), dict)
+        out[key] = {**out[key], **value} if merge else value
+    return out
+
+
 # The run options a preset's ``[run]`` / ``[[run_for]]`` may not give: what names the run itself.
 _RUN_IDENTITY = ("action_space", "clearance_mm", "seed", "preset")
 
@@ -141,8 +152,7 @@ class Preset(_Strict):
         out = dict(self.run)
         for case in self.run_for:
             if action_space in case.only["action_space"]:
-                for key, value in case.set.items():
-                    out[key] = {**out[key], **value} if key == "overrides" and isinstance(out.get(key), dict) else value
+                out = lay_over(out, case.set)
         return out
 
     def settings(self) -> dict[str, Any]:
@@ -292,14 +302,12 @@ class TrainConfig(_Strict):
             return data
         if any(data.get(k) is not None for k in ("total_timesteps", "epochs")):
             options = {k: v for k, v in options.items() if k not in ("total_timesteps", "epochs")}  # the run's budget
-        out = {**options, **data}
-        if "overrides" in options and "overrides" in data:
-            given = data["overrides"]
-            if isinstance(given, SacOverrides):
-                given = given.set_fields()
-            if isinstance(given, dict):  # anything else: the field's own error
-                out["overrides"] = {**options["overrides"], **{k: v for k, v in given.items() if v is not None}}
-        return out
+        given = data.get("overrides")
+        if isinstance(given, SacOverrides):
+            given = given.set_fields()
+        if isinstance(given, dict) and isinstance(options.get("overrides"), dict):  # anything else: the field's own error
+            data = {**data, "overrides": {k: v for k, v in given.items() if v is not None}}
+        return lay_over(options, data)
 
     @model_validator(mode="after")
     def _validate(self):

@@ -10,7 +10,7 @@ import itertools
 import math
 from typing import Any, Sequence
 
-from jobs.config import TrainConfig
+from jobs.config import TrainConfig, lay_over
 from jobs.validation import InvalidInput, validate_train_config
 from jobs.vocabulary import GRID_KEYS
 
@@ -76,17 +76,15 @@ def expand_grid(base: dict[str, Any], grid: dict[str, list], max_runs: int, *, l
 
 
 def _lay_over(config: dict[str, Any], origin: dict[tuple, tuple], case: Case) -> None:
-    """A case's options over a run's: each replaces, but ``overrides`` merge key by key (a case that anneals
-    the learning rate keeps the base's other overrides); ``origin`` records which case gave which key."""
+    """A case's options over a run's (``jobs.config.lay_over``: ``overrides`` merge key by key), in place;
+    ``origin`` records which case gave which key."""
+    merged = lay_over(config, case.options)
     for key, value in case.options.items():
-        if key == "overrides" and isinstance(value, dict) and isinstance(config.get(key), dict):
-            config[key] = {**config[key], **value}
+        if not (key == "overrides" and isinstance(value, dict) and isinstance(config.get(key), dict)):
+            origin[(key,)] = case.loc  # replaced whole (a merged one keeps where its other keys came from)
+        if key == "overrides" and isinstance(value, dict):
             origin.update({("overrides", k): case.loc for k in value})
-        else:
-            config[key] = value
-            origin[(key,)] = case.loc
-            if key == "overrides" and isinstance(value, dict):
-                origin.update({("overrides", k): case.loc for k in value})
+    config.update(merged)
 
 
 def _origin_key(loc: list) -> tuple:
