@@ -99,6 +99,10 @@ def _train(args: argparse.Namespace) -> int:
     except (ValidationError, ValueError) as exc:
         print(f"error: invalid training config:\n{exc}", file=sys.stderr)
         return 2
+    if config.init_from_run is not None:
+        print(f"error: init_from_run={config.init_from_run}: a fine-tune starts from a run of the service (a worker "
+              "finds its model): queue it with dualarm submit", file=sys.stderr)
+        return 2
     from worker.training.train import train  # imports torch and SB3: only now
 
     settings = get_settings()

@@ -21,7 +21,7 @@ from envs.config import (
     CLEARANCE_MM_MAX, DISTURBANCE_N_MAX, INITIAL_OFFSET_MAX, PEG_OFFSET_MM_MAX, ActionSpace, CartesianOrientation, JointTarget,
 )
 from jobs.seeds import SEED_STRIDE
-from jobs.vocabulary import PRESET_NAMES, Curriculum, PresetName
+from jobs.vocabulary import PRESET_NAMES, Curriculum, InitModel, PresetName
 
 PRESET_DIR = Path(__file__).with_name("presets")
 
@@ -284,6 +284,15 @@ class TrainConfig(_Strict):
         description="the evaluation's inserted share (at clearance_mm) at which a clearance curriculum moves its "
                     "training to clearance_mm (needs clearance_mm_start)",
     )
+    init_from_run: int | None = Field(
+        default=None, ge=1,
+        description="a fine-tune: the networks, input statistics and entropy coefficient start from this training run's "
+                    "model (init_from_model), of the same action space and policy structure; the buffers start empty, "
+                    "the demonstrations are made anew (None: from scratch)",
+    )
+    init_from_model: InitModel = Field(
+        default="best", description="which model of init_from_run a fine-tune starts from (needs init_from_run)",
+    )
     overrides: SacOverrides = SacOverrides()
     _env: EnvConfig = PrivateAttr()  # built once, by the validation that checks it
 
@@ -321,6 +330,9 @@ class TrainConfig(_Strict):
         self._env = EnvConfig(**{name: getattr(self, name) for name in RUN_ENV_FIELDS},
                               terminate_on_success=preset.env.terminate_on_success)
         self._check_clearance_curriculum()
+        if self.init_from_run is None and self.init_from_model != type(self).model_fields["init_from_model"].default:
+            raise ValueError(f"init_from_model={self.init_from_model!r} needs init_from_run (the run whose model "
+                             "a fine-tune starts from; got None)")
         try:
             self._check_demo_options(preset)
         except ValueError as exc:
@@ -341,6 +353,14 @@ class TrainConfig(_Strict):
         if update:
             return type(self).model_validate({**self.model_dump(), **update})
         return super().model_copy(deep=deep)
+
+    def policy_structure(self) -> dict[str, Any]:
+        """What shapes the run's policy and critics (a fine-tune's source must have the same, ``init_from_run``)."""
+        sac = self.resolved_preset().sac
+        return {"action_space": self.action_space, "net_arch_pi": list(sac.net_arch_pi),
+                "net_arch_qf": list(sac.net_arch_qf), "critic_layer_norm": self.critic_layer_norm,
+                "normalize_observations": self.normalize_observations, "joint_residual": self.applies_joint_residual(),
+                "demonstration-aware SAC": self.uses_demo_sac()}
 
     def applies_joint_residual(self) -> bool:
         return self.joint_residual and self.action_space == "joint_position"
@@ -511,6 +531,8 @@ _NAME_MARKS = {
     "physical_reward": lambda v: "physrew",
     "clearance_mm_start": lambda v: f"from{v:g}mm",
     "clearance_switch_at": lambda v: f"at{v:g}",
+    "init_from_run": lambda v: f"init{v}",
+    "init_from_model": lambda v: v,
 }
 
 
@@ -529,6 +551,8 @@ def run_name(job) -> str:
         if key == "dagger_episodes" and not c.get("dagger_rounds"):
             continue
         if key == "clearance_switch_at" and c.get("clearance_mm_start") is None:
+            continue
+        if key == "init_from_model" and c.get("init_from_run") is None:
             continue
         if key in c and c[key] != fields[key].default:
             name += "-" + mark(c[key])

@@ -68,6 +68,9 @@ X_AXES = get_args(XAxis)
 Curriculum = Literal["none", "start_spread"]
 CURRICULA = get_args(Curriculum)
 
+InitModel = Literal["best", "final"]  # the model of another run a fine-tune starts from (init_from_model)
+INIT_MODELS = get_args(InitModel)
+
 RunSortColumn = Literal["id", "created_at", "started_at", "finished_at", "status", "action_space", "clearance_mm",
                         "seed", "preset", "latest_success_rate", "timesteps_done"]
 RUN_SORT_COLUMNS = get_args(RunSortColumn)
@@ -76,7 +79,7 @@ RunSort = Literal[tuple(RUN_SORT_COLUMNS) + tuple(f"-{c}" for c in RUN_SORT_COLU
 GridKey = Literal["action_space", "clearance_mm", "seed", "preset", "initial_offset", "disturbance_n", "peg_offset_mm",
                   "cartesian_orientation", "joint_target", "demonstrations", "curriculum", "demo_batch_share",
                   "bc_weight", "bc_on_samples", "bc_pretrain_steps", "dagger_rounds", "dagger_episodes", "demo_starts", "critic_layer_norm", "normalize_observations", "joint_residual", "q_filter", "physical_reward",
-                  "clearance_mm_start", "clearance_switch_at"]
+                  "clearance_mm_start", "clearance_switch_at", "init_from_run", "init_from_model"]
 GRID_KEYS = get_args(GridKey)
 
 BundleModels = Literal["needed", "all"]  # the models a bundle carries (app.services.bundles)

@@ -126,6 +126,8 @@ def recipe(cfg: dict) -> str:
         parts.append("residual joint actor")
     if cfg.get("physical_reward"):
         parts.append("physical reward")
+    if cfg.get("init_from_run") is not None:
+        parts.append(f"fine-tune of run {cfg['init_from_run']} ({cfg.get('init_from_model', 'best')} model)")
     if cfg.get("clearance_mm_start") is not None:
         parts.append(f"from {cfg['clearance_mm_start']:g} mm until inserted {cfg.get('clearance_switch_at', 0.9):g}")
     overrides = {k: v for k, v in (cfg.get("overrides") or {}).items() if v is not None}

@@ -1,4 +1,4 @@
-"""A probe, not a service feature: go on training a saved model in another setting (e.g. a 2 mm policy at 0.5 mm
+"""A probe: go on training a saved model file in another setting (e.g. a 2 mm policy at 0.5 mm
 with ``physical_reward``), through the project's own ``train()``, and see whether the new setting's training moves it.
 
     .venv/bin/python scripts/warm_start_probe.py MODEL_ZIP OUT_DIR --clearance 0.5 --physical-reward \
@@ -6,7 +6,9 @@ with ``physical_reward``), through the project's own ``train()``, and see whethe
 
 The run is the ``--preset`` run of those options (its demonstrations are made again, in the new setting); its
 networks, observation statistics and entropy coefficient start from ``MODEL_ZIP`` (which must have the same
-policy structure), its replay buffer empty. Its evaluations and checkpoints are the run's own (OUT_DIR).
+policy structure), its replay buffer empty. Its evaluations and checkpoints are the run's own (OUT_DIR). The
+service's own form of this is a run's ``init_from_run`` (a fine-tune of another run's model, docs/TRAINING.md);
+this script takes any model file, outside the service.
 """
 
 from __future__ import annotations
@@ -16,7 +18,6 @@ import json
 from pathlib import Path
 
 import torch
-from stable_baselines3 import SAC
 
 import worker.training.train as training
 from jobs.config import TrainConfig
@@ -37,15 +38,11 @@ def main() -> None:
     options = {k: json.loads(v) for k, v in (pair.split("=", 1) for pair in args.set)}
     config = TrainConfig(action_space=args.action_space, clearance_mm=args.clearance, seed=args.seed, preset=args.preset,
                          physical_reward=args.physical_reward, total_timesteps=args.total_timesteps, **options)
-    source = SAC.load(args.model, device="cpu",
-                      custom_objects={"replay_buffer_class": None, "replay_buffer_kwargs": {}, "buffer_size": 1})
     build = training.build_model
 
     def warm_started(*a, **kw):
         model = build(*a, **kw)
-        model.policy.load_state_dict(source.policy.state_dict())
-        with torch.no_grad():
-            model.log_ent_coef.copy_(source.log_ent_coef)
+        training.initialise_from(model, args.model)  # what a service run's init_from_run does
         print(f"warm start from {args.model}: ent_coef {float(torch.exp(model.log_ent_coef.detach())):.4g}", flush=True)
         return model
 

@@ -25,11 +25,34 @@ def enqueue_training(
     """Queue a training run: ``config`` a validated TrainConfig (or a subclass such as the API's create body:
     only TrainConfig's fields are stored) or a dict, validated here."""
     cfg = config if isinstance(config, TrainConfig) else validate_train_config(config)
+    check_init_source(db, cfg)
     return enqueue(
         db, "train", cfg.model_dump(mode="json", include=set(TrainConfig.model_fields)), priority=priority, max_attempts=max_attempts,
         sweep_id=sweep_id, study_id=study_id, total_timesteps=total_timesteps(cfg), idempotency=idempotency,
         labels={"action_space": cfg.action_space, "clearance_mm": cfg.clearance_mm, "seed": cfg.seed, "preset": cfg.preset},
     )
+
+
+def check_init_source(db: Database, cfg: TrainConfig) -> None:
+    """A fine-tune's source (``init_from_run``): a training run whose policy has this run's structure. Whether
+    its model exists is the worker's to find when the run starts (a source still training may have it by then)."""
+    if cfg.init_from_run is None:
+        return
+    loc = ["init_from_run"]
+    try:
+        source = get_job(db, cfg.init_from_run)
+    except JobNotFound:
+        raise InvalidInput(f"invalid training config: init_from_run: no training run {cfg.init_from_run}",
+                           [{"loc": loc, "msg": "no such training run", "input": cfg.init_from_run}]) from None
+    if source.kind != "train":
+        raise InvalidInput(f"invalid training config: init_from_run: job {cfg.init_from_run} is a {source.kind} job, "
+                           "not a training run", [{"loc": loc, "msg": "not a training run", "input": cfg.init_from_run}])
+    theirs, ours = validate_train_config(source.config).policy_structure(), cfg.policy_structure()
+    differ = [k for k in ours if ours[k] != theirs[k]]
+    if differ:
+        what = "; ".join(f"{k}: run {cfg.init_from_run} {theirs[k]!r}, this run {ours[k]!r}" for k in differ)
+        msg = f"run {cfg.init_from_run}'s policy has another structure ({what}): a fine-tune needs the same"
+        raise InvalidInput(f"invalid training config: init_from_run: {msg}", [{"loc": loc, "msg": msg, "input": cfg.init_from_run}])
 
 
 def enqueue_evaluation(

@@ -109,11 +109,18 @@ def run_training(db: Database, store: LocalArtifactStore, args: ChildArgs, stop_
         job = s.get(Job, args.job_id)
         config = validate_train_config(job.config)
     run_dir = store.workdir(run_prefix(args.job_id))
+    init_model = None
+    if config.init_from_run is not None:  # a fine-tune: the source's model, which must exist by now
+        key = run_artifact_key(config.init_from_run, config.init_from_model)
+        if not store.exists(key):
+            raise FileNotFoundError(f"init_from_run={config.init_from_run}: run {config.init_from_run} has no "
+                                    f"{config.init_from_model} model ({key}); a fine-tune starts once its source has one")
+        init_model = store.local_path(key)
     sink = DatabaseMetricSink(db, args.job_id)
     resumed_from = _checkpoint_env_steps(run_dir)
     result = train(
         config, run_dir, sink=sink, stop_requested=stop_requested, resume=True,
-        device=args.device, torch_threads=args.torch_threads, on_progress=sink.set_progress,
+        device=args.device, torch_threads=args.torch_threads, on_progress=sink.set_progress, init_model=init_model,
     )
     sink.flush()
     register_run_artifacts(db, store, args.job_id, run_dir, result.env_steps)

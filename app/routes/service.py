@@ -10,7 +10,7 @@ from app.errors import responses
 from app.schemas import Health, Meta, WorkerOut
 from envs.config import ACTION_SPACES, CARTESIAN_ORIENTATIONS, JOINT_TARGETS
 from jobs.vocabulary import (
-    CHECKPOINTS, CURRICULA, EVAL_KINDS, GRID_KEYS, MODEL_CHOICES, PRESET_NAMES, RUN_SORT_COLUMNS, STUDY_PANELS, UNFINISHED, X_AXES,
+    CHECKPOINTS, CURRICULA, EVAL_KINDS, INIT_MODELS, GRID_KEYS, MODEL_CHOICES, PRESET_NAMES, RUN_SORT_COLUMNS, STUDY_PANELS, UNFINISHED, X_AXES,
     JobStatusName,
 )
 from jobs.config import TrainConfig, load_preset
@@ -36,7 +36,7 @@ async def meta():
                 unfinished_statuses=[s for s in get_args(JobStatusName) if s in UNFINISHED],
                 evaluation_kinds=list(EVAL_KINDS), model_choices=list(MODEL_CHOICES), checkpoints=list(CHECKPOINTS),
                 x_axes=list(X_AXES), run_sort_columns=list(RUN_SORT_COLUMNS), grid_keys=list(GRID_KEYS),
-                cartesian_orientations=list(CARTESIAN_ORIENTATIONS), joint_targets=list(JOINT_TARGETS), curricula=list(CURRICULA),
+                cartesian_orientations=list(CARTESIAN_ORIENTATIONS), joint_targets=list(JOINT_TARGETS), curricula=list(CURRICULA), init_models=list(INIT_MODELS),
                 studies=definitions(), study_panels=list(STUDY_PANELS), run_defaults=run_defaults(),
                 preset_run_options={p: {a: load_preset(p).run_options(a) for a in ACTION_SPACES} for p in PRESET_NAMES})
 

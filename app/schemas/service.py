@@ -46,6 +46,7 @@ class Meta(BaseModel):
     cartesian_orientations: list[str]
     joint_targets: list[str]
     curricula: list[str]
+    init_models: list[str]
     studies: list[dict[str, Any]] = Field(description="the built-in study definitions: name, description, preset, runs, evaluation jobs and episodes")
     study_panels: list[str]
     run_defaults: dict[str, Any] = Field(

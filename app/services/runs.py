@@ -12,7 +12,7 @@ from app.services.cache import LruCache
 from app.services.errors import Conflict, NotFound
 from jobs.artifacts import evaluation_prefix, model_candidates, run_artifact_key, run_prefix
 from jobs.config import TrainConfig, load_preset, run_name
-from storage.enqueue import enqueue_training
+from storage.enqueue import check_init_source, enqueue_training
 from jobs.vocabulary import FINISHED, RUN_SORT_COLUMNS, UNFINISHED, Checkpoint, JobKind, JobStatus
 from jobs.validation import InvalidInput
 from storage import queue, results
@@ -73,6 +73,11 @@ class RunService:
                study_id: int | None = None, idempotency: KeyClaim | None = None) -> Job:
         return enqueue_training(self.db, config, priority=priority, max_attempts=max_attempts, sweep_id=sweep_id,
                                 study_id=study_id, idempotency=idempotency)
+
+    def check(self, config: TrainConfig) -> None:
+        """What queueing ``config`` checks against the database (a fine-tune's source), for a sweep or a study to
+        ask of every run before it creates any."""
+        check_init_source(self.db, config)
 
     def get(self, run_id: int) -> Job:
         return self.jobs.get(run_id, "train")

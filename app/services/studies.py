@@ -52,6 +52,11 @@ class StudyService:
             p = plan(definition, overrides, max_runs=self.max_runs)
         except StudyError as exc:
             raise exc.under("overrides") from None
+        for config in p.runs:
+            try:
+                self.runs.check(config)
+            except InvalidInput as exc:
+                raise exc.under("overrides") from None
         evaluations = [{"panel": e.panel, "config": e.config, "only": e.only, "episodes": e.episodes} for e in p.evaluations]
         with self.db.transaction() as s:
             study = create_study(s, name=name, definition=definition, spec=p.spec.model_dump(mode="json"), evaluations=evaluations)

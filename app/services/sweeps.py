@@ -37,6 +37,11 @@ class SweepService:
     def create(self, base: dict[str, Any], grid: dict[str, list], *, name: str | None, priority: int,
                max_attempts: int, idempotency: KeyClaim | None = None) -> SweepOut:
         configs = grid_configs(base, grid, self.max_runs)
+        for config in configs:
+            try:
+                self.runs.check(config)
+            except InvalidInput as exc:
+                raise exc.under("body") from None
         with self.db.transaction() as s:
             sweep = Sweep(name=name, base=base, grid=grid)
             s.add(sweep)

@@ -57,6 +57,33 @@ def test_bad_runs_get_422_naming_the_field(fresh, body, field, words):
     assert fresh.get("/api/runs").json()["total"] == 0  # nothing queued
 
 
+def test_a_fine_tunes_source_must_be_a_training_run_of_the_same_policy_structure(fresh):
+    """``init_from_run``: an unknown run, an evaluation, another action space or another network are refused with
+    a 422 naming the field and what differs; nothing is queued then; a matching source is accepted."""
+    source = fresh.post("/api/runs", json={**SMOKE, "normalize_observations": True}).json()["id"]
+    evaluation = fresh.post(f"/api/runs/{source}/evaluations", json={"kind": "standard", "episodes": 1}).json()["id"]
+    for body, words in [
+        ({"init_from_run": 999}, "no such training run"),
+        ({"init_from_run": evaluation}, "not a training run"),
+        ({"init_from_run": source, "action_space": "joint_position"},
+         "action_space: run 1 'cartesian_impedance', this run 'joint_position'"),
+        ({"init_from_run": source}, "normalize_observations: run 1 True, this run False"),
+        ({"init_from_run": source, "normalize_observations": True, "overrides": {"net_arch_pi": [8, 8]}},
+         "net_arch_pi: run 1 [16, 16], this run [8, 8]"),
+        ({"init_from_model": "final"}, "needs init_from_run"),
+    ]:
+        r = fresh.post("/api/runs", json={**SMOKE, **body})
+        assert r.status_code == 422, r.text
+        assert any(words in d["msg"] for d in r.json()["detail"]), (words, r.json()["detail"])
+        base = {k: v for k, v in {**SMOKE, **body}.items() if k != "seed"}
+        sweep = fresh.post("/api/sweeps", json={"base": base, "grid": {"seed": [0, 1]}})
+        assert sweep.status_code == 422 and words in sweep.text, sweep.text
+    assert fresh.get("/api/runs").json()["total"] == 1  # the sweeps queued none either
+    r = fresh.post("/api/runs", json={**SMOKE, "normalize_observations": True, "init_from_run": source, "seed": 1})
+    assert r.status_code == 201, r.text
+    assert r.json()["name"].endswith(f"-norm-init{source}")
+
+
 def test_unknown_ids_404_and_impossible_transitions_409(fresh, finished):
     assert fresh.get("/api/runs/12345").status_code == 404
     assert fresh.get("/api/runs/12345").json()["detail"] == "no run with id 12345"

@@ -7,6 +7,7 @@ import textwrap
 from pathlib import Path
 
 import numpy as np
+import torch
 import pytest
 from pydantic import ValidationError
 
@@ -777,3 +778,29 @@ def test_a_clearance_curriculum_is_in_the_run_name():
     assert run_name(TrainConfig(**base, clearance_mm_start=2.0).model_dump()).endswith("-from2mm")
     assert run_name(TrainConfig(**base, clearance_mm_start=2.0, clearance_switch_at=0.8).model_dump()).endswith("-from2mm-at0.8")
     assert "from" not in run_name(TrainConfig(**base).model_dump())
+
+
+# --- init_from_run: a fine-tune ----------------------------------------------------------------------------------
+
+def test_a_fine_tune_refuses_a_model_of_another_structure_and_needs_its_model_file(tmp_path):
+    """``initialise_from`` checks every tensor of the policy before it copies any (a source with other networks is
+    a clear error naming the tensor); ``train`` with ``init_from_run`` needs the source's model file, and refuses
+    one without the option."""
+    from worker.training.train import initialise_from
+
+    small = TrainConfig(**SMOKE, overrides={"net_arch_pi": [8, 8]})
+    config = TrainConfig(**SMOKE)
+    env = make_env(config, config.resolved_preset())
+    try:
+        build_model(small, small.resolved_preset(), env, "cpu").save(tmp_path / "small.zip")
+        model = build_model(config, config.resolved_preset(), env, "cpu")
+        before = {k: v.clone() for k, v in model.policy.state_dict().items()}
+        with pytest.raises(ValueError, match=r"another policy structure: actor\.latent_pi\.0\.bias is \(8,\) there, \(16,\) here"):
+            initialise_from(model, tmp_path / "small.zip")
+        assert all(torch.equal(v, model.policy.state_dict()[k]) for k, v in before.items())  # nothing copied
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="init_from_run=3 needs the model file of that run"):
+        train(TrainConfig(**SMOKE, init_from_run=3), tmp_path / "run")
+    with pytest.raises(ValueError, match="init_model only comes with init_from_run"):
+        train(config, tmp_path / "run", init_model=tmp_path / "small.zip")

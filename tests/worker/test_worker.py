@@ -313,6 +313,42 @@ def test_a_smoke_run_with_every_demonstration_option_runs_through_a_worker_and_i
     assert e.result["model"] == {"asked": "best", "used": "final", "epoch": 10, "env_steps": 300, "untrained": True}
 
 
+def test_a_fine_tune_through_a_worker_starts_from_its_source_runs_model(service):
+    """``init_from_run``: the worker finds the source's model in the store and the run starts from it (a budget
+    within ``learning_starts``: no gradient step, so its saved policy is the source's, input statistics and
+    entropy coefficient included); a source without the model asked for fails the run at once, saying so."""
+    import torch
+    from stable_baselines3 import SAC
+
+    from jobs.artifacts import run_artifact_key
+
+    db = service.database
+    options = {**SMOKE, "critic_layer_norm": True, "normalize_observations": True}
+    source = enqueue_training(db, options, priority=3)
+    tune = enqueue_training(db, {**options, "seed": 1, "total_timesteps": 60, "init_from_run": source.id,
+                                 "init_from_model": "final"}, priority=2)
+    no_best = enqueue_training(db, {**options, "seed": 2, "init_from_run": source.id}, priority=1)
+    w = service.start_worker("--exit-when-idle")
+    assert w.wait(timeout=300) == 0, service.log()
+    assert job(db, source.id).status == "succeeded"
+    t = job(db, tune.id)
+    assert t.status == "succeeded" and t.result["env_steps"] == 60 and t.result["gradient_steps"] == 0, t.error
+    with db.read() as s:
+        (steps,) = s.scalars(select(MetricPoint.value).where(MetricPoint.job_id == tune.id,
+                                                             MetricPoint.name == "train/init_model_env_steps")).all()
+    assert steps == 300
+    theirs, ours = (SAC.load(service.store.local_path(run_artifact_key(j.id, "final")), device="cpu") for j in (source, tune))
+    assert set(theirs.policy.state_dict()) == set(ours.policy.state_dict())
+    counts = [v for k, v in theirs.policy.state_dict().items() if k.endswith("obs_count")]
+    assert counts and all(c > 0 for c in counts)  # the source's input statistics, updated by its training, are in it
+    for key, value in theirs.policy.state_dict().items():
+        assert torch.equal(value, ours.policy.state_dict()[key]), key
+    assert torch.equal(theirs.log_ent_coef, ours.log_ent_coef)
+    n = job(db, no_best.id)
+    assert n.status == "failed" and n.attempts == 1
+    assert f"init_from_run={source.id}: run {source.id} has no best model" in n.error
+
+
 def test_a_warm_stop_logs_what_it_kept_of_the_job():
     from worker.loop import _stopped_what
 

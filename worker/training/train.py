@@ -195,13 +195,22 @@ def train(
     device: str = "auto",
     torch_threads: int | None = 1,
     on_progress: Callable[[int, int | None, int], None] | None = None,
+    init_model: Path | None = None,
 ) -> TrainResult:
     """Train one run into ``run_dir``; with ``resume=True`` continue from its latest checkpoint (if any).
+
+    ``init_model``: the model file of ``config.init_from_run`` (a fine-tune; the worker finds it in the artifact
+    store), which a run without a checkpoint starts from (``initialise_from``); required with ``init_from_run``,
+    refused without it.
 
     ``stop_requested`` is checked every env step; a stop writes a checkpoint and returns early.
     ``torch_threads``: one per process was fastest on a 2-core CPU (``None`` leaves torch's default).
     """
     preset = config.resolved_preset()
+    if (config.init_from_run is None) != (init_model is None):
+        raise ValueError(f"init_from_run={config.init_from_run} needs the model file of that run (init_model) and "
+                         f"init_model only comes with init_from_run (got {init_model}); a worker resolves it from "
+                         "the artifact store, so a fine-tune is queued (dualarm submit), not trained locally")
     device = resolve_device(device)
     if torch_threads is not None:
         torch.set_num_threads(torch_threads)
@@ -213,7 +222,7 @@ def train(
     try:
         try:
             model, counters, resumed = _start(config, preset, envs, RunLayout(run_dir).latest, sink, device, resume,
-                                              stop_requested)
+                                              stop_requested, init_model)
         except StoppedBeforeLearning:
             # Asked to stop while the demonstrations or the DAgger rounds were being made: nothing learned yet and
             # no checkpoint written; a resume starts the run from scratch.
@@ -270,8 +279,10 @@ class _RunEnvs:
 
 
 def _start(config: TrainConfig, preset: Preset, envs: _RunEnvs, latest: Path, sink: MetricSink, device: str,
-           resume: bool, stop_requested: Callable[[], bool] = lambda: False) -> tuple[SAC, Counters, bool]:
-    """The model and counters to learn from: the latest checkpoint's (``resume``), else new ones; the
+           resume: bool, stop_requested: Callable[[], bool] = lambda: False,
+           init_model: Path | None = None) -> tuple[SAC, Counters, bool]:
+    """The model and counters to learn from: the latest checkpoint's (``resume``), else new ones (a fine-tune's
+    from ``init_model``: its source's env steps logged as ``train/init_model_env_steps``); the
     demonstrations made (again), and the curricula put back where the checkpoint left them. Returns
     ``(model, counters, resumed)``; raises ``StoppedBeforeLearning`` if a stop is asked while the oracle's
     episodes are being made."""
@@ -292,6 +303,9 @@ def _start(config: TrainConfig, preset: Preset, envs: _RunEnvs, latest: Path, si
         if resume:
             sink.discard_after(-1)
         model, counters, resumed = build_model(config, preset, envs.train, device), Counters(), False
+        if init_model is not None:
+            source_steps = initialise_from(model, init_model)
+            sink.write([MetricPoint("train/init_model_env_steps", float(source_steps), 0, 0, 0.0)])
         if config.demonstrations:
             stats = _make_demonstrations(model, config, preset, envs.eval, own_buffer, stop_requested=stop_requested)
             trajectories = stats.trajectories
@@ -448,6 +462,26 @@ def _load_labels(latest: Path) -> LabelledStates:
     except Exception as exc:
         raise CheckpointError(f"checkpoint {latest} has no readable DAgger labels ({type(exc).__name__}: {exc}); "
                               f"delete {latest} to restart the run from scratch") from exc
+
+
+def initialise_from(model: SAC, source: Path | str) -> int:
+    """A fine-tune's start (``init_from_run``): ``model``'s policy (actor, critics and their targets, the input
+    statistics where standardised) and entropy coefficient set to those of the saved model at ``source``, which
+    must have the same structure (else a ``ValueError`` naming the first difference). Its optimisers' state and
+    buffers are not taken. Returns the source's env steps (``num_timesteps``)."""
+    saved = SAC.load(source, device=model.device,
+                     custom_objects={"replay_buffer_class": None, "replay_buffer_kwargs": {}, "buffer_size": 1})
+    ours, theirs = model.policy.state_dict(), saved.policy.state_dict()
+    for name in sorted(set(ours) | set(theirs)):
+        if name not in ours or name not in theirs or ours[name].shape != theirs[name].shape:
+            shapes = [tuple(d[name].shape) if name in d else "absent" for d in (theirs, ours)]
+            raise ValueError(f"the model at {source} has another policy structure: {name} is {shapes[0]} there, "
+                             f"{shapes[1]} here (a fine-tune needs the same networks and options)")
+    model.policy.load_state_dict(theirs)
+    if getattr(model, "log_ent_coef", None) is not None and getattr(saved, "log_ent_coef", None) is not None:
+        with torch.no_grad():
+            model.log_ent_coef.copy_(saved.log_ent_coef.to(model.log_ent_coef.device))
+    return int(saved.num_timesteps)
 
 
 def _load_checkpoint(latest: Path, env: gym.Env, device: str, algorithm: type[SAC] = CountingSAC) -> tuple[SAC, Counters]:
