@@ -329,7 +329,7 @@ def test_a_fine_tune_through_a_worker_starts_from_its_source_runs_model(service)
                                  "init_from_model": "final"}, priority=2)
     no_best = enqueue_training(db, {**options, "seed": 2, "init_from_run": source.id}, priority=1)
     w = service.start_worker("--exit-when-idle")
-    assert w.wait(timeout=300) == 0, service.log()
+    assert w.wait(timeout=600) == 0, service.log()  # three smoke runs
     assert job(db, source.id).status == "succeeded"
     t = job(db, tune.id)
     assert t.status == "succeeded" and t.result["env_steps"] == 60 and t.result["gradient_steps"] == 0, t.error
