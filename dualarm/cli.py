@@ -89,6 +89,22 @@ class _EvalPrinter:
         self.inner.discard_after(env_steps)
 
 
+def _stop_on_signals() -> dict[str, bool]:
+    """Ctrl-C or SIGTERM: ``["requested"]`` turns true, and training stops at the next env step with a checkpoint
+    (resume with --resume); a second one interrupts at once."""
+    stop = {"requested": False}
+
+    def request_stop(signum, frame):
+        if stop["requested"]:
+            raise KeyboardInterrupt
+        stop["requested"] = True
+        print(f"\n{signal.Signals(signum).name}: stopping at the next step with a checkpoint (again to abort)", flush=True)
+
+    signal.signal(signal.SIGINT, request_stop)
+    signal.signal(signal.SIGTERM, request_stop)
+    return stop
+
+
 def _train(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
@@ -116,18 +132,7 @@ def _train(args: argparse.Namespace) -> int:
     from jobs.artifacts import RunLayout
     from worker.training.sinks import JsonlFileSink
 
-    # Ctrl-C or SIGTERM: stop at the next env step with a checkpoint (resume with --resume); a second one
-    # interrupts at once.
-    stop = {"requested": False}
-
-    def request_stop(signum, frame):
-        if stop["requested"]:
-            raise KeyboardInterrupt
-        stop["requested"] = True
-        print(f"\n{signal.Signals(signum).name}: stopping at the next step with a checkpoint (again to abort)", flush=True)
-
-    signal.signal(signal.SIGINT, request_stop)
-    signal.signal(signal.SIGTERM, request_stop)
+    stop = _stop_on_signals()
     try:
         result = train(
             config,

@@ -234,18 +234,22 @@ def train(
         hooks = _hooks(config, preset, run_dir, model, counters, envs, sink, stop_requested, on_progress)
         callbacks = hooks.callbacks()
         callbacks.init_callback(model)  # also when nothing is left to learn (a finished run resumed)
-        budget = preset.budget
-        if budget.total_timesteps is not None:
-            remaining = max(0, budget.total_timesteps - model.num_timesteps)
-        else:
-            # An epoch budget: the hooks stop at the epoch; this bound is never reached first.
-            remaining = (budget.epochs - counters.epoch) * preset.env.max_episode_steps + 1
+        remaining = _remaining_env_steps(preset, model, counters)
         learn_start = time.perf_counter()
-        if remaining > 0 and not _budget_done(counters, budget):
+        if remaining > 0 and not _budget_done(counters, preset.budget):
             model.learn(total_timesteps=remaining, callback=callbacks, reset_num_timesteps=not resumed, progress_bar=progress_bar)
         return _finish(run_dir, model, counters, hooks, learn_wall=time.perf_counter() - learn_start)
     finally:
         envs.close()
+
+
+def _remaining_env_steps(preset: Preset, model, counters) -> int:
+    """How many env steps ``model.learn`` is given: what is left of a step budget; for an epoch budget a bound
+    the hooks never reach (they stop at the epoch)."""
+    budget = preset.budget
+    if budget.total_timesteps is not None:
+        return max(0, budget.total_timesteps - model.num_timesteps)
+    return (budget.epochs - counters.epoch) * preset.env.max_episode_steps + 1
 
 
 @dataclasses.dataclass
