@@ -222,22 +222,24 @@ def test_scancel_signal_term_requeues_the_run_and_another_slurm_worker_resumes_i
 
 def test_a_worker_at_its_time_limit_stops_warm_and_its_run_resumes_on_another(cluster):
     db = cluster.database
-    # Long enough that no machine finishes it within the first worker's minute (Slurm may signal up to ~30 s
-    # late): 3000 env steps of the smoke preset took 42 s on a loaded 2-core machine, and a run that ends before
-    # the signal tests nothing.
-    run = _enqueue(db, seed=1, total_timesteps=20000)
+    # Long enough that the first worker cannot finish it within its minute (Slurm may signal up to ~30 s late: at
+    # most ~90 s of training, and the smoke preset ran at ~68 env steps/s on an idle 2-core machine, so ~6000 env
+    # steps), short enough that the rest fits the second worker's wait on a slow one (CI once ran it at ~20/s:
+    # the rest of a 20k run did not finish in 840 s).
+    total = 12000
+    run = _enqueue(db, seed=1, total_timesteps=total)
     # One minute, the warning a second before it: the SIGTERM comes at the limit (Slurm enforces limits on a
     # ~30 s tick), and KillWait (60 s in scripts/slurm_local.sh) leaves the warm stop its time before a SIGKILL.
     (first,) = cluster.submit("--count", "1", "--time", "1", "--signal-lead-s", "1", "--idle-exit-s", "3")
     wait_for(lambda: not _in_queue(first), 240, "the time-limited worker to end")
     back = _job(db, run)
-    assert back.status == "queued" and back.attempts == 0 and 0 < back.timesteps_done < 20000, (back.status, back.attempts, back.error)
+    assert back.status == "queued" and back.attempts == 0 and 0 < back.timesteps_done < total, (back.status, back.attempts, back.error)
     assert "SIGTERM received, warm stop" in cluster.log(first), cluster.log(first)
     assert _job_state(first) in ("TIMEOUT", "COMPLETED")
     (second,) = cluster.submit("--count", "1", "--time", "00:15:00", "--idle-exit-s", "3")
-    # up to the second worker's own limit: beside training runs the rest of the 20k env steps took over 600 s
+    # up to the second worker's own limit
     wait_for(lambda: _job(db, run).status == "succeeded", 840, "the resumed run to finish")
-    _assert_resumed_once(db, run, second, total=20000)
+    _assert_resumed_once(db, run, second, total=total)
 
 
 def _assert_resumed_once(db, run: int, second: str, total: int = 1500) -> None:
