@@ -354,9 +354,10 @@ class TrainConfig(_Strict):
             return type(self).model_validate({**self.model_dump(), **update})
         return super().model_copy(deep=deep)
 
-    def policy_structure(self) -> dict[str, Any]:
-        """What shapes the run's policy and critics (a fine-tune's source must have the same, ``init_from_run``)."""
-        sac = self.resolved_preset().sac
+    def policy_structure(self, preset: Preset | None = None) -> dict[str, Any]:
+        """What shapes the run's policy and critics (a fine-tune's source must have the same, ``init_from_run``);
+        the worker builds the networks from it. ``preset``: the run's resolved preset, where the caller has it."""
+        sac = (preset or self.resolved_preset()).sac
         return {"action_space": self.action_space, "net_arch_pi": list(sac.net_arch_pi),
                 "net_arch_qf": list(sac.net_arch_qf), "critic_layer_norm": self.critic_layer_norm,
                 "normalize_observations": self.normalize_observations, "joint_residual": self.applies_joint_residual(),

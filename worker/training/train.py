@@ -77,19 +77,21 @@ def algorithm_class(config: TrainConfig) -> type[SAC]:
 
 def build_model(config: TrainConfig, preset: Preset, env: gym.Env, device: str) -> SAC:
     s = preset.sac
-    policy_kwargs = {"net_arch": {"pi": list(s.net_arch_pi), "qf": list(s.net_arch_qf)}, "activation_fn": torch.nn.ReLU}
+    # What shapes the networks is read from one place, the structure a fine-tune's source must share.
+    structure = config.policy_structure(preset)
+    policy_kwargs = {"net_arch": {"pi": structure["net_arch_pi"], "qf": structure["net_arch_qf"]}, "activation_fn": torch.nn.ReLU}
     extra = {}
     policy = "MultiInputPolicy"
-    if config.uses_demo_sac():
+    if structure["demonstration-aware SAC"]:
         # The policy class and extractor are SB3's unless LayerNorm or standardisation need this project's (a
         # zip that names them loads with plain SAC.load where this package is importable).
-        if config.critic_layer_norm:
+        if structure["critic_layer_norm"]:
             policy = DemoPolicy
             policy_kwargs["critic_layer_norm"] = True
-        if config.applies_joint_residual():
+        if structure["joint_residual"]:
             policy = DemoPolicy
             policy_kwargs["joint_residual"] = joint_residual_spec()
-        if config.normalize_observations:
+        if structure["normalize_observations"]:
             policy_kwargs["features_extractor_class"] = NormalizingExtractor
         extra = {"demo_batch_share": config.demo_batch_share, "bc_weight": config.bc_weight, "q_filter": config.q_filter,
                  "bc_pretrain_steps": config.bc_pretrain_steps, "bc_on_samples": config.bc_on_samples}
