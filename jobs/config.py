@@ -113,8 +113,8 @@ def lay_over(base: dict[str, Any], options: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-# The run options a preset's ``[run]`` / ``[[run_for]]`` may not give: what names the run itself.
-_RUN_IDENTITY = ("action_space", "clearance_mm", "seed", "preset")
+# What names a run itself: the options a preset's ``[run]`` / ``[[run_for]]`` may not give, and never a "changed" option.
+RUN_IDENTITY = ("action_space", "clearance_mm", "seed", "preset")
 
 
 class PresetRunFor(_Strict):
@@ -142,8 +142,8 @@ class Preset(_Strict):
         _check_learning_starts(self.sac.learning_starts, self.env.max_episode_steps)
         for where, options in [("run", self.run), *((f"run_for[{i}].set", c.set) for i, c in enumerate(self.run_for))]:
             for key in options:
-                if key in _RUN_IDENTITY or key not in TrainConfig.model_fields:
-                    allowed = sorted(set(TrainConfig.model_fields) - set(_RUN_IDENTITY))
+                if key in RUN_IDENTITY or key not in TrainConfig.model_fields:
+                    allowed = sorted(set(TrainConfig.model_fields) - set(RUN_IDENTITY))
                     raise ValueError(f"{where}: {key!r} is not a run option a preset can give (allowed: {allowed})")
         return self
 

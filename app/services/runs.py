@@ -11,7 +11,7 @@ from app.schemas import RunConfigOut, RunCreate, RunOut
 from app.services.cache import LruCache
 from app.services.errors import Conflict, NotFound
 from jobs.artifacts import evaluation_prefix, model_candidates, run_artifact_key, run_prefix
-from jobs.config import TrainConfig, load_preset, run_name
+from jobs.config import RUN_IDENTITY, TrainConfig, load_preset, run_name
 from storage.enqueue import check_init_source, enqueue_training
 from jobs.vocabulary import FINISHED, RUN_SORT_COLUMNS, UNFINISHED, Checkpoint, JobKind, JobStatus
 from jobs.validation import InvalidInput
@@ -181,7 +181,7 @@ class RunService:
         option_defaults = {k: f.default for k, f in TrainConfig.model_fields.items() if not f.is_required() and k != "overrides"}
         option_defaults.update({k: v for k, v in preset.run_options(config.action_space).items() if k != "overrides"})
         changed = [k for k in TrainConfig.model_fields
-                   if k not in ("overrides", "action_space", "clearance_mm", "seed", "preset")
+                   if k != "overrides" and k not in RUN_IDENTITY
                    and getattr(config, k) != option_defaults[k]]
         changed += [f"{section}.{k}" for section, values in in_effect.items() if isinstance(values, dict)
                     for k, v in values.items() if defaults[section].get(k) != v]
