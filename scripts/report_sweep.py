@@ -154,7 +154,15 @@ def rate_with_interval(row: dict) -> str:
     return f"{k}/{n} ({lo:.2f}-{hi:.2f})"
 
 
-def plot(groups: dict, out: Path, target: float) -> None:
+def curve_label(space: str, how: str, seeds: list[int]) -> str:
+    """A curve's legend: its method and how many runs and seeds it averages (two runs of one seed, e.g. of other
+    budgets, are not two seeds)."""
+    n, k = len(seeds), len(set(seeds))
+    count = f"{n} seed{'s' if n > 1 else ''}" if n == k else f"{n} runs, {k} seed{'s' if k > 1 else ''}"
+    return f"{space}, {how} ({count})"
+
+
+def plot(groups: dict, seeds: dict, out: Path, target: float) -> None:
     try:
         import matplotlib
 
@@ -179,7 +187,7 @@ def plot(groups: dict, out: Path, target: float) -> None:
             mean, std = np.nanmean(curves, axis=0), np.nanstd(curves, axis=0)
             x = np.array(grid) / 1000.0
             # wrapped: a long recipe on one line would widen the legend past the axes and squeeze them
-            label = textwrap.fill(f"{space}, {how} ({len(runs)} seed{'s' if len(runs) > 1 else ''})", 60)
+            label = textwrap.fill(curve_label(space, how, seeds[(space, c, how)]), 60)
             line = ax.plot(x, mean, label=label, ls="-" if how == "plain" else "--")[0]
             ax.fill_between(x, mean - std, mean + std, color=line.get_color(), alpha=0.2)
         ax.axhline(target, color="grey", lw=0.8, ls="--")
@@ -222,6 +230,7 @@ def main() -> None:
     parser.add_argument("--target", type=float, default=0.9)
     args = parser.parse_args()
     groups: dict[tuple[str, float, str], list] = defaultdict(list)
+    seeds: dict[tuple[str, float, str], list] = defaultdict(list)  # the seed of each run of a curve
     table: dict[tuple[str, float, str], list] = defaultdict(list)  # per (action space, clearance, recipe): runs
     print("| run | action space | clearance | seed | recipe | env steps | wall min | first >= target (env steps, wall min) | "
           "best (at) | last | held | best / final, 50 fresh episodes: physical k/n (Wilson 95%) | deepest contact in its evaluations, mm (any links) | first training insertion |")
@@ -239,6 +248,7 @@ def main() -> None:
         how = recipe(cfg)
         groups[(cfg["action_space"], cfg["clearance_mm"], how)].append(
             series.get("eval/physical_success_rate") or series["eval/success_rate"])
+        seeds[(cfg["action_space"], cfg["clearance_mm"], how)].append(cfg["seed"])
         fresh = fresh_evaluations(args.url, run_id)
         table[(cfg["action_space"], cfg["clearance_mm"], how)].append({**s, "fresh": fresh, "status": run["status"]})
         cells = " / ".join(rate_with_interval(fresh[m]) if m in fresh else "-" for m in ("best", "final"))
@@ -249,7 +259,7 @@ def main() -> None:
               f"({s['train_insertions']} episodes) |")
     print_cells(table, args.target)
     print("\nmean +- std over the seeds that reached each point; a band narrows to one seed where only one has")
-    plot(groups, args.out / "learning_curves.png", args.target)
+    plot(groups, seeds, args.out / "learning_curves.png", args.target)
 
 
 if __name__ == "__main__":

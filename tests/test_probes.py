@@ -134,3 +134,11 @@ def test_warm_start_probe_starts_from_the_given_model_in_the_new_setting(tmp_pat
     assert json.loads(out.stdout.strip().splitlines()[-1])["env_steps"] == 60
     config = json.loads((out_dir / "config.json").read_text())["config"]
     assert (config["clearance_mm"], config["physical_reward"]) == (0.5, True)
+
+
+def test_report_sweep_counts_seeds_not_runs_in_a_curves_label():
+    """Two runs of one seed (e.g. of two budgets) on one curve are not "2 seeds" (the session-23 figure said so)."""
+    report_sweep = _script("report_sweep")
+    assert report_sweep.curve_label("cartesian_impedance", "plain", [0, 0]).endswith("(2 runs, 1 seed)")
+    assert report_sweep.curve_label("cartesian_impedance", "plain", [0, 1]).endswith("(2 seeds)")
+    assert report_sweep.curve_label("cartesian_impedance", "plain", [3]).endswith("(1 seed)")
