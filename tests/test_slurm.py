@@ -224,8 +224,8 @@ def test_a_worker_at_its_time_limit_stops_warm_and_its_run_resumes_on_another(cl
     db = cluster.database
     # Long enough that the first worker cannot finish it within its minute (Slurm may signal up to ~30 s late: at
     # most ~90 s of training, and the smoke preset ran at ~68 env steps/s on an idle 2-core machine, so ~6000 env
-    # steps), short enough that the rest fits the second worker's wait on a slow one (CI once ran it at ~20/s:
-    # the rest of a 20k run did not finish in 840 s).
+    # steps), short enough that the rest fits the second worker's wait on a slow one (on CI the rest of a 20k run
+    # did not finish in 840 s: under ~20/s, inferred, not measured there).
     total = 12000
     run = _enqueue(db, seed=1, total_timesteps=total)
     # One minute, the warning a second before it: the SIGTERM comes at the limit (Slurm enforces limits on a
