@@ -72,12 +72,12 @@ class RunService:
     def create(self, config: TrainConfig | dict[str, Any], *, priority: int, max_attempts: int, sweep_id: int | None = None,
                study_id: int | None = None, idempotency: KeyClaim | None = None) -> Job:
         return enqueue_training(self.db, config, priority=priority, max_attempts=max_attempts, sweep_id=sweep_id,
-                                study_id=study_id, idempotency=idempotency)
+                                study_id=study_id, idempotency=idempotency, model_exists=self.store.exists)
 
     def check(self, config: TrainConfig) -> None:
         """What queueing ``config`` checks against the database (a fine-tune's source), for a sweep or a study to
         ask of every run before it creates any."""
-        check_init_source(self.db, config)
+        check_init_source(self.db, config, self.store.exists)
 
     def get(self, run_id: int) -> Job:
         return self.jobs.get(run_id, "train")

@@ -84,6 +84,33 @@ def test_a_fine_tunes_source_must_be_a_training_run_of_the_same_policy_structure
     assert r.json()["name"].endswith(f"-norm-init{source}")
 
 
+def test_a_fine_tune_of_a_finished_source_needs_the_model_it_names(fresh):
+    """A source that has finished (here cancelled while queued) holds only the models it wrote or a bundle
+    brought: a fine-tune naming another is a 422 on ``init_from_model`` at once (and in a sweep), not a run that
+    fails when a worker takes it; a source still queued is accepted (its model may exist when the run starts)."""
+    from jobs.artifacts import run_artifact_key
+
+    source = fresh.post("/api/runs", json=SMOKE).json()["id"]
+    queued = fresh.post("/api/runs", json={**SMOKE, "init_from_run": source, "seed": 1})
+    assert queued.status_code == 201, queued.text
+    fresh.post(f"/api/runs/{source}/cancel")
+    fresh.post(f"/api/runs/{queued.json()['id']}/cancel")
+    for model, words in [("best", "cancelled without a best model (it has no model"),
+                         ("final", "cancelled without a final model (it has no model")]:
+        body = {**SMOKE, "init_from_run": source, "init_from_model": model}
+        r = fresh.post("/api/runs", json=body)
+        assert r.status_code == 422, r.text
+        assert [d["loc"][-1] for d in r.json()["detail"]] == ["init_from_model"], r.text
+        assert words in r.text, r.text
+        sweep = fresh.post("/api/sweeps", json={"base": {k: v for k, v in body.items() if k != "seed"}, "grid": {"seed": [0, 1]}})
+        assert sweep.status_code == 422 and words in sweep.text, sweep.text
+    fresh.app.state.services.store.put_bytes(run_artifact_key(source, "best"), b"a model file")
+    r = fresh.post("/api/runs", json={**SMOKE, "init_from_run": source, "init_from_model": "final"})
+    assert r.status_code == 422 and "it has the best model only" in r.text, r.text
+    r = fresh.post("/api/runs", json={**SMOKE, "init_from_run": source, "init_from_model": "best"})
+    assert r.status_code == 201, r.text
+
+
 def test_unknown_ids_404_and_impossible_transitions_409(fresh, finished):
     assert fresh.get("/api/runs/12345").status_code == 404
     assert fresh.get("/api/runs/12345").json()["detail"] == "no run with id 12345"
