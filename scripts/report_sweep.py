@@ -154,15 +154,19 @@ def rate_with_interval(row: dict) -> str:
     return f"{k}/{n} ({lo:.2f}-{hi:.2f})"
 
 
-def curve_label(space: str, how: str, seeds: list[int]) -> str:
-    """A curve's legend: its method and how many runs and seeds it averages (two runs of one seed, e.g. of other
-    budgets, are not two seeds)."""
+def run_count(seeds: list[int]) -> str:
+    """How many runs of how many seeds (two runs of one seed, e.g. of other budgets, are not two seeds)."""
     n, k = len(seeds), len(set(seeds))
-    count = f"{n} seed{'s' if n > 1 else ''}" if n == k else f"{n} runs, {k} seed{'s' if k > 1 else ''}"
-    return f"{space}, {how} ({count})"
+    return f"{n} seed{'s' if n > 1 else ''}" if n == k else f"{n} runs, {k} seed{'s' if k > 1 else ''}"
 
 
-def plot(groups: dict, seeds: dict, out: Path, target: float) -> None:
+def curve_label(space: str, how: str, seeds: list[int]) -> str:
+    """A curve's legend: its method and how many runs and seeds it averages."""
+    return f"{space}, {how} ({run_count(seeds)})"
+
+
+def plot(groups: dict, out: Path, target: float) -> None:
+    """``groups``: per (action space, clearance, recipe), its runs' (seed, success series)."""
     try:
         import matplotlib
 
@@ -174,9 +178,10 @@ def plot(groups: dict, seeds: dict, out: Path, target: float) -> None:
     clearances = sorted({c for _, c, _ in groups}, reverse=True)
     fig, axes = plt.subplots(1, len(clearances), figsize=(6.5 * len(clearances), 4.2), squeeze=False)
     for ax, clearance in zip(axes[0], clearances):
-        for (space, c, how), runs in sorted(groups.items()):
+        for (space, c, how), seeded in sorted(groups.items()):
             if c != clearance:
                 continue
+            runs = [series for _, series in seeded]
             grid = sorted({s for r in runs for s, _, _ in r})
             curves = np.full((len(runs), len(grid)), np.nan)
             for i, r in enumerate(runs):
@@ -187,7 +192,7 @@ def plot(groups: dict, seeds: dict, out: Path, target: float) -> None:
             mean, std = np.nanmean(curves, axis=0), np.nanstd(curves, axis=0)
             x = np.array(grid) / 1000.0
             # wrapped: a long recipe on one line would widen the legend past the axes and squeeze them
-            label = textwrap.fill(curve_label(space, how, seeds[(space, c, how)]), 60)
+            label = textwrap.fill(curve_label(space, how, [seed for seed, _ in seeded]), 60)
             line = ax.plot(x, mean, label=label, ls="-" if how == "plain" else "--")[0]
             ax.fill_between(x, mean - std, mean + std, color=line.get_color(), alpha=0.2)
         ax.axhline(target, color="grey", lw=0.8, ls="--")
@@ -201,8 +206,8 @@ def plot(groups: dict, seeds: dict, out: Path, target: float) -> None:
 
 
 def print_cells(cells: dict, target: float) -> None:
-    """The issue's table: per action space, clearance and recipe, over its seeds."""
-    print(f"\n| action space | clearance mm | recipe | seeds (env steps run) | seeds >= {target:.0%} | env steps to {target:.0%} "
+    """The issue's table: per action space, clearance and recipe, over its runs (and their seeds)."""
+    print(f"\n| action space | clearance mm | recipe | runs (env steps run) | runs >= {target:.0%} | env steps to {target:.0%} "
           "(median, range) | wall min (median) | best eval (median, max) | 50 fresh episodes, best / final model "
           "(physical, per seed) | deepest penetration while inserted, of the inserted fresh episodes, mm |")
     print("|" + "---|" * 10)
@@ -216,7 +221,7 @@ def print_cells(cells: dict, target: float) -> None:
         pen = [f[m].get("max_penetration_successes_mm") for r in runs for f in [r["fresh"]] for m in f]
         pen = [p for p in pen if p is not None]
         ran = ", ".join(f"{r['env_steps'] // 1000}k" for r in runs)
-        print(f"| {space} | {clearance:g} | {how} | {len(runs)} ({ran}) | "
+        print(f"| {space} | {clearance:g} | {how} | {run_count([r['seed'] for r in runs])} ({ran}) | "
               f"{len(crossed)} | {steps} | {np.median([r['wall_min'] for r in runs]):.0f} | "
               f"{np.median(bests):.2f}, {max(bests):.2f} | {fresh} | {fmt(max(pen) if pen else None, '.3f')} |")
 
@@ -229,8 +234,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--target", type=float, default=0.9)
     args = parser.parse_args()
-    groups: dict[tuple[str, float, str], list] = defaultdict(list)
-    seeds: dict[tuple[str, float, str], list] = defaultdict(list)  # the seed of each run of a curve
+    groups: dict[tuple[str, float, str], list] = defaultdict(list)  # per curve: its runs' (seed, series)
     table: dict[tuple[str, float, str], list] = defaultdict(list)  # per (action space, clearance, recipe): runs
     print("| run | action space | clearance | seed | recipe | env steps | wall min | first >= target (env steps, wall min) | "
           "best (at) | last | held | best / final, 50 fresh episodes: physical k/n (Wilson 95%) | deepest contact in its evaluations, mm (any links) | first training insertion |")
@@ -247,10 +251,10 @@ def main() -> None:
             continue
         how = recipe(cfg)
         groups[(cfg["action_space"], cfg["clearance_mm"], how)].append(
-            series.get("eval/physical_success_rate") or series["eval/success_rate"])
-        seeds[(cfg["action_space"], cfg["clearance_mm"], how)].append(cfg["seed"])
+            (cfg["seed"], series.get("eval/physical_success_rate") or series["eval/success_rate"]))
         fresh = fresh_evaluations(args.url, run_id)
-        table[(cfg["action_space"], cfg["clearance_mm"], how)].append({**s, "fresh": fresh, "status": run["status"]})
+        table[(cfg["action_space"], cfg["clearance_mm"], how)].append(
+            {**s, "seed": cfg["seed"], "fresh": fresh, "status": run["status"]})
         cells = " / ".join(rate_with_interval(fresh[m]) if m in fresh else "-" for m in ("best", "final"))
         first = f"{s['first_steps']}, {s['first_wall_min']:.1f}" if s["first_steps"] is not None else "not reached"
         print(f"| {run_id} | {cfg['action_space']} | {cfg['clearance_mm']:g} | {cfg['seed']} | {how} | {s['env_steps']} "
@@ -258,8 +262,8 @@ def main() -> None:
               f"{fmt(s['held'])} | {cells} | {fmt(s['max_penetration_mm'], '.3f')} | {s['first_train_insertion'] or 'none'} "
               f"({s['train_insertions']} episodes) |")
     print_cells(table, args.target)
-    print("\nmean +- std over the seeds that reached each point; a band narrows to one seed where only one has")
-    plot(groups, seeds, args.out / "learning_curves.png", args.target)
+    print("\nmean +- std over the runs that reached each point; a band narrows to one run where only one has")
+    plot(groups, args.out / "learning_curves.png", args.target)
 
 
 if __name__ == "__main__":

@@ -142,3 +142,15 @@ def test_report_sweep_counts_seeds_not_runs_in_a_curves_label():
     assert report_sweep.curve_label("cartesian_impedance", "plain", [0, 0]).endswith("(2 runs, 1 seed)")
     assert report_sweep.curve_label("cartesian_impedance", "plain", [0, 1]).endswith("(2 seeds)")
     assert report_sweep.curve_label("cartesian_impedance", "plain", [3]).endswith("(1 seed)")
+
+
+def test_report_sweep_cell_table_counts_runs_and_seeds(capsys):
+    """The per-cell table's count column says runs and seeds apart (it said "seeds" for a count of runs)."""
+    report_sweep = _script("report_sweep")
+    row = {"first_steps": 10000, "best": 0.9, "fresh": {}, "env_steps": 20000, "wall_min": 20.0}
+    report_sweep.print_cells({("cartesian_impedance", 2.0, "recipe"): [{**row, "seed": 0}, {**row, "seed": 0}],
+                              ("joint_position", 2.0, "recipe"): [{**row, "seed": 0}, {**row, "seed": 1}]}, 0.9)
+    lines = {line.split(" | ")[0]: line for line in capsys.readouterr().out.splitlines() if line.startswith("| ")}
+    assert "| runs (env steps run) | runs >= 90% |" in lines["| action space"]
+    assert " | 2 runs, 1 seed (20k, 20k) | 2 | " in lines["| cartesian_impedance"]
+    assert " | 2 seeds (20k, 20k) | 2 | " in lines["| joint_position"]
