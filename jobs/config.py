@@ -293,6 +293,12 @@ class TrainConfig(_Strict):
     init_from_model: InitModel = Field(
         default="best", description="which model of init_from_run a fine-tune starts from (needs init_from_run)",
     )
+    actor_freeze_steps: int = Field(
+        default=0, ge=0, le=1_000_000,
+        description="a fine-tune's first gradient steps update only the critics (and their targets): the actor and the "
+                    "entropy coefficient stay the source's until the critics have learned the new setting's values "
+                    "(needs init_from_run and the demonstration-aware SAC)",
+    )
     overrides: SacOverrides = SacOverrides()
     _env: EnvConfig = PrivateAttr()  # built once, by the validation that checks it
 
@@ -333,6 +339,12 @@ class TrainConfig(_Strict):
         if self.init_from_run is None and self.init_from_model != type(self).model_fields["init_from_model"].default:
             raise ValueError(f"init_from_model={self.init_from_model!r} needs init_from_run (the run whose model "
                              "a fine-tune starts from; got None)")
+        if self.actor_freeze_steps and self.init_from_run is None:
+            raise ValueError(f"actor_freeze_steps={self.actor_freeze_steps} needs init_from_run (a fine-tune: a run from "
+                             "scratch has no actor worth keeping; got None)")
+        if self.actor_freeze_steps and not self.uses_demo_sac():
+            raise ValueError(f"actor_freeze_steps={self.actor_freeze_steps} needs the demonstration-aware SAC (an option "
+                             "of the demonstration recipe on, e.g. the recipe preset's; plain SB3 SAC has no such step)")
         try:
             self._check_demo_options(preset)
         except ValueError as exc:
@@ -534,6 +546,7 @@ _NAME_MARKS = {
     "clearance_switch_at": lambda v: f"at{v:g}",
     "init_from_run": lambda v: f"init{v}",
     "init_from_model": lambda v: v,
+    "actor_freeze_steps": lambda v: f"freeze{v}",
 }
 
 

@@ -88,6 +88,36 @@ def test_the_bc_gradient_is_zero_where_the_q_filter_rejects(sign, accepted):
         env.close()
 
 
+def test_a_frozen_actor_keeps_its_weights_and_entropy_while_the_critics_learn():
+    """``actor_freeze_steps``: the run's first gradient steps move the critics only (the actor's weights and input
+    statistics and the entropy coefficient stay); the step after them moves the actor and the entropy again."""
+    from stable_baselines3.common.logger import Logger
+
+    model, env = _model_with_buffers(dict(demonstrations=1, demo_batch_share=0.5, init_from_run=1, actor_freeze_steps=3,
+                                          normalize_observations=True))
+    model.set_logger(Logger(folder=None, output_formats=[]))
+
+    def weights():  # the actor's parameters and buffers (its standardisation's statistics)
+        return ([t.detach().clone() for t in [*model.actor.parameters(), *model.actor.buffers()]],
+                [p.detach().clone() for p in model.critic.parameters()], model.log_ent_coef.detach().clone())
+
+    def moved(before, after):
+        return any(not th.equal(b, a) for b, a in zip(before, after))
+
+    try:
+        actor, critic, ent = weights()
+        model.train(gradient_steps=3, batch_size=32)
+        actor2, critic2, ent2 = weights()
+        assert not moved(actor, actor2) and th.equal(ent, ent2) and moved(critic, critic2)
+        assert model.demo_stats["actor_frozen"] == 1.0 and model.gradient_steps_done == 3
+        model.train(gradient_steps=1, batch_size=32)
+        actor3, _, ent3 = weights()
+        assert moved(actor2, actor3) and not th.equal(ent2, ent3)
+        assert model.demo_stats["actor_frozen"] == 0.0
+    finally:
+        env.close()
+
+
 def test_bc_pretraining_moves_the_actor_onto_the_demonstrations():
     model, env = _model_with_buffers(dict(demonstrations=1, demo_batch_share=0.5, bc_pretrain_steps=1))
     try:
@@ -274,6 +304,9 @@ def test_resume_from_a_checkpoint_without_the_demonstrations_makes_them_again(tm
     (dict(demonstrations=2, bc_weight=-1.0, demo_batch_share=0.5), "bc_weight"),
     (dict(demonstrations=2, demo_batch_share=0.5, bc_on_samples=True), "bc_on_samples=True needs bc_weight > 0 or bc_pretrain_steps > 0"),
     (dict(demonstrations=200), "demonstrations=200 of up to 30 steps (6000 transitions) do not fit the replay buffer of 5000"),
+    (dict(demonstrations=2, demo_batch_share=0.5, actor_freeze_steps=5), "actor_freeze_steps=5 needs init_from_run"),
+    (dict(init_from_run=1, actor_freeze_steps=5), "actor_freeze_steps=5 needs the demonstration-aware SAC"),
+    (dict(init_from_run=1, demonstrations=2, demo_batch_share=0.5, actor_freeze_steps=-1), "actor_freeze_steps"),
 ])
 def test_bad_recipe_options_name_the_field_the_value_and_what_is_allowed(overrides, field):
     with pytest.raises(ValidationError) as err:

@@ -183,8 +183,10 @@ class DemoSAC(CountingSAC):
     """
 
     def __init__(self, *args: Any, demo_batch_share: float = 0.0, bc_weight: float = 0.0, q_filter: bool = True,
-                 bc_pretrain_steps: int = 0, bc_on_samples: bool = False, **kwargs: Any) -> None:
+                 bc_pretrain_steps: int = 0, bc_on_samples: bool = False, actor_freeze_steps: int = 0,
+                 **kwargs: Any) -> None:
         self.demo_batch_share = float(demo_batch_share)
+        self.actor_freeze_steps = int(actor_freeze_steps)
         self.bc_on_samples = bool(bc_on_samples)
         self.bc_weight = float(bc_weight)
         self.q_filter = bool(q_filter)
@@ -299,19 +301,28 @@ class DemoSAC(CountingSAC):
 
         normalize = bool(self.normalizers())
         logs: dict[str, list[float]] = {k: [] for k in ("ent_coef", "actor_loss", "critic_loss", "bc_loss", "policy_log_std",
-                                                       "q_filter_accept", "q_demo", "q_pi_demo")}
+                                                       "q_filter_accept", "q_demo", "q_pi_demo", "actor_frozen")}
         for gradient_step in range(gradient_steps):
             data, n_demo = self.sample_batch(batch_size)
-            if normalize:
+            # actor_freeze_steps: the run's first gradient steps move the critics only (a fine-tune's critics
+            # learn the new setting's values before the actor, its entropy and the input statistics follow them)
+            frozen = self.gradient_steps_done + gradient_step < self.actor_freeze_steps
+            logs["actor_frozen"].append(float(frozen))
+            if normalize and not frozen:
                 self._update_normalizers(data.observations)
             if self.use_sde:
                 self.actor.reset_noise()
-            actions_pi, log_prob = self.actor.action_log_prob(data.observations)
-            log_prob = log_prob.reshape(-1, 1)
-            ent_coef = self._entropy_step(log_prob)
-            logs["ent_coef"].append(ent_coef.item())
-            logs["critic_loss"].append(self._critic_step(data, ent_coef))
-            logs["actor_loss"].append(self._actor_step(data, n_demo, actions_pi, log_prob, ent_coef, logs))
+            if frozen:
+                ent_coef = self._current_ent_coef()
+                logs["ent_coef"].append(ent_coef.item())
+                logs["critic_loss"].append(self._critic_step(data, ent_coef))
+            else:
+                actions_pi, log_prob = self.actor.action_log_prob(data.observations)
+                log_prob = log_prob.reshape(-1, 1)
+                ent_coef = self._entropy_step(log_prob)
+                logs["ent_coef"].append(ent_coef.item())
+                logs["critic_loss"].append(self._critic_step(data, ent_coef))
+                logs["actor_loss"].append(self._actor_step(data, n_demo, actions_pi, log_prob, ent_coef, logs))
             if gradient_step % self.target_update_interval == 0:
                 polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
                 polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
@@ -320,13 +331,19 @@ class DemoSAC(CountingSAC):
         self.demo_stats.update({k: float(np.mean(v)) for k, v in logs.items() if v})
         self.logger.record("train/n_updates", self.gradient_steps_done, exclude="tensorboard")
         for key in ("ent_coef", "actor_loss", "critic_loss"):
-            self.logger.record(f"train/{key}", self.demo_stats[key])
+            if logs[key]:  # no actor loss while the actor is frozen
+                self.logger.record(f"train/{key}", self.demo_stats[key])
+
+    def _current_ent_coef(self) -> th.Tensor:
+        if self.ent_coef_optimizer is None or self.log_ent_coef is None:
+            return self.ent_coef_tensor
+        return th.exp(self.log_ent_coef.detach())
 
     def _entropy_step(self, log_prob: th.Tensor) -> th.Tensor:
         """The entropy coefficient for this step (after its own update, where it is learned)."""
         if self.ent_coef_optimizer is None or self.log_ent_coef is None:
             return self.ent_coef_tensor
-        ent_coef = th.exp(self.log_ent_coef.detach())
+        ent_coef = self._current_ent_coef()
         ent_coef_loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
         self.ent_coef_optimizer.zero_grad()
         ent_coef_loss.backward()

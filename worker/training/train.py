@@ -94,7 +94,8 @@ def build_model(config: TrainConfig, preset: Preset, env: gym.Env, device: str) 
         if structure["normalize_observations"]:
             policy_kwargs["features_extractor_class"] = NormalizingExtractor
         extra = {"demo_batch_share": config.demo_batch_share, "bc_weight": config.bc_weight, "q_filter": config.q_filter,
-                 "bc_pretrain_steps": config.bc_pretrain_steps, "bc_on_samples": config.bc_on_samples}
+                 "bc_pretrain_steps": config.bc_pretrain_steps, "bc_on_samples": config.bc_on_samples,
+                 "actor_freeze_steps": config.actor_freeze_steps}
     return algorithm_class(config)(
         policy,
         env,
