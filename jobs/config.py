@@ -113,7 +113,8 @@ def lay_over(base: dict[str, Any], options: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-# What names a run itself: the options a preset's ``[run]`` / ``[[run_for]]`` may not give, and never a "changed" option.
+# What names a run itself: the options a preset's ``[run]`` / ``[[run_for]]`` may not give, never a "changed" option,
+# and a training job row's filter columns (storage.job_rows.add_job's labels).
 RUN_IDENTITY = ("action_space", "clearance_mm", "seed", "preset")
 
 

@@ -21,8 +21,9 @@ from sqlalchemy import insert, select
 from sqlalchemy.orm import Session
 
 from jobs.artifacts import rekey
+from jobs.config import RUN_IDENTITY
 from jobs.vocabulary import FINISHED
-from storage.job_rows import RUN_LABELS, add_job
+from storage.job_rows import add_job
 from storage.models import Artifact, EvaluationEpisode, Import, Job, MetricPoint, RecordedEpisode, Study, UTCDateTime
 
 # A finished job's state, copied as it was; a job that had not finished starts again from add_job's defaults.
@@ -151,7 +152,7 @@ def _load_jobs(s: Session, rows: list[dict[str, Any]], study_id: int | None,
             run_id = config["run_id"] = runs[j["run_id"]]
         job = add_job(s, now, j["kind"], config, priority=j["priority"], max_attempts=j["max_attempts"], run_id=run_id,
                       study_id=study_id, total_timesteps=j["total_timesteps"],
-                      labels={k: j[k] for k in RUN_LABELS} if j["kind"] == "train" else None)
+                      labels={k: j[k] for k in RUN_IDENTITY} if j["kind"] == "train" else None)
         job.created_at = j["created_at"]
         (runs if j["kind"] == "train" else evaluations)[row["id"]] = job.id
         if j["status"] in FINISHED:

@@ -8,7 +8,7 @@ from __future__ import annotations
 from typing import Any, Callable
 
 from jobs.artifacts import run_artifact_key
-from jobs.config import TrainConfig
+from jobs.config import RUN_IDENTITY, TrainConfig
 from jobs.evaluation import EvaluationConfig
 from jobs.validation import InvalidInput, total_timesteps, validate_evaluation_config, validate_train_config
 from jobs.vocabulary import DEFAULT_MAX_ATTEMPTS, FINISHED
@@ -31,7 +31,7 @@ def enqueue_training(
     return enqueue(
         db, "train", cfg.model_dump(mode="json", include=set(TrainConfig.model_fields)), priority=priority, max_attempts=max_attempts,
         sweep_id=sweep_id, study_id=study_id, total_timesteps=total_timesteps(cfg), idempotency=idempotency,
-        labels={"action_space": cfg.action_space, "clearance_mm": cfg.clearance_mm, "seed": cfg.seed, "preset": cfg.preset},
+        labels={k: getattr(cfg, k) for k in RUN_IDENTITY},
     )
 
 

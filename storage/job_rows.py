@@ -8,10 +8,9 @@ from typing import Any
 
 from sqlalchemy.orm import Session
 
+from jobs.config import RUN_IDENTITY
 from jobs.vocabulary import DEFAULT_MAX_ATTEMPTS, JOB_KINDS
 from storage.models import Job
-
-RUN_LABELS = ("action_space", "clearance_mm", "seed", "preset")  # a training run's filter columns
 
 
 def add_job(
@@ -29,15 +28,16 @@ def add_job(
     labels: dict[str, Any] | None = None,
 ) -> Job:
     """Add one queued job, available from ``now``, and flush it (its id is set). ``config`` must already be
-    validated by its job kind (``jobs.validation``); ``labels``: the config's filter columns (``RUN_LABELS``)."""
+    validated by its job kind (``jobs.validation``); ``labels``: a training run's filter columns, the options that name it
+    (``jobs.config.RUN_IDENTITY``)."""
     if kind not in JOB_KINDS:
         raise ValueError(f"kind must be one of {list(JOB_KINDS)} (got {kind!r})")
     if max_attempts < 1:
         raise ValueError(f"max_attempts must be >= 1 (got {max_attempts})")
     labels = labels or {}
-    unknown = set(labels) - set(RUN_LABELS)
+    unknown = set(labels) - set(RUN_IDENTITY)
     if unknown:
-        raise ValueError(f"labels must be among {list(RUN_LABELS)} (got {sorted(unknown)})")
+        raise ValueError(f"labels must be among {list(RUN_IDENTITY)} (got {sorted(unknown)})")
     job = Job(kind=kind, config=config, priority=priority, max_attempts=max_attempts, run_id=run_id, sweep_id=sweep_id,
               study_id=study_id, total_timesteps=total_timesteps, available_at=now, **labels)
     s.add(job)
