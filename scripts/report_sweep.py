@@ -29,6 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
+from jobs.config import RUN_IDENTITY, TrainConfig
+
 SERIES = ("eval/success_rate", "eval/physical_success_rate", "eval/max_penetration_mm", "eval/mean_episode_length")
 
 
@@ -101,6 +103,13 @@ def fmt(v, spec: str = ".2f", none: str = "-") -> str:
     return none if v is None else format(v, spec)
 
 
+# The options recipe() describes in its own words (or that are the run's identity, budget or overrides).
+_DESCRIBED = {*RUN_IDENTITY, "total_timesteps", "epochs", "overrides", "demonstrations", "curriculum", "demo_batch_share",
+              "bc_weight", "q_filter", "bc_on_samples", "bc_pretrain_steps", "dagger_rounds", "dagger_episodes",
+              "demo_starts", "critic_layer_norm", "normalize_observations", "joint_residual", "physical_reward",
+              "init_from_run", "init_from_model", "actor_freeze_steps", "clearance_mm_start", "clearance_switch_at"}
+
+
 def recipe(cfg: dict) -> str:
     """The method a run used beyond the plain recipe (docs/TRAINING.md), for its row and its curve."""
     parts = []
@@ -128,8 +137,16 @@ def recipe(cfg: dict) -> str:
         parts.append("physical reward")
     if cfg.get("init_from_run") is not None:
         parts.append(f"fine-tune of run {cfg['init_from_run']} ({cfg.get('init_from_model', 'best')} model)")
+    if cfg.get("actor_freeze_steps"):
+        parts.append(f"actor frozen {cfg['actor_freeze_steps']} gradient steps")
     if cfg.get("clearance_mm_start") is not None:
         parts.append(f"from {cfg['clearance_mm_start']:g} mm until inserted {cfg.get('clearance_switch_at', 0.9):g}")
+    # Any other option away from its default (the env's start spread, a push, ...), as it is named: runs that
+    # differ in it must not share a cell or a curve.
+    fields = TrainConfig.model_fields
+    for key in fields:
+        if key not in _DESCRIBED and key in cfg and cfg[key] != fields[key].default:
+            parts.append(f"{key} {cfg[key]}")
     overrides = {k: v for k, v in (cfg.get("overrides") or {}).items() if v is not None}
     if overrides:
         parts.append(", ".join(f"{k} {v}" for k, v in sorted(overrides.items())))

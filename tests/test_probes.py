@@ -154,3 +154,30 @@ def test_report_sweep_cell_table_counts_runs_and_seeds(capsys):
     assert "| runs (env steps run) | runs >= 90% |" in lines["| action space"]
     assert " | 2 runs, 1 seed (20k, 20k) | 2 | " in lines["| cartesian_impedance"]
     assert " | 2 seeds (20k, 20k) | 2 | " in lines["| joint_position"]
+
+
+def test_report_sweep_recipe_names_every_option_that_differs_from_its_default():
+    """Runs that differ in any training option get different recipes, so never one cell or one curve (runs
+    frozen with ``actor_freeze_steps`` were described as their unfrozen twins)."""
+    from jobs.config import RUN_IDENTITY, TrainConfig
+
+    report_sweep = _script("report_sweep")
+    fields = TrainConfig.model_fields
+    # The options that only count beside another are set, so that each one can change what is described.
+    base = {"action_space": "joint_position", "clearance_mm": 2.0, "seed": 0, "preset": "recipe",
+            **{k: f.default for k, f in fields.items() if k not in RUN_IDENTITY and k != "overrides"},
+            "bc_weight": 5.0, "dagger_rounds": 2, "init_from_run": 3, "clearance_mm_start": 2.0}
+
+    def another(value):
+        if isinstance(value, bool):
+            return not value
+        if isinstance(value, (int, float)):
+            return value + 7
+        return 5 if value is None else f"other-{value}"
+
+    assert report_sweep.recipe(base) != "plain"
+    for key in fields:
+        if key in (*RUN_IDENTITY, "total_timesteps", "epochs", "overrides"):
+            continue
+        changed = {**base, key: another(base[key])}
+        assert report_sweep.recipe(changed) != report_sweep.recipe(base), key
