@@ -294,6 +294,11 @@ class TrainConfig(_Strict):
     init_from_model: InitModel = Field(
         default="best", description="which model of init_from_run a fine-tune starts from (needs init_from_run)",
     )
+    init_optimizers: bool = Field(
+        default=False,
+        description="a fine-tune's optimisers (the actor's, the critics' and the entropy coefficient's Adam) start "
+                    "from the source model's state instead of anew (needs init_from_run)",
+    )
     actor_freeze_steps: int = Field(
         default=0, ge=0, le=1_000_000,
         description="a fine-tune's first gradient steps update only the critics (and their targets): the actor and the "
@@ -340,6 +345,9 @@ class TrainConfig(_Strict):
         if self.init_from_run is None and self.init_from_model != type(self).model_fields["init_from_model"].default:
             raise ValueError(f"init_from_model={self.init_from_model!r} needs init_from_run (the run whose model "
                              "a fine-tune starts from; got None)")
+        if self.init_optimizers and self.init_from_run is None:
+            raise ValueError("init_optimizers=True needs init_from_run (the run whose model, and its optimisers' "
+                             "state, a fine-tune starts from; got None)")
         if self.actor_freeze_steps and self.init_from_run is None:
             raise ValueError(f"actor_freeze_steps={self.actor_freeze_steps} needs init_from_run (a fine-tune: a run from "
                              "scratch has no actor worth keeping; got None)")
@@ -547,6 +555,7 @@ _NAME_MARKS = {
     "clearance_switch_at": lambda v: f"at{v:g}",
     "init_from_run": lambda v: f"init{v}",
     "init_from_model": lambda v: v,
+    "init_optimizers": lambda v: "initopt",
     "actor_freeze_steps": lambda v: f"freeze{v}",
 }
 

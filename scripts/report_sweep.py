@@ -107,7 +107,7 @@ def fmt(v, spec: str = ".2f", none: str = "-") -> str:
 _DESCRIBED = {*RUN_IDENTITY, "total_timesteps", "epochs", "overrides", "demonstrations", "curriculum", "demo_batch_share",
               "bc_weight", "q_filter", "bc_on_samples", "bc_pretrain_steps", "dagger_rounds", "dagger_episodes",
               "demo_starts", "critic_layer_norm", "normalize_observations", "joint_residual", "physical_reward",
-              "init_from_run", "init_from_model", "actor_freeze_steps", "clearance_mm_start", "clearance_switch_at"}
+              "init_from_run", "init_from_model", "init_optimizers", "actor_freeze_steps", "clearance_mm_start", "clearance_switch_at"}
 
 
 def recipe(cfg: dict) -> str:
@@ -136,7 +136,8 @@ def recipe(cfg: dict) -> str:
     if cfg.get("physical_reward"):
         parts.append("physical reward")
     if cfg.get("init_from_run") is not None:
-        parts.append(f"fine-tune of run {cfg['init_from_run']} ({cfg.get('init_from_model', 'best')} model)")
+        parts.append(f"fine-tune of run {cfg['init_from_run']} ({cfg.get('init_from_model', 'best')} model"
+                     + (", its optimisers' state)" if cfg.get("init_optimizers") else ")"))
     if cfg.get("actor_freeze_steps"):
         parts.append(f"actor frozen {cfg['actor_freeze_steps']} gradient steps")
     if cfg.get("clearance_mm_start") is not None:

@@ -804,3 +804,41 @@ def test_a_fine_tune_refuses_a_model_of_another_structure_and_needs_its_model_fi
         train(TrainConfig(**SMOKE, init_from_run=3), tmp_path / "run")
     with pytest.raises(ValueError, match="init_model only comes with init_from_run"):
         train(config, tmp_path / "run", init_model=tmp_path / "small.zip")
+
+
+def test_a_fine_tune_takes_its_sources_optimiser_state_only_with_init_optimizers(tmp_path):
+    """``init_optimizers``: the actor's and the critics' Adam state (step counts, moment estimates) come from the
+    source, at the fine-tune's own learning rate; without it the optimisers start empty (SB3's fresh Adam)."""
+    from worker.training.train import initialise_from
+
+    config = TrainConfig(**SMOKE)
+    env = make_env(config, config.resolved_preset())
+    try:
+        source = build_model(config, config.resolved_preset(), env, "cpu")
+        for optimizer, module in ((source.actor.optimizer, source.actor), (source.critic.optimizer, source.critic)):
+            optimizer.zero_grad()
+            sum(p.square().sum() for p in module.parameters() if p.requires_grad).backward()
+            optimizer.step()  # one Adam step: a state to carry over
+            for group in optimizer.param_groups:
+                group["lr"] = 0.123
+        source.save(tmp_path / "source.zip")
+        saved = {name: opt.state_dict()["state"] for name, opt in (("actor", source.actor.optimizer), ("critic", source.critic.optimizer))}
+        assert saved["actor"] and saved["critic"]
+
+        fresh = build_model(config, config.resolved_preset(), env, "cpu")
+        initialise_from(fresh, tmp_path / "source.zip")
+        assert not fresh.actor.optimizer.state_dict()["state"] and not fresh.critic.optimizer.state_dict()["state"]
+
+        carried = build_model(config, config.resolved_preset(), env, "cpu")
+        initialise_from(carried, tmp_path / "source.zip", optimizers=True)
+        for name, optimizer in (("actor", carried.actor.optimizer), ("critic", carried.critic.optimizer)):
+            state = optimizer.state_dict()["state"]
+            assert state.keys() == saved[name].keys()
+            for index, entry in state.items():
+                for key in ("step", "exp_avg", "exp_avg_sq"):
+                    assert torch.equal(torch.as_tensor(entry[key]), torch.as_tensor(saved[name][index][key])), (name, index, key)
+            assert [g["lr"] for g in optimizer.param_groups] == [carried.lr_schedule(1.0)] * len(optimizer.param_groups)
+    finally:
+        env.close()
+    with pytest.raises(ValidationError, match="init_optimizers=True needs init_from_run"):
+        TrainConfig(**SMOKE, init_optimizers=True)

@@ -311,7 +311,7 @@ def _start(config: TrainConfig, preset: Preset, envs: _RunEnvs, latest: Path, si
             sink.discard_after(-1)
         model, counters, resumed = build_model(config, preset, envs.train, device), Counters(), False
         if init_model is not None:
-            source_steps = initialise_from(model, init_model)
+            source_steps = initialise_from(model, init_model, optimizers=config.init_optimizers)
             sink.write([MetricPoint("train/init_model_env_steps", float(source_steps), 0, 0, 0.0)])
         if config.demonstrations:
             stats = _make_demonstrations(model, config, preset, envs.eval, own_buffer, stop_requested=stop_requested)
@@ -471,11 +471,12 @@ def _load_labels(latest: Path) -> LabelledStates:
                               f"delete {latest} to restart the run from scratch") from exc
 
 
-def initialise_from(model: SAC, source: Path | str) -> int:
+def initialise_from(model: SAC, source: Path | str, optimizers: bool = False) -> int:
     """A fine-tune's start (``init_from_run``): ``model``'s policy (actor, critics and their targets, the input
     statistics where standardised) and entropy coefficient set to those of the saved model at ``source``, which
-    must have the same structure (else a ``ValueError`` naming the first difference). Its optimisers' state and
-    buffers are not taken. Returns the source's env steps (``num_timesteps``)."""
+    must have the same structure (else a ``ValueError`` naming the first difference). Its buffers are not taken;
+    its optimisers' state (Adam's step counts and moment estimates) only with ``optimizers`` (``init_optimizers``),
+    at ``model``'s own learning rate. Returns the source's env steps (``num_timesteps``)."""
     saved = SAC.load(source, device=model.device,
                      custom_objects={"replay_buffer_class": None, "replay_buffer_kwargs": {}, "buffer_size": 1})
     ours, theirs = model.policy.state_dict(), saved.policy.state_dict()
@@ -488,6 +489,14 @@ def initialise_from(model: SAC, source: Path | str) -> int:
     if getattr(model, "log_ent_coef", None) is not None and getattr(saved, "log_ent_coef", None) is not None:
         with torch.no_grad():
             model.log_ent_coef.copy_(saved.log_ent_coef.to(model.log_ent_coef.device))
+    if optimizers:
+        pairs = [(model.actor.optimizer, saved.actor.optimizer), (model.critic.optimizer, saved.critic.optimizer)]
+        if getattr(model, "ent_coef_optimizer", None) is not None and getattr(saved, "ent_coef_optimizer", None) is not None:
+            pairs.append((model.ent_coef_optimizer, saved.ent_coef_optimizer))
+        for ours_opt, theirs_opt in pairs:
+            ours_opt.load_state_dict(theirs_opt.state_dict())
+            for group in ours_opt.param_groups:  # the source's last rate is not this run's
+                group["lr"] = model.lr_schedule(1.0)
     return int(saved.num_timesteps)
 
 

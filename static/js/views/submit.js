@@ -39,6 +39,7 @@ export async function render(root, { query: p }) {
       <label>... switch at evaluation inserted share <input name="clearance_switch_at" type="number" step="any" min="0" max="1"></label>
       <label>fine-tune: start from run (id, blank: from scratch) <input name="init_from_run" type="number" min="1"></label>
       <label>... its model <select name="init_from_model">${options(m.init_models)}</select></label>
+      <label>... with its optimisers' state <input name="init_optimizers" type="checkbox"></label>
       <label>... critic-only gradient steps first (actor frozen) <input name="actor_freeze_steps" type="number" min="0"></label>
       <label>training disturbance (N) <input name="disturbance_n" type="number" step="any"></label>
       <label>training peg offset (mm) <input name="peg_offset_mm" type="number" step="any"></label>
