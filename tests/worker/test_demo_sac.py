@@ -110,10 +110,12 @@ def test_a_frozen_actor_keeps_its_weights_and_entropy_while_the_critics_learn():
         actor2, critic2, ent2 = weights()
         assert not moved(actor, actor2) and th.equal(ent, ent2) and moved(critic, critic2)
         assert model.demo_stats["actor_frozen"] == 1.0 and model.gradient_steps_done == 3
+        assert model.last_policy_entropy is None  # no sampled actions while frozen
         model.train(gradient_steps=1, batch_size=32)
         actor3, _, ent3 = weights()
         assert moved(actor2, actor3) and not th.equal(ent2, ent3)
         assert model.demo_stats["actor_frozen"] == 0.0
+        assert np.isfinite(model.last_policy_entropy)
     finally:
         env.close()
 
@@ -187,9 +189,14 @@ def test_standardisation_statistics_follow_the_batches():
 def test_a_run_with_every_option_saves_a_zip_that_alone_predicts_what_the_trained_policy_did(tmp_path):
     config = TrainConfig(**SMOKE, **ALL_ON, total_timesteps=200)
     result = train(config, tmp_path / "run")
-    names = {p.name for p in read_points(tmp_path / "run" / "metrics.jsonl")}
+    points = read_points(tmp_path / "run" / "metrics.jsonl")
+    names = {p.name for p in points}
     assert {"train/bc_loss", "train/q_filter_accept", "train/q_demo", "train/q_pi_demo", "train/bc_pretrain_loss",
             "train/demo_start_k", "train/demonstration_successes"} <= names
+    # the policy's entropy per training episode once the gradient steps have begun (not only at evaluations)
+    episodes = [p.env_steps for p in points if p.name == "train/episode_success"]
+    entropy = [p.env_steps for p in points if p.name == "train/policy_entropy"]
+    assert entropy and entropy == episodes[len(episodes) - len(entropy):]
     # the zip, in a fresh interpreter: plain SAC.load, and the actions of fixed observations
     env = make_env(config, config.resolved_preset())
     observations = [{k: v.astype(np.float32) for k, v in env.observation_space.sample().items()} for _ in range(5)]

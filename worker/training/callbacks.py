@@ -98,6 +98,9 @@ class EpisodeMetrics(BaseCallback):
             points.append(point("train/curriculum_initial_offset", info["curriculum_initial_offset"]))
         if "demo_start_k" in info:
             points += [point("train/demo_start_k", info["demo_start_k"]), point("train/demo_start", float(info["demo_start"]))]
+        entropy = getattr(self.model, "last_policy_entropy", None)  # the demonstration-aware SAC's, once it has trained
+        if entropy is not None:
+            points.append(point("train/policy_entropy", entropy))
         state.sink.write(points)
         if self.on_progress is not None:
             self.on_progress(self.num_timesteps, self.total_timesteps, state.counters.epoch)

@@ -194,11 +194,14 @@ class DemoSAC(CountingSAC):
         self.demo_buffer = None
         self.labels = None  # LabelledStates (worker.training.demonstrations), or None
         self.demo_stats: dict[str, float] = {}
+        # -mean log pi(a|s) of the actor's sampled actions over the last training phase (None before one):
+        # written per training episode (worker.training.callbacks.EpisodeMetrics), not only at evaluations
+        self.last_policy_entropy: float | None = None
         self.bc_pretrained = False
         super().__init__(*args, **kwargs)
 
     def _excluded_save_params(self) -> list[str]:
-        return super()._excluded_save_params() + ["demo_buffer", "demo_stats", "labels"]
+        return super()._excluded_save_params() + ["demo_buffer", "demo_stats", "labels", "last_policy_entropy"]
 
     def attach_demonstrations(self, buffer) -> None:
         self.demo_buffer = buffer
@@ -302,6 +305,7 @@ class DemoSAC(CountingSAC):
         normalize = bool(self.normalizers())
         logs: dict[str, list[float]] = {k: [] for k in ("ent_coef", "actor_loss", "critic_loss", "bc_loss", "policy_log_std",
                                                        "q_filter_accept", "q_demo", "q_pi_demo", "actor_frozen")}
+        entropies: list[float] = []
         for gradient_step in range(gradient_steps):
             data, n_demo = self.sample_batch(batch_size)
             # actor_freeze_steps: the run's first gradient steps move the critics only (a fine-tune's critics
@@ -319,6 +323,7 @@ class DemoSAC(CountingSAC):
             else:
                 actions_pi, log_prob = self.actor.action_log_prob(data.observations)
                 log_prob = log_prob.reshape(-1, 1)
+                entropies.append(-log_prob.mean().item())
                 ent_coef = self._entropy_step(log_prob)
                 logs["ent_coef"].append(ent_coef.item())
                 logs["critic_loss"].append(self._critic_step(data, ent_coef))
@@ -329,6 +334,8 @@ class DemoSAC(CountingSAC):
 
         self.gradient_steps_done += gradient_steps
         self.demo_stats.update({k: float(np.mean(v)) for k, v in logs.items() if v})
+        if entropies:
+            self.last_policy_entropy = float(np.mean(entropies))
         self.logger.record("train/n_updates", self.gradient_steps_done, exclude="tensorboard")
         for key in ("ent_coef", "actor_loss", "critic_loss"):
             if logs[key]:  # no actor loss while the actor is frozen
