@@ -305,6 +305,12 @@ class TrainConfig(_Strict):
                     "entropy coefficient stay the source's until the critics have learned the new setting's values "
                     "(needs init_from_run and the demonstration-aware SAC)",
     )
+    anchor_weight: float = Field(
+        default=0.0, ge=0.0, le=1000.0,
+        description="a fine-tune's actor loss gains anchor_weight times the squared gap between its actions and its "
+                    "source policy's (a frozen copy), SAC's term divided by the batch's mean |Q| as with bc_weight "
+                    "(needs init_from_run and the demonstration-aware SAC; 0: no anchor)",
+    )
     overrides: SacOverrides = SacOverrides()
     _env: EnvConfig = PrivateAttr()  # built once, by the validation that checks it
 
@@ -354,6 +360,12 @@ class TrainConfig(_Strict):
         if self.actor_freeze_steps and not self.uses_demo_sac():
             raise ValueError(f"actor_freeze_steps={self.actor_freeze_steps} needs the demonstration-aware SAC (an option "
                              "of the demonstration recipe on, e.g. the recipe preset's; plain SB3 SAC has no such step)")
+        if self.anchor_weight and self.init_from_run is None:
+            raise ValueError(f"anchor_weight={self.anchor_weight:g} needs init_from_run (the source policy the anchor "
+                             "holds the actor near; got None)")
+        if self.anchor_weight and not self.uses_demo_sac():
+            raise ValueError(f"anchor_weight={self.anchor_weight:g} needs the demonstration-aware SAC (an option of the "
+                             "demonstration recipe on, e.g. the recipe preset's; plain SB3 SAC has no such term)")
         try:
             self._check_demo_options(preset)
         except ValueError as exc:
@@ -557,6 +569,7 @@ _NAME_MARKS = {
     "init_from_model": lambda v: v,
     "init_optimizers": lambda v: "initopt",
     "actor_freeze_steps": lambda v: f"freeze{v}",
+    "anchor_weight": lambda v: f"anchor{v:g}",
 }
 
 

@@ -107,7 +107,8 @@ def fmt(v, spec: str = ".2f", none: str = "-") -> str:
 _DESCRIBED = {*RUN_IDENTITY, "total_timesteps", "epochs", "overrides", "demonstrations", "curriculum", "demo_batch_share",
               "bc_weight", "q_filter", "bc_on_samples", "bc_pretrain_steps", "dagger_rounds", "dagger_episodes",
               "demo_starts", "critic_layer_norm", "normalize_observations", "joint_residual", "physical_reward",
-              "init_from_run", "init_from_model", "init_optimizers", "actor_freeze_steps", "clearance_mm_start", "clearance_switch_at"}
+              "init_from_run", "init_from_model", "init_optimizers", "actor_freeze_steps", "anchor_weight", "clearance_mm_start",
+              "clearance_switch_at"}
 
 
 def recipe(cfg: dict) -> str:
@@ -140,6 +141,8 @@ def recipe(cfg: dict) -> str:
                      + (", its optimisers' state)" if cfg.get("init_optimizers") else ")"))
     if cfg.get("actor_freeze_steps"):
         parts.append(f"actor frozen {cfg['actor_freeze_steps']} gradient steps")
+    if cfg.get("anchor_weight"):
+        parts.append(f"anchored to its source {cfg['anchor_weight']:g}")
     if cfg.get("clearance_mm_start") is not None:
         parts.append(f"from {cfg['clearance_mm_start']:g} mm until inserted {cfg.get('clearance_switch_at', 0.9):g}")
     # Any other option away from its default (the env's start spread, a push, ...), as it is named: runs that

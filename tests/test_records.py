@@ -65,7 +65,7 @@ def test_every_field_is_an_option_and_each_value_comes_through():
                "critic_layer_norm": True, "normalize_observations": True, "joint_residual": True,
                "physical_reward": True, "clearance_mm_start": 2.0, "clearance_switch_at": 0.8,
                "init_from_run": 3, "init_from_model": "final", "init_optimizers": True,
-               "actor_freeze_steps": 5}
+               "actor_freeze_steps": 5, "anchor_weight": 2.0}
     assert set(changed) == FIELDS - {"overrides", "epochs"}, "give the new field a value here"
     argv = []
     for name, value in changed.items():

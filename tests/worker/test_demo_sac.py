@@ -120,6 +120,94 @@ def test_a_frozen_actor_keeps_its_weights_and_entropy_while_the_critics_learn():
         env.close()
 
 
+class _FarCritic(nn.Module):
+    """Q(s, a) = |a|^2: the critic prefers saturated actions, far from an untrained actor's (near 0)."""
+
+    def forward(self, obs, actions):
+        q = (actions**2).sum(dim=1, keepdim=True)
+        return q, q
+
+
+def _gap_after_actor_steps(anchor_weight: float, steps: int = 30) -> tuple[float, float]:
+    """The action gap to the source before and after ``steps`` actor steps against ``_FarCritic``."""
+    from collections import defaultdict
+
+    model, env = _model_with_buffers(dict(demonstrations=1, demo_batch_share=0.5, init_from_run=1,
+                                          anchor_weight=anchor_weight))
+    try:
+        model.attach_source(model.actor)
+        model.critic = _FarCritic()  # a stand-in critic: only the actor's terms are under test
+        gaps: list[float] = []
+        logs = defaultdict(list)
+        for _ in range(steps):
+            data, n_demo = model.sample_batch(32)
+            actions_pi, log_prob = model.actor.action_log_prob(data.observations)
+            model._actor_step(data, n_demo, actions_pi, log_prob.reshape(-1, 1), th.tensor(0.0), logs, gaps)
+        assert len(gaps) == steps and (len(logs["anchor_loss"]) == steps) == (anchor_weight > 0)
+        return gaps[0], gaps[-1]
+    finally:
+        env.close()
+
+
+def test_the_anchor_holds_a_fine_tunes_actor_near_its_source_policy():
+    """``anchor_weight``: the same actor steps against a critic that pulls the actions away from the source's move
+    them far without the anchor and stay near the source with it; the gap is measured either way."""
+    first_free, free = _gap_after_actor_steps(0.0)
+    first_held, held = _gap_after_actor_steps(100.0)
+    assert first_free == first_held == 0.0  # the first step starts at the source
+    assert free > 0.05 and held < free / 10, (free, held)
+
+
+def test_the_anchor_needs_its_source_actor():
+    model, env = _model_with_buffers(dict(demonstrations=1, demo_batch_share=0.5, init_from_run=1, anchor_weight=1.0))
+    try:
+        with pytest.raises(ValueError, match="anchor_weight=1 needs the source policy's actor"):
+            model.train(gradient_steps=1, batch_size=32)
+    finally:
+        env.close()
+
+
+def test_an_anchored_fine_tune_measures_its_gap_resumes_with_its_source_and_saves_a_plain_zip(tmp_path, monkeypatch):
+    """Through ``train``: a fine-tune's source actor is attached before the first step (the anchor and the
+    per-episode ``train/source_action_gap``), attached again from the source's file on resume (it is not in the
+    checkpoint), and the saved zip holds no source (plain ``SAC.load`` predicts with it)."""
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    options = dict(demonstrations=2, demo_batch_share=0.5, normalize_observations=True)
+    source = train(TrainConfig(**SMOKE, **options, total_timesteps=100), tmp_path / "source")
+    config = TrainConfig(**SMOKE, **options, total_timesteps=200, init_from_run=1, anchor_weight=1.0)
+    attached = []
+    attach = DemoSAC.attach_source
+    def record(self, actor):
+        attach(self, actor)
+        attached.append({k: v.clone() for k, v in self.source_actor.state_dict().items()})  # what the run holds
+
+    monkeypatch.setattr(DemoSAC, "attach_source", record)
+    calls = {"n": 0}
+
+    def stop_after_100():
+        calls["n"] += 1
+        return calls["n"] >= 100
+
+    assert train(config, tmp_path / "run", stop_requested=stop_after_100, init_model=source.model_path).stopped
+    result = train(config, tmp_path / "run", resume=True, init_model=source.model_path)
+    assert result.env_steps == 200 and len(attached) == 2
+    reference = SAC.load(source.model_path, device="cpu").actor.state_dict()
+    for held in attached:  # both times the source's actor, its input statistics included
+        assert held.keys() == reference.keys() and all(th.equal(held[k], v) for k, v in reference.items())
+    points = read_points(tmp_path / "run" / "metrics.jsonl")
+    gaps = [p for p in points if p.name == "train/source_action_gap"]
+    assert gaps and all(np.isfinite(p.value) and p.value >= 0 for p in gaps)
+    assert max(p.value for p in gaps) > 0  # the actor moved: the gap is measured, not a constant
+    data, _, _ = load_from_zip_file(result.model_path)
+    assert "source_actor" not in data and "last_source_action_gap" not in data
+    env = make_env(config, config.resolved_preset())
+    obs, _ = env.reset(seed=3)
+    assert SAC.load(result.model_path, device="cpu").predict(obs, deterministic=True)[0].shape == env.action_space.shape
+    env.close()
+
+
 def test_bc_pretraining_moves_the_actor_onto_the_demonstrations():
     model, env = _model_with_buffers(dict(demonstrations=1, demo_batch_share=0.5, bc_pretrain_steps=1))
     try:
@@ -314,6 +402,9 @@ def test_resume_from_a_checkpoint_without_the_demonstrations_makes_them_again(tm
     (dict(demonstrations=2, demo_batch_share=0.5, actor_freeze_steps=5), "actor_freeze_steps=5 needs init_from_run"),
     (dict(init_from_run=1, actor_freeze_steps=5), "actor_freeze_steps=5 needs the demonstration-aware SAC"),
     (dict(init_from_run=1, demonstrations=2, demo_batch_share=0.5, actor_freeze_steps=-1), "actor_freeze_steps"),
+    (dict(demonstrations=2, demo_batch_share=0.5, anchor_weight=2.0), "anchor_weight=2 needs init_from_run"),
+    (dict(init_from_run=1, anchor_weight=2.0), "anchor_weight=2 needs the demonstration-aware SAC"),
+    (dict(init_from_run=1, demonstrations=2, demo_batch_share=0.5, anchor_weight=-1.0), "anchor_weight"),
 ])
 def test_bad_recipe_options_name_the_field_the_value_and_what_is_allowed(overrides, field):
     with pytest.raises(ValidationError) as err:

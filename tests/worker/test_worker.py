@@ -326,7 +326,7 @@ def test_a_fine_tune_through_a_worker_starts_from_its_source_runs_model(service)
     options = {**SMOKE, "critic_layer_norm": True, "normalize_observations": True}
     source = enqueue_training(db, options, priority=3)
     tune = enqueue_training(db, {**options, "seed": 1, "total_timesteps": 60, "init_from_run": source.id,
-                                 "init_from_model": "final"}, priority=2)
+                                 "init_from_model": "final", "anchor_weight": 1.0}, priority=2)
     no_best = enqueue_training(db, {**options, "seed": 2, "init_from_run": source.id}, priority=1)
     w = service.start_worker("--exit-when-idle")
     assert w.wait(timeout=600) == 0, service.log()  # three smoke runs

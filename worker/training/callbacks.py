@@ -101,6 +101,9 @@ class EpisodeMetrics(BaseCallback):
         entropy = getattr(self.model, "last_policy_entropy", None)  # the demonstration-aware SAC's, once it has trained
         if entropy is not None:
             points.append(point("train/policy_entropy", entropy))
+        gap = getattr(self.model, "last_source_action_gap", None)  # a fine-tune's, once its actor has learned
+        if gap is not None:
+            points.append(point("train/source_action_gap", gap))
         state.sink.write(points)
         if self.on_progress is not None:
             self.on_progress(self.num_timesteps, self.total_timesteps, state.counters.epoch)

@@ -20,6 +20,13 @@
   oracle's action there (``attach_labels``; made by ``worker.training.train``). They are cloned beside the
   demonstrations, in pretraining and in the cloning term, in proportion to their number (a labelled state weighs
   what a demonstration state does); they never reach the critics (the executed action was the policy's).
+- **An anchor to the source policy** (``anchor_weight``; a fine-tune's, ``init_from_run``): the actor's loss gains
+  ``anchor_weight * sum_i (pi(s)_i - pi_source(s)_i)^2`` on every row of the batch (both deterministic actions; the
+  source's actor is a frozen copy, with its own input statistics, attached by ``attach_source``), with SAC's term
+  divided by the batch's mean |Q| as with BC, so that the weight is a ratio again. It keeps a fine-tune's actor near
+  the policy it starts from while the critics learn the new setting's values (the cloning term's form, toward the
+  source policy instead of the oracle). With a source attached, the mean squared action gap to it is kept per
+  training phase (``last_source_action_gap``), anchored or not.
 - **LayerNorm in the critics** (``critic_layer_norm``; RLPD) and **observation standardisation**
   (``normalize_observations``): built into the policy class (``DemoPolicy``, ``NormalizingExtractor``), so that a
   saved zip holds them and ``stable_baselines3.SAC.load`` alone predicts with them.
@@ -30,6 +37,7 @@ What the extra terms did is kept in ``self.demo_stats`` (means over the last ``t
 
 from __future__ import annotations
 
+import copy
 from typing import Any
 
 import numpy as np
@@ -184,8 +192,10 @@ class DemoSAC(CountingSAC):
 
     def __init__(self, *args: Any, demo_batch_share: float = 0.0, bc_weight: float = 0.0, q_filter: bool = True,
                  bc_pretrain_steps: int = 0, bc_on_samples: bool = False, actor_freeze_steps: int = 0,
-                 **kwargs: Any) -> None:
+                 anchor_weight: float = 0.0, **kwargs: Any) -> None:
         self.demo_batch_share = float(demo_batch_share)
+        self.anchor_weight = float(anchor_weight)
+        self.source_actor: Actor | None = None  # a fine-tune's source actor, frozen (attach_source)
         self.actor_freeze_steps = int(actor_freeze_steps)
         self.bc_on_samples = bool(bc_on_samples)
         self.bc_weight = float(bc_weight)
@@ -197,14 +207,29 @@ class DemoSAC(CountingSAC):
         # -mean log pi(a|s) of the actor's sampled actions over the last training phase (None before one):
         # written per training episode (worker.training.callbacks.EpisodeMetrics), not only at evaluations
         self.last_policy_entropy: float | None = None
+        # sum_i (pi(s)_i - pi_source(s)_i)^2 of the deterministic actions, batch mean over the last training phase
+        # (None without a source or before a phase in which the actor learned)
+        self.last_source_action_gap: float | None = None
         self.bc_pretrained = False
         super().__init__(*args, **kwargs)
 
     def _excluded_save_params(self) -> list[str]:
-        return super()._excluded_save_params() + ["demo_buffer", "demo_stats", "labels", "last_policy_entropy"]
+        return super()._excluded_save_params() + ["demo_buffer", "demo_stats", "labels", "last_policy_entropy",
+                                                  "source_actor", "last_source_action_gap"]
 
     def attach_demonstrations(self, buffer) -> None:
         self.demo_buffer = buffer
+
+    def attach_source(self, actor: Actor) -> None:
+        """A fine-tune's source actor (its input statistics included): a frozen copy is kept, which the anchor term
+        pulls toward and the action gap is measured against. Not saved with the model (the run's source is in its
+        config: a resumed run attaches it again)."""
+        source = copy.deepcopy(actor).to(self.device)
+        source.optimizer = None  # never stepped
+        source.set_training_mode(False)
+        for p in source.parameters():
+            p.requires_grad_(False)
+        self.source_actor = source
 
     def attach_labels(self, labels) -> None:
         """The labelled states (``LabelledStates``) the cloning reads beside the demonstrations; the same object is
@@ -293,6 +318,9 @@ class DemoSAC(CountingSAC):
 
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
         """SAC's update (entropy, critics, actor, target), with the demonstration rows and terms; logs the means."""
+        if self.anchor_weight > 0 and self.source_actor is None:
+            raise ValueError(f"anchor_weight={self.anchor_weight:g} needs the source policy's actor (attach_source: "
+                             "a fine-tune's, init_from_run)")
         if self.bc_pretrain_steps and not self.bc_pretrained and self.demo_buffer is not None:
             self.demo_stats["bc_pretrain_loss"] = self.pretrain_bc(self.bc_pretrain_steps, batch_size)
             self.bc_pretrained = True
@@ -304,8 +332,10 @@ class DemoSAC(CountingSAC):
 
         normalize = bool(self.normalizers())
         logs: dict[str, list[float]] = {k: [] for k in ("ent_coef", "actor_loss", "critic_loss", "bc_loss", "policy_log_std",
-                                                       "q_filter_accept", "q_demo", "q_pi_demo", "actor_frozen")}
+                                                       "q_filter_accept", "q_demo", "q_pi_demo", "actor_frozen",
+                                                       "anchor_loss")}
         entropies: list[float] = []
+        gaps: list[float] = []
         for gradient_step in range(gradient_steps):
             data, n_demo = self.sample_batch(batch_size)
             # actor_freeze_steps: the run's first gradient steps move the critics only (a fine-tune's critics
@@ -327,7 +357,7 @@ class DemoSAC(CountingSAC):
                 ent_coef = self._entropy_step(log_prob)
                 logs["ent_coef"].append(ent_coef.item())
                 logs["critic_loss"].append(self._critic_step(data, ent_coef))
-                logs["actor_loss"].append(self._actor_step(data, n_demo, actions_pi, log_prob, ent_coef, logs))
+                logs["actor_loss"].append(self._actor_step(data, n_demo, actions_pi, log_prob, ent_coef, logs, gaps))
             if gradient_step % self.target_update_interval == 0:
                 polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
                 polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
@@ -336,6 +366,8 @@ class DemoSAC(CountingSAC):
         self.demo_stats.update({k: float(np.mean(v)) for k, v in logs.items() if v})
         if entropies:
             self.last_policy_entropy = float(np.mean(entropies))
+        if gaps:
+            self.last_source_action_gap = float(np.mean(gaps))
         self.logger.record("train/n_updates", self.gradient_steps_done, exclude="tensorboard")
         for key in ("ent_coef", "actor_loss", "critic_loss"):
             if logs[key]:  # no actor loss while the actor is frozen
@@ -374,21 +406,42 @@ class DemoSAC(CountingSAC):
         return critic_loss.item()
 
     def _actor_step(self, data: DictReplayBufferSamples, n_demo: int, actions_pi: th.Tensor, log_prob: th.Tensor,
-                    ent_coef: th.Tensor, logs: dict[str, list[float]]) -> float:
-        """One step of the actor: SAC's term, plus the BC term on the demonstration rows where ``bc_weight`` > 0."""
+                    ent_coef: th.Tensor, logs: dict[str, list[float]], gaps: list[float]) -> float:
+        """One step of the actor: SAC's term, plus the BC term on the demonstration rows where ``bc_weight`` > 0
+        and the anchor term on every row where ``anchor_weight`` > 0 (``gaps``: the step's action gap to the
+        source, where one is attached)."""
         q_pi = th.cat(self.critic(data.observations, actions_pi), dim=1)
         min_q_pi, _ = th.min(q_pi, dim=1, keepdim=True)
         sac_term = ent_coef * log_prob - min_q_pi
-        if self.bc_weight > 0 and n_demo > 0:
+        bc = self.bc_weight > 0 and n_demo > 0
+        anchor = self._anchor_term(data, gaps)
+        if bc or self.anchor_weight > 0:
             # >= 1: a young critic's Q is ~0, and dividing by it would let its noise swamp the cloning term
             sac_term = sac_term / min_q_pi.abs().mean().detach().clamp_min(1.0)
-            actor_loss = sac_term.mean() + self.bc_weight * self._bc_term(data, n_demo, logs)
-        else:
-            actor_loss = sac_term.mean()
+        actor_loss = sac_term.mean()
+        if bc:
+            actor_loss = actor_loss + self.bc_weight * self._bc_term(data, n_demo, logs)
+        if self.anchor_weight > 0:
+            logs["anchor_loss"].append(anchor.item())
+            actor_loss = actor_loss + self.anchor_weight * anchor
         self.actor.optimizer.zero_grad()
         actor_loss.backward()
         self.actor.optimizer.step()
         return actor_loss.item()
+
+    def _anchor_term(self, data: DictReplayBufferSamples, gaps: list[float]) -> th.Tensor | None:
+        """The batch's mean squared gap between the actor's and the source actor's deterministic actions (with
+        a gradient where ``anchor_weight`` > 0); None without a source. Appends its value to ``gaps``."""
+        if self.source_actor is None:
+            return None
+        with th.no_grad():
+            source_mean, _, _ = self.source_actor.get_action_dist_params(data.observations)
+            target = th.tanh(source_mean)
+        with th.set_grad_enabled(self.anchor_weight > 0):
+            mean, _, _ = self.actor.get_action_dist_params(data.observations)
+            gap = ((th.tanh(mean) - target) ** 2).sum(dim=1).mean()
+        gaps.append(gap.item())
+        return gap
 
     def _bc_term(self, data: DictReplayBufferSamples, n_demo: int, logs: dict[str, list[float]]) -> th.Tensor:
         """The cloning loss on the batch's first ``n_demo`` rows (the demonstrations') and on labelled states in

@@ -95,7 +95,7 @@ def build_model(config: TrainConfig, preset: Preset, env: gym.Env, device: str) 
             policy_kwargs["features_extractor_class"] = NormalizingExtractor
         extra = {"demo_batch_share": config.demo_batch_share, "bc_weight": config.bc_weight, "q_filter": config.q_filter,
                  "bc_pretrain_steps": config.bc_pretrain_steps, "bc_on_samples": config.bc_on_samples,
-                 "actor_freeze_steps": config.actor_freeze_steps}
+                 "actor_freeze_steps": config.actor_freeze_steps, "anchor_weight": config.anchor_weight}
     return algorithm_class(config)(
         policy,
         env,
@@ -304,6 +304,8 @@ def _start(config: TrainConfig, preset: Preset, envs: _RunEnvs, latest: Path, si
         if config.dagger_rounds:
             # The labels depend on the policy that visited the states: they are checkpointed, not made again.
             model.attach_labels(_load_labels(latest))
+        if init_model is not None and isinstance(model, DemoSAC):
+            model.attach_source(_load_source(init_model, model.device).actor)  # not in the checkpoint: its source's again
     else:
         # No checkpoint yet (a first attempt that died before its first one): start from scratch,
         # and drop whatever points that attempt wrote (-1: its demonstration points at env step 0 too).
@@ -312,6 +314,8 @@ def _start(config: TrainConfig, preset: Preset, envs: _RunEnvs, latest: Path, si
         model, counters, resumed = build_model(config, preset, envs.train, device), Counters(), False
         if init_model is not None:
             source_steps = initialise_from(model, init_model, optimizers=config.init_optimizers)
+            if isinstance(model, DemoSAC):
+                model.attach_source(model.actor)  # the source's actor, before any step: the anchor and the gap
             sink.write([MetricPoint("train/init_model_env_steps", float(source_steps), 0, 0, 0.0)])
         if config.demonstrations:
             stats = _make_demonstrations(model, config, preset, envs.eval, own_buffer, stop_requested=stop_requested)
@@ -471,14 +475,19 @@ def _load_labels(latest: Path) -> LabelledStates:
                               f"delete {latest} to restart the run from scratch") from exc
 
 
+def _load_source(source: Path | str, device: str | torch.device) -> SAC:
+    """A fine-tune's source model, without its replay buffer's settings (it is never filled here)."""
+    return SAC.load(source, device=device,
+                    custom_objects={"replay_buffer_class": None, "replay_buffer_kwargs": {}, "buffer_size": 1})
+
+
 def initialise_from(model: SAC, source: Path | str, optimizers: bool = False) -> int:
     """A fine-tune's start (``init_from_run``): ``model``'s policy (actor, critics and their targets, the input
     statistics where standardised) and entropy coefficient set to those of the saved model at ``source``, which
     must have the same structure (else a ``ValueError`` naming the first difference). Its buffers are not taken;
     its optimisers' state (Adam's step counts and moment estimates) only with ``optimizers`` (``init_optimizers``),
     at ``model``'s own learning rate. Returns the source's env steps (``num_timesteps``)."""
-    saved = SAC.load(source, device=model.device,
-                     custom_objects={"replay_buffer_class": None, "replay_buffer_kwargs": {}, "buffer_size": 1})
+    saved = _load_source(source, model.device)
     ours, theirs = model.policy.state_dict(), saved.policy.state_dict()
     for name in sorted(set(ours) | set(theirs)):
         if name not in ours or name not in theirs or ours[name].shape != theirs[name].shape:

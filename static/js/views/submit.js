@@ -41,6 +41,7 @@ export async function render(root, { query: p }) {
       <label>... its model <select name="init_from_model">${options(m.init_models)}</select></label>
       <label>... with its optimisers' state <input name="init_optimizers" type="checkbox"></label>
       <label>... critic-only gradient steps first (actor frozen) <input name="actor_freeze_steps" type="number" min="0"></label>
+      <label>... anchor to its actions (weight, blank: none) <input name="anchor_weight" type="number" step="any" min="0"></label>
       <label>training disturbance (N) <input name="disturbance_n" type="number" step="any"></label>
       <label>training peg offset (mm) <input name="peg_offset_mm" type="number" step="any"></label>
       <label>preset overrides (JSON) <textarea name="overrides" rows="2" placeholder='{"net_arch_pi": [128, 128]}'></textarea></label>
