@@ -32,6 +32,9 @@ import numpy as np
 from jobs.config import RUN_IDENTITY, TrainConfig
 
 SERIES = ("eval/success_rate", "eval/physical_success_rate", "eval/max_penetration_mm", "eval/mean_episode_length")
+# per training episode: its success, and (the demonstration-aware SAC's) the policy's entropy and a fine-tune's
+# action gap to its source
+PER_EPISODE = ("train/episode_success", "train/policy_entropy", "train/source_action_gap")
 
 
 def get(url: str, raw: bool = False):
@@ -94,7 +97,7 @@ def write_csv(path: Path, series: dict) -> None:
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["name", "env_steps", "value", "wall_time_s"])
-        for name in (*SERIES, "train/episode_success"):
+        for name in (*SERIES, *PER_EPISODE):
             for s, v, t in series.get(name, []):
                 w.writerow([name, s, f"{v:.6g}", f"{t:.1f}"])
 

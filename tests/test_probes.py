@@ -181,3 +181,19 @@ def test_report_sweep_recipe_names_every_option_that_differs_from_its_default():
             continue
         changed = {**base, key: another(base[key])}
         assert report_sweep.recipe(changed) != report_sweep.recipe(base), key
+
+
+def test_report_sweep_csv_holds_the_per_episode_series(tmp_path):
+    """A run's CSV carries its evaluations and, per training episode, its success, the policy's entropy and a
+    fine-tune's action gap to its source (the series that showed where a fine-tune breaks)."""
+    import csv
+
+    report_sweep = _script("report_sweep")
+    series = {"eval/physical_success_rate": [(10, 0.5, 1.0)], "train/episode_success": [(4, 1.0, 0.5)],
+              "train/policy_entropy": [(4, -13.5, 0.5)], "train/source_action_gap": [(4, 0.03, 0.5)],
+              "train/critic_loss": [(10, 2.0, 1.0)]}
+    report_sweep.write_csv(tmp_path / "run.csv", series)
+    with open(tmp_path / "run.csv", newline="") as f:
+        rows = {(r["name"], int(r["env_steps"])): float(r["value"]) for r in csv.DictReader(f)}
+    assert rows == {("eval/physical_success_rate", 10): 0.5, ("train/episode_success", 4): 1.0,
+                    ("train/policy_entropy", 4): -13.5, ("train/source_action_gap", 4): 0.03}
