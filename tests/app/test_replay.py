@@ -224,6 +224,7 @@ def test_replay_page_renders_a_webgl_scene_in_chromium(stored, tmp_path):
     for arg in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", "--window-size=1024,768",
                 "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist"):
         options.add_argument(arg)
+    options.set_capability("goog:loggingPrefs", {"browser": "ALL"})  # the page's console, for a failure's message
     driver = None
     try:
         wait_healthy(port)
@@ -234,15 +235,18 @@ def test_replay_page_renders_a_webgl_scene_in_chromium(stored, tmp_path):
             time.sleep(0.5)
         assert driver.execute_script("const c = document.querySelector('canvas'); return !!(c && (c.getContext('webgl2') || c.getContext('webgl') || true));")
         # The first request makes the .viser (seconds; longer on a busy machine), then the client loads and
-        # draws it: look until the 3D view shows the scene, for up to 90 s.
+        # draws it: look until the 3D view shows the scene, for up to 240 s (beside two training runs the client
+        # was still loading the recording, its progress bar at three quarters, after 90 s).
         path = tmp_path / "replay.png"
         colours: list = []
-        end = time.monotonic() + 90
+        timeouts = 0
+        end = time.monotonic() + 240
         while time.monotonic() < end:
             time.sleep(2)
             try:
                 driver.save_screenshot(str(path))
             except TimeoutException:  # a renderer busy drawing on a loaded CPU (swiftshader): look again
+                timeouts += 1
                 continue
             img = Image.open(io.BytesIO(path.read_bytes())).convert("RGB")
             w, h = img.size
@@ -250,7 +254,9 @@ def test_replay_page_renders_a_webgl_scene_in_chromium(stored, tmp_path):
             colours = centre.getcolors(maxcolors=1 << 20) or []
             if len(colours) > 50:
                 break
-        assert len(colours) > 50, f"the 3D view is (nearly) one colour: {len(colours)} colours; screenshot {path}"
+        console = [f"{e.get('level')}: {e.get('message')}" for e in driver.get_log("browser")][-20:]
+        assert len(colours) > 50, (f"the 3D view is (nearly) one colour: {len(colours)} colours; screenshot {path} "
+                                   f"({timeouts} screenshots timed out); the page's console: {console}")
     finally:
         if driver is not None:
             driver.quit()
