@@ -235,8 +235,8 @@ def test_replay_page_renders_a_webgl_scene_in_chromium(stored, tmp_path):
             time.sleep(0.5)
         assert driver.execute_script("const c = document.querySelector('canvas'); return !!(c && (c.getContext('webgl2') || c.getContext('webgl') || true));")
         # The first request makes the .viser (seconds; longer on a busy machine), then the client loads and
-        # draws it: look until the 3D view shows the scene, for up to 240 s (18-27 s on 2 cores, idle or beside two
-        # trainers at nice 19; beside two at normal priority nothing was drawn in 240 s: README, "make test").
+        # draws it: look until the 3D view shows the scene, for up to 240 s (the whole test: 18-27 s on 2 cores, idle or
+        # beside two trainers at nice 19; beside two at normal priority nothing was drawn in 240 s: README, "make test").
         path = tmp_path / "replay.png"
         colours: list = []
         timeouts = 0
