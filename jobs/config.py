@@ -275,6 +275,12 @@ class TrainConfig(_Strict):
         description="the reward counts an insertion only while the step's deepest contact stays under half the clearance "
                     "(the physical success's bound), HER's relabelled rewards too; off: the paper's pose-only reward",
     )
+    terminate_on_press: bool = Field(
+        default=False,
+        description="needs physical_reward: a training episode ends at its first inserted step whose deepest contact "
+                    "reaches the physical bound (the step that makes the evaluation's physical success impossible), "
+                    "so that a press earns nothing after it either; evaluations and demonstrations run to the end",
+    )
     clearance_mm_start: float | None = Field(
         default=None, gt=0.0, le=CLEARANCE_MM_MAX,
         description="a clearance curriculum: train in this wider hole until an evaluation (at clearance_mm, as always) "
@@ -348,6 +354,9 @@ class TrainConfig(_Strict):
         self._env = EnvConfig(**{name: getattr(self, name) for name in RUN_ENV_FIELDS},
                               terminate_on_success=preset.env.terminate_on_success)
         self._check_clearance_curriculum()
+        if self.terminate_on_press and not self.physical_reward:
+            raise ValueError("terminate_on_press=True needs physical_reward=True (the press's step must earn nothing: "
+                             "with the pose-only reward it would end the episode paid as a success; got False)")
         if self.init_from_run is None and self.init_from_model != type(self).model_fields["init_from_model"].default:
             raise ValueError(f"init_from_model={self.init_from_model!r} needs init_from_run (the run whose model "
                              "a fine-tune starts from; got None)")
@@ -563,6 +572,7 @@ _NAME_MARKS = {
     "joint_residual": lambda v: "residual",
     "q_filter": lambda v: "noqfilter",
     "physical_reward": lambda v: "physrew",
+    "terminate_on_press": lambda v: "endpress",
     "clearance_mm_start": lambda v: f"from{v:g}mm",
     "clearance_switch_at": lambda v: f"at{v:g}",
     "init_from_run": lambda v: f"init{v}",

@@ -682,6 +682,83 @@ def test_a_physical_reward_run_keeps_the_contact_depths_in_its_buffers_and_resum
     assert "physrew" in __import__("jobs.config", fromlist=["run_name"]).run_name(config.model_dump())
 
 
+# --- terminate_on_press: a training episode ends at a press ---------------------------------------------------
+
+def _pushed_oracle_episode(make_env, wrap: bool, push_steps: int, inserted_steps: int = 400):
+    """The oracle's joint-position insertion at 0.5 mm (seed 1) with ``push_steps`` of its hardest sideways push once
+    inserted (tests/envs/test_oracle.py: it sinks the peg past the bound), through ``EndOnPress`` or not; it stops
+    when the episode ends or after ``inserted_steps`` inserted steps. Returns (reward, terminated, info) per step."""
+    from envs.oracle import InsertionOracle
+    from worker.training.curriculum import EndOnPress
+
+    env = make_env(action_space="joint_position", clearance_mm=0.5, terminate_on_success=False, physical_reward=True)
+    stepped = EndOnPress(env) if wrap else env
+    stepped.reset(seed=1)
+    oracle = InsertionOracle(env, side_push_steps=push_steps)
+    oracle.reset()
+    steps = []
+    for _ in range(400):
+        _, reward, terminated, truncated, info = stepped.step(oracle.act())
+        steps.append((reward, terminated, info))
+        if terminated or truncated or sum(i["is_success"] for _, _, i in steps) >= inserted_steps:
+            break
+    return steps
+
+
+def test_a_press_ends_a_training_episode_at_its_first_inserted_step_past_the_bound(make_env):
+    """``EndOnPress``: the pushed episode is the unwrapped one step for step up to the first inserted step whose
+    contact reaches half the clearance, and ends there (terminated, reward 0, ``pressed``); unwrapped it goes on.
+    A gentle insertion is never ended so."""
+    free = _pushed_oracle_episode(make_env, wrap=False, push_steps=30)
+    deep = [n for n, (_, _, info) in enumerate(free) if info["is_success"] and info["penetration_mm"] >= 0.25]
+    assert deep, "the hardest push must press past the bound (tests/envs/test_oracle.py)"
+    ended = _pushed_oracle_episode(make_env, wrap=True, push_steps=30)
+    assert len(ended) == deep[0] + 1 < len(free)
+    assert [r for r, _, _ in ended] == [r for r, _, _ in free[:len(ended)]]  # the same episode until then
+    reward, terminated, info = ended[-1]
+    assert terminated and info["pressed"] and reward == 0.0 and not info["is_physical_success"]
+    assert not any(t or i["pressed"] for _, t, i in ended[:-1])
+    assert not free[deep[0]][1]  # unwrapped, the press ends nothing
+    gentle = _pushed_oracle_episode(make_env, wrap=True, push_steps=0, inserted_steps=40)
+    assert sum(i["is_success"] for _, _, i in gentle) == 40 and not any(t or i["pressed"] for _, t, i in gentle)
+
+
+def test_terminate_on_press_wraps_the_training_env_only_and_logs_each_episode(tmp_path):
+    """The option wraps the training episodes (not the evaluations'), logs ``train/episode_pressed`` once per
+    training episode, marks the run's name, and needs the physical reward (an error that names both)."""
+    from jobs.config import run_name
+    from worker.training.curriculum import EndOnPress
+    from worker.training.train import _RunEnvs
+
+    def wrappers(env):
+        found = []
+        while hasattr(env, "env"):
+            found.append(type(env))
+            env = env.env
+        return found
+
+    config = TrainConfig(**{**SMOKE, "clearance_mm": 0.5}, physical_reward=True, terminate_on_press=True)
+    run_envs = _RunEnvs.make(config, config.resolved_preset())
+    try:
+        assert EndOnPress in wrappers(run_envs.train) and EndOnPress not in wrappers(run_envs.eval)
+    finally:
+        run_envs.close()
+    plain = TrainConfig(**{**SMOKE, "clearance_mm": 0.5}, physical_reward=True)
+    run_envs = _RunEnvs.make(plain, plain.resolved_preset())
+    try:
+        assert EndOnPress not in wrappers(run_envs.train)
+    finally:
+        run_envs.close()
+    sink = ListSink()
+    train(config, tmp_path / "run", sink=sink)
+    pressed = [p for p in sink.points if p.name == "train/episode_pressed"]
+    episodes = [p for p in sink.points if p.name == "train/episode_length"]
+    assert len(pressed) == len(episodes) == 10 and {p.value for p in pressed} <= {0.0, 1.0}
+    assert run_name(config.model_dump()).endswith("-physrew-endpress")
+    with pytest.raises(ValidationError, match=r"terminate_on_press=True needs physical_reward=True"):
+        TrainConfig(**{**SMOKE, "clearance_mm": 0.5}, terminate_on_press=True)
+
+
 # --- clearance_mm_start: a clearance curriculum ----------------------------------------------------------------
 
 def test_the_clearance_schedule_moves_training_to_the_run_clearance_at_the_next_reset():

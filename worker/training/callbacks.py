@@ -96,6 +96,8 @@ class EpisodeMetrics(BaseCallback):
             points.append(point("train/final_goal_distance_mm", info["goal_distance_mm"]))
         if "curriculum_initial_offset" in info:
             points.append(point("train/curriculum_initial_offset", info["curriculum_initial_offset"]))
+        if "pressed" in info:  # terminate_on_press: whether the episode ended at a press (it ends inserted, not physical)
+            points.append(point("train/episode_pressed", float(info["pressed"])))
         if "demo_start_k" in info:
             points += [point("train/demo_start_k", info["demo_start_k"]), point("train/demo_start", float(info["demo_start"]))]
         entropy = getattr(self.model, "last_policy_entropy", None)  # the demonstration-aware SAC's, once it has trained

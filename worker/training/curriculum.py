@@ -108,3 +108,19 @@ class ClearanceSchedule(gym.Wrapper):
     def close(self) -> None:
         self._start.close()
         self._target.close()
+
+
+class EndOnPress(gym.Wrapper):
+    """``terminate_on_press`` (a run option): a training episode ends at the first step that is inserted with a
+    contact at or past the physical bound (``info["penetration_mm"]`` >= half the clearance of the env in use),
+    the step at which the evaluation's rule makes the episode's physical success impossible. With
+    ``physical_reward`` that step's reward is 0 and, terminal, it bootstraps nothing: the press costs the whole
+    value of the inserted state it came from, where a stateless per-step reward costs one step of it (a press
+    that lets go again is paid as a gentle insertion from the next step on). Every step's info says whether it
+    ended the episode so (``pressed``). Only training episodes: evaluations and demonstrations run to the end."""
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        bound_mm = 1000.0 * self.env.unwrapped.task.max_physical_penetration_m  # the env in use (a curriculum's)
+        pressed = bool(info["is_success"]) and float(info["penetration_mm"]) >= bound_mm
+        return obs, reward, terminated or pressed, truncated, {**info, "pressed": pressed}

@@ -36,7 +36,7 @@ from worker.training.callbacks import (
     evaluate_policy_success,
 )
 from jobs.config import Preset, SacSettings, TrainConfig
-from worker.training.curriculum import ClearanceSchedule, StartSpreadCurriculum
+from worker.training.curriculum import ClearanceSchedule, EndOnPress, StartSpreadCurriculum
 from worker.training.demo_sac import CountingSAC, DemoPolicy, DemoSAC, NormalizingExtractor
 from worker.training.demo_starts import DemoStarts
 from worker.training.demonstrations import (
@@ -257,8 +257,8 @@ def _remaining_env_steps(preset: Preset, model, counters) -> int:
 
 @dataclasses.dataclass
 class _RunEnvs:
-    """A run's two envs: the training env (wrapped by the clearance and start-spread curricula and the
-    demonstration starts where the config asks) and the evaluation env (always the run's own: its clearance,
+    """A run's two envs: the training env (wrapped by the clearance and start-spread curricula, the end at a
+    press and the demonstration starts where the config asks) and the evaluation env (always the run's own: its clearance,
     the full start spread)."""
 
     train: gym.Env
@@ -273,6 +273,8 @@ class _RunEnvs:
         curriculum = demo_starts = clearance = None
         if config.clearance_mm_start is not None:
             env = clearance = ClearanceSchedule(make_env(config, preset, config.clearance_mm_start), env)
+        if config.terminate_on_press:
+            env = EndOnPress(env)
         if config.curriculum == "start_spread":
             env = curriculum = StartSpreadCurriculum(env, target=config.initial_offset)
         if config.demo_starts > 0:
