@@ -197,3 +197,26 @@ def test_report_sweep_csv_holds_the_per_episode_series(tmp_path):
         rows = {(r["name"], int(r["env_steps"])): float(r["value"]) for r in csv.DictReader(f)}
     assert rows == {("eval/physical_success_rate", 10): 0.5, ("train/episode_success", 4): 1.0,
                     ("train/policy_entropy", 4): -13.5, ("train/source_action_gap", 4): 0.03}
+
+
+def test_press_timing_counts_the_presses_while_inserted_and_runs_on_a_real_run(tmp_path):
+    """A press counts only while inserted and at or past the bound; the reward is the inserted steps below it; the
+    press's times are from the first insertion. Then the script on a smoke run's model in the 0.5 mm hole."""
+    press_timing = _script("press_timing")
+    inserted = [False, False, True, True, True, True, False, True]
+    depth = [0.9, 0.1, 0.1, 0.30, 0.25, 0.1, 0.5, 0.2]  # the 0.9 and 0.5 are not inserted: no press
+    row = press_timing.summarize_episode(inserted, depth, bound_mm=0.25, physical=False)
+    assert row == {"physical": False, "inserted_at_end": True, "first_inserted": 2, "inserted_steps": 5,
+                   "pressed_steps": 2, "first_press_after": 1, "last_press_after": 2, "deepest_inserted_mm": 0.3,
+                   "reward": 3}
+    never = press_timing.summarize_episode([False, False], [0.4, 0.0], bound_mm=0.25, physical=False)
+    assert (never["first_inserted"], never["pressed_steps"], never["reward"], never["first_press_after"]) == (None, 0, 0, None)
+
+    run = tmp_path / "run"
+    train(TrainConfig(action_space="joint_position", clearance_mm=2.0, seed=0, preset="smoke", epochs=2), run)
+    command = [sys.executable, str(ROOT / "scripts" / "press_timing.py"), str(run), "--checkpoint", "final",
+               "--episodes", "2", "--clearance-mm", "0.5"]
+    out = subprocess.run(command, capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    assert "bound 0.25 mm" in out.stdout and "'clearance_mm': 0.5" in out.stdout
+    assert "2 episodes: physical 0, inserted at the end but not physical 0" in out.stdout
