@@ -15,43 +15,30 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
-import torch
-from stable_baselines3 import SAC
 
 import envs
 from app.services.study_report import wilson
 from envs.oracle import InsertionOracle
-from jobs.artifacts import RunLayout
+from worker.training.probe import add_run_arguments, load_run
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("run", type=Path)
-    parser.add_argument("--checkpoint", default="best", choices=["best", "latest", "final"])
-    parser.add_argument("--episodes", type=int, default=50)
-    parser.add_argument("--seed", type=int, default=5_000_000, help="first episode seed (training and eval seeds differ)")
+    add_run_arguments(parser, episodes=50)
     parser.add_argument("--set", action="append", default=[], metavar="OPTION=VALUE")
     parser.add_argument("--stiffness", default="policy", choices=["policy", "nominal", "oracle"])
     args = parser.parse_args()
-    torch.set_num_threads(1)
-    layout = RunLayout(args.run)
-    record = json.loads(layout.config.read_text())
-    cfg, preset = record["config"], record["preset"]
-    options = {
-        k: cfg[k] for k in ("action_space", "clearance_mm", "initial_offset", "disturbance_n", "peg_offset_mm", "cartesian_orientation",
-                  "joint_target") if k in cfg
-    }
+    run = load_run(args)
+    model, path, preset = run.model, run.model_path, run.preset
+    options = run.env_options(("action_space", "clearance_mm", "initial_offset", "disturbance_n", "peg_offset_mm",
+                               "cartesian_orientation", "joint_target"))
     options["terminate_on_success"] = preset["env"]["terminate_on_success"]
     for pair in args.set:
         key, _, raw = pair.partition("=")
         options[key] = json.loads(raw) if raw[:1].isdigit() or raw in ("true", "false") else raw
-    path = layout.checkpoint_model(args.checkpoint)
-    # Checkpoints name a HER buffer and would need an env to load; the policy alone is what is evaluated.
-    model = SAC.load(path, device="cpu", custom_objects={"replay_buffer_class": None, "replay_buffer_kwargs": {}, "buffer_size": 1})
     env = gym.make(envs.ENV_ID, max_episode_steps=preset["env"]["max_episode_steps"], **options)
     stiffness = env.unwrapped.stiffness_action_indices
     if args.stiffness != "policy" and not len(stiffness):

@@ -23,19 +23,15 @@ the state the policy ended in can be recovered from at all (the oracle is the on
 from __future__ import annotations
 
 import argparse
-import json
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
-import torch
-from stable_baselines3 import SAC
 
 import envs
 from app.services.study_report import wilson
 from envs.oracle import InsertionOracle
-from jobs.artifacts import RunLayout
 from worker.training.demonstrations import STATE_ONLY_ORACLE
+from worker.training.probe import add_run_arguments, load_run
 
 MOUTH_BAND_M = 0.020
 KINDS = ("inserted", "mouth", "beside", "away")
@@ -62,21 +58,14 @@ def classify(achieved_goal: np.ndarray, success: bool, geometry) -> tuple[str, f
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("run", type=Path)
-    parser.add_argument("--checkpoint", default="best", choices=["best", "latest", "final"])
-    parser.add_argument("--episodes", type=int, default=20)
-    parser.add_argument("--seed", type=int, default=5_000_000, help="first episode seed (training and eval seeds differ)")
+    add_run_arguments(parser, episodes=20)
     parser.add_argument("--handover", type=int, default=0, help="oracle steps after a failed episode (0: none)")
     args = parser.parse_args()
-    torch.set_num_threads(1)
-    layout = RunLayout(args.run)
-    record = json.loads(layout.config.read_text())
-    cfg, preset = record["config"], record["preset"]
-    options = {k: cfg[k] for k in ("action_space", "clearance_mm", "initial_offset", "cartesian_orientation", "joint_target") if k in cfg}
+    run = load_run(args)
+    model, path, preset = run.model, run.model_path, run.preset
+    options = run.env_options(("action_space", "clearance_mm", "initial_offset", "cartesian_orientation", "joint_target"))
     options["terminate_on_success"] = False
     steps = preset["env"]["max_episode_steps"]
-    path = layout.checkpoint_model(args.checkpoint)
-    model = SAC.load(path, device="cpu", custom_objects={"replay_buffer_class": None, "replay_buffer_kwargs": {}, "buffer_size": 1})
     env = gym.make(envs.ENV_ID, max_episode_steps=steps + args.handover, **options)
     env_u = env.unwrapped
     peg, hole = env_u.arms

@@ -18,15 +18,12 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
-import torch
-from stable_baselines3 import SAC
 
 import envs
-from jobs.artifacts import RunLayout
+from worker.training.probe import add_run_arguments, load_run
 
 
 def summarize_episode(inserted, depth_mm, bound_mm: float, physical: bool) -> dict:
@@ -55,24 +52,15 @@ def _median(rows: list[dict], key: str) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("run", type=Path)
-    parser.add_argument("--checkpoint", default="best", choices=["best", "latest", "final"])
-    parser.add_argument("--episodes", type=int, default=20)
-    parser.add_argument("--seed", type=int, default=5_000_000, help="first episode seed (training and eval seeds differ)")
+    add_run_arguments(parser, episodes=20)
     parser.add_argument("--clearance-mm", type=float, default=None, help="the hole to evaluate in (default: the run's)")
     args = parser.parse_args()
-    torch.set_num_threads(1)
-    layout = RunLayout(args.run)
-    record = json.loads(layout.config.read_text())
-    cfg, preset = record["config"], record["preset"]
-    options = {k: cfg[k] for k in ("action_space", "clearance_mm", "initial_offset", "cartesian_orientation", "joint_target")
-               if k in cfg}
+    run = load_run(args)
+    model, path, preset = run.model, run.model_path, run.preset
+    options = run.env_options(("action_space", "clearance_mm", "initial_offset", "cartesian_orientation", "joint_target"))
     options["terminate_on_success"] = False  # to the episode limit: a press after the first insertion shows
     if args.clearance_mm is not None:
         options["clearance_mm"] = args.clearance_mm
-    path = layout.checkpoint_model(args.checkpoint)
-    # Checkpoints name a HER buffer and would need an env to load; the policy alone is what is run.
-    model = SAC.load(path, device="cpu", custom_objects={"replay_buffer_class": None, "replay_buffer_kwargs": {}, "buffer_size": 1})
     env = gym.make(envs.ENV_ID, max_episode_steps=preset["env"]["max_episode_steps"], **options)
     bound_mm = 1000.0 * env.unwrapped.task.max_physical_penetration_m
     rows = []

@@ -11,33 +11,24 @@ step, and for disturbances the mean end-effector offset the push caused (vs the 
 from __future__ import annotations
 
 import argparse
-import json
-from pathlib import Path
 
-import torch
-from stable_baselines3 import SAC
-
-from jobs.artifacts import RunLayout
 from jobs.config import TrainConfig
 from jobs.evaluation import EvaluationConfig
 from worker.training.evaluation import evaluate, make_eval_env, summarize
+from worker.training.probe import add_run_arguments, load_run
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("run", type=Path)
-    parser.add_argument("--checkpoint", default="best", choices=["best", "latest", "final"])
-    parser.add_argument("--episodes", type=int, default=10)
-    parser.add_argument("--seed", type=int, default=5_000_000)
+    add_run_arguments(parser, episodes=10)
     parser.add_argument("--forces", default="0,10,20,40")
     parser.add_argument("--offsets", default="0,1,2,4")
     args = parser.parse_args()
-    torch.set_num_threads(1)
-    layout = RunLayout(args.run)
-    config = TrainConfig.model_validate(json.loads(layout.config.read_text())["config"])
+    run = load_run(args)
+    model = run.model
+    config = TrainConfig.model_validate(run.config)
     preset = config.resolved_preset()
     env = make_eval_env({**config.env_options(), "disturbance_n": 0.0, "peg_offset_mm": 0.0}, preset.env.max_episode_steps)
-    model = SAC.load(layout.checkpoint_model(args.checkpoint), device="cpu", custom_objects={"replay_buffer_class": None, "replay_buffer_kwargs": {}, "buffer_size": 1})
     print(f"run {args.run} ({args.checkpoint}, {model.num_timesteps} env steps); {args.episodes} episodes per setting from seed {args.seed}")
     print(f"{'kind':<12}{'setting':>9}{'success':>9}{'first insertion':>17}{'EE offset mm':>14}")
     studies = [("standard", []), ("disturbance", [float(v) for v in args.forces.split(",")]),

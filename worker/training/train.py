@@ -307,7 +307,7 @@ def _start(config: TrainConfig, preset: Preset, envs: _RunEnvs, latest: Path, si
             # The labels depend on the policy that visited the states: they are checkpointed, not made again.
             model.attach_labels(_load_labels(latest))
         if init_model is not None and isinstance(model, DemoSAC):
-            model.attach_source(_load_source(init_model, model.device).actor)  # not in the checkpoint: its source's again
+            model.attach_source(load_policy(init_model, model.device).actor)  # not in the checkpoint: its source's again
     else:
         # No checkpoint yet (a first attempt that died before its first one): start from scratch,
         # and drop whatever points that attempt wrote (-1: its demonstration points at env step 0 too).
@@ -477,9 +477,11 @@ def _load_labels(latest: Path) -> LabelledStates:
                               f"delete {latest} to restart the run from scratch") from exc
 
 
-def _load_source(source: Path | str, device: str | torch.device) -> SAC:
-    """A fine-tune's source model, without its replay buffer's settings (it is never filled here)."""
-    return SAC.load(source, device=device,
+def load_policy(path: Path | str, device: str | torch.device = "cpu") -> SAC:
+    """A saved model without its replay buffer's settings: a checkpoint names a HER buffer, which would need an
+    env to load, and a fine-tune's source or a probe's model (worker/training/probe.py) only predicts (its buffer
+    is never filled)."""
+    return SAC.load(path, device=device,
                     custom_objects={"replay_buffer_class": None, "replay_buffer_kwargs": {}, "buffer_size": 1})
 
 
@@ -489,7 +491,7 @@ def initialise_from(model: SAC, source: Path | str, optimizers: bool = False) ->
     must have the same structure (else a ``ValueError`` naming the first difference). Its buffers are not taken;
     its optimisers' state (Adam's step counts and moment estimates) only with ``optimizers`` (``init_optimizers``),
     at ``model``'s own learning rate. Returns the source's env steps (``num_timesteps``)."""
-    saved = _load_source(source, model.device)
+    saved = load_policy(source, model.device)
     ours, theirs = model.policy.state_dict(), saved.policy.state_dict()
     for name in sorted(set(ours) | set(theirs)):
         if name not in ours or name not in theirs or ours[name].shape != theirs[name].shape:
