@@ -19,7 +19,8 @@ from pathlib import Path
 from typing import Any
 
 from dualarm.run_args import add_run_config_args, run_config_from_args
-from jobs.vocabulary import BUNDLE_MODELS, EVAL_KINDS, FINISHED, MODEL_CHOICES, STUDY_ENDED, STUDY_NAMES, JobStatus, StudyStatus
+from jobs.vocabulary import (BUNDLE_MODELS, EVAL_KINDS, FINISHED, IMPORT_UNFINISHED, MODEL_CHOICES, STUDY_ENDED, STUDY_NAMES,
+                             JobStatus, StudyStatus)
 
 CREATE_RETRIES = 4
 
@@ -283,13 +284,14 @@ def cmd_import(args) -> int:
     if not path.is_file():
         print(f"error: no file {path}", file=sys.stderr)
         return 2
-    row = client.upload("/api/imports", path, "application/gzip")
+    row = client.upload(f"/api/imports?unfinished={args.unfinished}", path, "application/gzip")
     summary = row["summary"]
     print(f"import {row['id']}: bundle {row['bundle_id']} from {row['source'].get('host')}"
           + (f", study {row['study_id']}" if row["study_id"] is not None else "")
           + f"; jobs (bundle -> here) {', '.join(f'{k} -> {v}' for k, v in row['job_ids'].items())}; "
           f"{summary['files']} files, {summary['bytes'] / 1e6:.1f} MB"
-          + (f"; queued again from the start: {', '.join(map(str, summary['requeued']))}" if summary["requeued"] else ""))
+          + (f"; queued again from the start: {', '.join(map(str, summary['requeued']))}" if summary["requeued"] else "")
+          + (f"; taken in cancelled: {', '.join(map(str, summary['cancelled']))}" if summary.get("cancelled") else ""))
     return 0
 
 
@@ -325,6 +327,9 @@ def _add_bundle_commands(sub, common) -> None:
 
     p = common(sub.add_parser("import", help="take in a bundle of dualarm export: its jobs get new ids here; unfinished ones are queued again"))
     p.add_argument("file")
+    p.add_argument("--unfinished", default="queue", choices=IMPORT_UNFINISHED,
+                   help="the bundle's unfinished jobs: queue them again from the start (default), or cancel them (a bundle "
+                        "taken in for its finished runs, e.g. a fine-tune's source: the import starts no work here)")
     p.set_defaults(func=_guard(cmd_import))
 
 

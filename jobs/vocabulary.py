@@ -86,6 +86,10 @@ GRID_KEYS = get_args(GridKey)
 
 BundleModels = Literal["needed", "all"]  # the models a bundle carries (app.services.bundles)
 BUNDLE_MODELS = get_args(BundleModels)
+# What an import does with a bundle's unfinished jobs: queue them from the start, or take them in cancelled
+# (a bundle brought in for its finished runs, e.g. a fine-tune's source, starts no work here).
+ImportUnfinished = Literal["queue", "cancel"]
+IMPORT_UNFINISHED = get_args(ImportUnfinished)
 
 ArtifactKind = Literal["model", "checkpoint_model", "replay_buffer", "counters", "best_model", "recording"]
 

@@ -8,7 +8,8 @@ rows (``app.services.bundles``).
 
 A finished job (succeeded, failed, cancelled) travels with its data: result, metric points, episodes,
 recordings, files. A job that had not finished (queued, or running where it was exported) travels as its
-request only: ``load`` queues it from the start, its partial data left behind.
+request only: ``load`` queues it from the start (or, with ``unfinished="cancel"``, adds it cancelled and
+the study with it, so that the import starts no work), its partial data left behind.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from sqlalchemy.orm import Session
 
 from jobs.artifacts import rekey
 from jobs.config import RUN_IDENTITY
-from jobs.vocabulary import FINISHED
+from jobs.vocabulary import FINISHED, ImportUnfinished, JobStatus
 from storage.job_rows import add_job
 from storage.models import Artifact, EvaluationEpisode, Import, Job, MetricPoint, RecordedEpisode, Study, UTCDateTime
 
@@ -112,14 +113,16 @@ def check_references(records: Records) -> None:
 
 
 def load(s: Session, records: Records, *, bundle_id: str, source: dict[str, Any], summary: dict[str, Any],
-         now: dt.datetime) -> Import:
+         now: dt.datetime, unfinished: ImportUnfinished = "queue") -> Import:
     """Add ``records`` to this database with new ids (``check_references`` first) and record the import;
-    ``AlreadyImported`` if bundle ``bundle_id`` was imported before. The caller's transaction holds it all."""
+    ``AlreadyImported`` if bundle ``bundle_id`` was imported before. The unfinished jobs are queued again, or
+    with ``unfinished="cancel"`` added cancelled (and a study that had any is cancelled too: nothing more is
+    queued for it). The caller's transaction holds it all."""
     earlier = s.scalars(select(Import).where(Import.bundle_id == bundle_id)).first()
     if earlier is not None:
         raise AlreadyImported(earlier)
     check_references(records)
-    study_id = None
+    study, study_id = None, None
     if records.study is not None:
         st = _times(Study, records.study)
         study = Study(name=st["name"], definition=st["definition"], spec=st["spec"], evaluations=st["evaluations"],
@@ -127,23 +130,26 @@ def load(s: Session, records: Records, *, bundle_id: str, source: dict[str, Any]
         s.add(study)
         s.flush()
         study_id = study.id
-    runs, evaluations, requeued = _load_jobs(s, records.jobs, study_id, now)
+    runs, evaluations, left = _load_jobs(s, records.jobs, study_id, now, unfinished)
+    if unfinished == "cancel" and left and study is not None and study.cancelled_at is None:
+        study.cancelled_at = now
     _load_data(s, records, runs, evaluations)
     row = Import(bundle_id=bundle_id, source=source, study_id=study_id, created_at=now,
                  job_ids={str(old): new for old, new in sorted({**runs, **evaluations}.items())},
-                 summary={**summary, "requeued": requeued})
+                 summary={**summary, "unfinished": unfinished, "requeued": left if unfinished == "queue" else [],
+                          "cancelled": left if unfinished == "cancel" else []})
     s.add(row)
     s.flush()
     return row
 
 
-def _load_jobs(s: Session, rows: list[dict[str, Any]], study_id: int | None,
-               now: dt.datetime) -> tuple[dict[int, int], dict[int, int], list[int]]:
+def _load_jobs(s: Session, rows: list[dict[str, Any]], study_id: int | None, now: dt.datetime,
+               unfinished: ImportUnfinished) -> tuple[dict[int, int], dict[int, int], list[int]]:
     """The jobs, each through ``add_job`` (a finished one then given its state as it was): the new ids of
-    the runs and of the evaluations (old -> new), and those queued again."""
+    the runs and of the evaluations (old -> new), and of the unfinished ones (queued again, or cancelled)."""
     runs: dict[int, int] = {}
     evaluations: dict[int, int] = {}
-    requeued: list[int] = []
+    left: list[int] = []
     for row in sorted(rows, key=lambda j: (j["kind"] != "train", j["id"])):  # runs first: evaluations name them
         j = _times(Job, row)
         config = dict(j["config"])
@@ -162,9 +168,11 @@ def _load_jobs(s: Session, rows: list[dict[str, Any]], study_id: int | None,
             if job.result and job.result.get("model_key"):
                 job.result = {**job.result, "model_key": rekey(job.result["model_key"], runs, evaluations)}
         else:
-            requeued.append(job.id)
+            if unfinished == "cancel":
+                job.status, job.finished_at = JobStatus.CANCELLED.value, now
+            left.append(job.id)
     s.flush()
-    return runs, evaluations, requeued
+    return runs, evaluations, left
 
 
 def _load_data(s: Session, records: Records, runs: dict[int, int], evaluations: dict[int, int]) -> None:

@@ -13,12 +13,14 @@ from app.deps import READ, WRITE, JobId, Svc
 from app.errors import responses
 from app.schemas import ImportOut
 from app.services.bundles import MEDIA_TYPE
-from jobs.vocabulary import BundleModels
+from jobs.vocabulary import BundleModels, ImportUnfinished
 
 router = APIRouter(tags=["bundles"])
 SPOOL_BYTES = 16 << 20  # an upload this large stays in memory; a larger one goes to a temporary file
 MODELS = Query("needed", description="needed: the models the evaluations still queued will read; all: every run's final "
                                      "and best model (4.0 MB each with the demos preset's 2 x 256 networks)")
+UNFINISHED = Query("queue", description="the bundle's unfinished jobs: queue (again, from the start) or cancel (taken "
+                                        "in cancelled, their study too: the import starts no work here)")
 BUNDLE = {200: {"content": {MEDIA_TYPE: {}}, "description": "the bundle (a gzipped tar: manifest.json, records/, files/)"}}
 
 
@@ -41,14 +43,14 @@ def run_bundle(run_id: JobId, svc: Svc, models: BundleModels = MODELS):
 
 @router.post("/api/imports", status_code=201, response_model=ImportOut, dependencies=WRITE, responses=responses(401, 409),
              openapi_extra={"requestBody": {"required": True, "content": {MEDIA_TYPE: {"schema": {"type": "string", "format": "binary"}}}}})
-async def import_bundle(request: Request, svc: Svc):
+async def import_bundle(request: Request, svc: Svc, unfinished: ImportUnfinished = UNFINISHED):
     """Take in a bundle (the body: the file as it was exported). 201 with the ids its jobs got here; 409 if it
     was imported before; 422 naming what is wrong with one that cannot be taken in (nothing is written then)."""
     with tempfile.SpooledTemporaryFile(max_size=SPOOL_BYTES) as f:
         async for chunk in request.stream():
             f.write(chunk)
         f.seek(0)
-        return await run_in_threadpool(svc.bundles.import_bundle, f)
+        return await run_in_threadpool(svc.bundles.import_bundle, f, unfinished)
 
 
 @router.get("/api/imports", response_model=list[ImportOut], dependencies=READ, responses=responses(401))

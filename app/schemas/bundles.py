@@ -18,4 +18,5 @@ class ImportOut(_Out):
     study_id: int | None = Field(description="the study it brought, under its id here; None for a bundle of runs")
     job_ids: dict[str, int] = Field(description="each job's id in the bundle -> its id here")
     summary: dict[str, Any] = Field(description="what it held: of (the study or runs exported), models, counts "
-                                    "(rows per table), files, bytes, requeued (the jobs queued again from the start)")
+                                    "(rows per table), files, bytes, unfinished (queue or cancel, as asked), requeued "
+                                    "(the jobs queued again from the start), cancelled (those taken in cancelled)")

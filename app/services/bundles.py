@@ -9,7 +9,7 @@ A bundle is a gzipped tar:
 - ``files/<key>``: each file of a finished job that travels (``jobs.artifacts.travels``).
 
 What travels: every finished job with its data; every unfinished job as its request (queued again from the
-start where it is imported); of the models, ``needed`` carries those that the evaluations still queued will
+start where it is imported, or taken in cancelled where the import asks so); of the models, ``needed`` carries those that the evaluations still queued will
 read, ``all`` every run's final and best model. An import checks the whole bundle (format, version, checksums,
 each job's config against this version's rules, the references between its rows) before it writes anything,
 then adds it in one transaction: a bundle that is refused leaves nothing behind.
@@ -35,7 +35,7 @@ from sqlalchemy import select
 from app.services.errors import Conflict, NotFound
 from jobs.artifacts import evaluation_model, evaluation_prefix, rekey, run_prefix, travels
 from jobs.validation import InvalidInput, validate_evaluation_config, validate_train_config
-from jobs.vocabulary import BUNDLE_MODELS, FINISHED, BundleModels
+from jobs.vocabulary import BUNDLE_MODELS, FINISHED, BundleModels, ImportUnfinished
 from storage import bundles
 from storage.artifacts import LocalArtifactStore
 from storage.db import Database
@@ -132,9 +132,10 @@ class BundleService:
 
     # --- import ----------------------------------------------------------------------------------------
 
-    def import_bundle(self, data: IO[bytes]) -> dict[str, Any]:
-        """Take in the bundle read from ``data``: what was imported (``import_out``). A 422 naming what is
-        wrong with a bundle that cannot be taken in, a 409 for one taken in before; nothing is written then."""
+    def import_bundle(self, data: IO[bytes], unfinished: ImportUnfinished = "queue") -> dict[str, Any]:
+        """Take in the bundle read from ``data``: what was imported (``import_out``). Its unfinished jobs are
+        queued again, or taken in cancelled (``unfinished="cancel"``). A 422 naming what is wrong with a bundle
+        that cannot be taken in, a 409 for one taken in before; nothing is written then."""
         with tempfile.TemporaryDirectory(prefix="dualarm-import-") as tmpdir:
             root = Path(tmpdir)
             manifest, records = _unpack(data, root)
@@ -145,7 +146,7 @@ class BundleService:
                 with self.db.transaction() as s:
                     try:
                         row = bundles.load(s, records, bundle_id=manifest["bundle_id"], source=manifest["source"],
-                                           summary=summary, now=utcnow())
+                                           summary=summary, now=utcnow(), unfinished=unfinished)
                     except bundles.AlreadyImported as exc:
                         raise Conflict(f"{exc}: its jobs are {_ids_text(exc.row.job_ids)}") from None
                     except (ValueError, KeyError) as exc:

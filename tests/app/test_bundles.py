@@ -104,8 +104,32 @@ def test_an_unfinished_run_travels_as_its_request_and_is_queued_again(fresh, tmp
     with TestClient(create_app(make_settings(tmp_path / "other"))) as other:
         row = _import(other, data)
         new = other.get(f"/api/runs/{row['job_ids'][str(run['id'])]}").json()
-        assert row["summary"]["requeued"] == [new["id"]]
+        assert row["summary"]["requeued"] == [new["id"]] and row["summary"]["cancelled"] == []
         assert new["status"] == "queued" and new["config"] == run["config"] and new["timesteps_done"] == 0
+
+
+
+def test_an_import_that_cancels_the_unfinished_queues_nothing_and_cancels_their_study(fresh, tmp_path):
+    run = fresh.post("/api/runs", json=SMOKE).json()
+    study = fresh.post("/api/studies", json={"study": "smoke", "name": "to carry", "overrides": {"grid": {"seed": [5]}}})
+    assert study.status_code == 201, study.text
+    study = study.json()
+    run_bundle = _bundle(fresh, f"/api/runs/{run['id']}/bundle")
+    study_bundle = _bundle(fresh, f"/api/studies/{study['id']}/bundle")
+    with TestClient(create_app(make_settings(tmp_path / "other"))) as other:
+        r = other.post("/api/imports?unfinished=later", content=run_bundle, headers={"content-type": "application/gzip"})
+        assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["query", "unfinished"], r.text
+        assert other.get("/api/imports").json() == []  # nothing taken in
+        row = other.post("/api/imports?unfinished=cancel", content=run_bundle, headers={"content-type": "application/gzip"}).json()
+        new = other.get(f"/api/runs/{row['job_ids'][str(run['id'])]}").json()
+        assert row["summary"]["cancelled"] == [new["id"]] and row["summary"]["requeued"] == []
+        assert new["status"] == "cancelled" and new["config"] == run["config"] and new["finished_at"] is not None
+        row = other.post("/api/imports?unfinished=cancel", content=study_bundle, headers={"content-type": "application/gzip"}).json()
+        here = other.get(f"/api/studies/{row['study_id']}").json()
+        assert here["status"] == "cancelled" and here["cancelled_at"] is not None
+        assert len(here["run_ids"]) == len(study["run_ids"]) and sorted(row["summary"]["cancelled"]) == sorted(here["run_ids"])
+        assert {other.get(f"/api/runs/{i}").json()["status"] for i in here["run_ids"]} == {"cancelled"}
+        assert [r for r in other.get("/api/runs").json()["items"] if r["status"] == "queued"] == []
 
 
 def _damaged(data: bytes):

@@ -126,6 +126,17 @@ def test_the_client_commands_and_their_exit_codes(live_server):
     assert out.returncode == 0 and re.match(r"sweep \d+: 2 runs queued", out.stdout), out.stderr
     out = _cli(url, "cancel", str(run_id))
     assert out.returncode == 0 and f"run {run_id}: cancelled" in out.stdout
+    # a bundle taken in for its finished runs: its queued run comes in cancelled, and nothing is queued
+    out = _cli(url, "submit", "--action-space", "joint_position", "--clearance-mm", "2", "--seed", "6", "--preset", "smoke")
+    queued = int(re.match(r"run (\d+) queued", out.stdout).group(1))
+    out = _cli(url, "export", "run", str(queued), "--out", str(tmp / "queued.tar.gz"))
+    assert out.returncode == 0, out.stderr
+    out = _cli(url, "import", str(tmp / "queued.tar.gz"), "--unfinished", "later")
+    assert out.returncode == 2 and "--unfinished: invalid choice: 'later'" in out.stderr
+    out = _cli(url, "import", str(tmp / "queued.tar.gz"), "--unfinished", "cancel")
+    copy = int(re.search(rf"jobs \(bundle -> here\) {queued} -> (\d+);", out.stdout).group(1))
+    assert out.returncode == 0 and out.stdout.strip().endswith(f"taken in cancelled: {copy}") and "queued again" not in out.stdout
+    assert json.loads(_cli(url, "show", str(copy)).stdout)["status"] == "cancelled"
     # 2: the server refused the request, and says why
     out = _cli(url, "submit", "--action-space", "joint_position", "--clearance-mm", "99", "--seed", "0")
     assert out.returncode == 2 and "clearance_mm" in out.stderr
