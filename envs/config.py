@@ -25,6 +25,7 @@ JOINT_TARGETS = get_args(JointTarget)
 CLEARANCE_MM_MAX = 10.0
 INITIAL_OFFSET_MAX = 1.0
 PEG_OFFSET_MM_MAX = 50.0
+PRESS_PENALTY_MAX = 10.0
 DISTURBANCE_N_MAX = 1000.0
 
 # Options that reset(options=...) accepts; the rest fix the scene and need a new env.
@@ -50,6 +51,9 @@ class EnvConfig:
         (``PegInHoleTask.max_physical_penetration_m``: half the clearance), so that pressing into the wall while
         inserted earns nothing; ``compute_reward`` then reads ``info["penetration_mm"]`` (HER must keep each
         transition's info). Off: the paper's reward, on the pose alone.
+    press_penalty: with ``physical_reward``, the reward of an inserted step whose deepest contact reached the
+        physical bound is ``-press_penalty`` instead of 0.0 (0 = none; at most 10): a press costs more than the
+        one step it did not earn.
     joint_target: for ``joint_position``: ``absolute`` (the paper: the action is the desired joint
         configuration, ``q_home + 1.0 rad * a``) | ``delta`` (a change of the current one, ``q + 0.05 rad * a``;
         not the paper's). Ignored by the Cartesian spaces.
@@ -66,6 +70,7 @@ class EnvConfig:
     cartesian_orientation: str = "action"
     joint_target: str = "absolute"
     physical_reward: bool = False
+    press_penalty: float = 0.0
 
     def __post_init__(self) -> None:
         _check_choice("action_space", self.action_space, ACTION_SPACES)
@@ -77,6 +82,10 @@ class EnvConfig:
         _check_bool("terminate_on_success", self.terminate_on_success)
         _check_bool("record", self.record)
         _check_bool("physical_reward", self.physical_reward)
+        _check_range("press_penalty", self.press_penalty, 0.0, PRESS_PENALTY_MAX)
+        if self.press_penalty > 0 and not self.physical_reward:
+            raise ValueError(f"press_penalty={self.press_penalty:g} needs physical_reward=True (a press is an inserted "
+                             "step whose contact reached the physical bound; got False)")
         _check_choice("cartesian_orientation", self.cartesian_orientation, CARTESIAN_ORIENTATIONS)
         _check_choice("joint_target", self.joint_target, JOINT_TARGETS)
         if self.cartesian_orientation == "fixed" and self.action_space == "joint_position":
@@ -85,7 +94,7 @@ class EnvConfig:
                 "(got action_space 'joint_position')"
             )
         # Store plain floats so that configs compare and serialise the same whatever number type came in.
-        for name in ("clearance_mm", "initial_offset", "disturbance_n", "peg_offset_mm"):
+        for name in ("clearance_mm", "initial_offset", "disturbance_n", "peg_offset_mm", "press_penalty"):
             object.__setattr__(self, name, float(getattr(self, name)))
 
     def with_episode_options(self, options: dict[str, Any] | None) -> EnvConfig:

@@ -79,7 +79,7 @@ class DualArmPegInHoleEnv(gym.Env):
     Action: ``[peg arm action, hole arm action]`` in [-1, 1] (values outside are clipped), each sized by
     its controller: 7 (joint_position), 6 (cartesian_impedance), 12 (variable_impedance).
     Reward: 1.0 on success else 0.0 (with ``physical_reward``, 0.0 also where the step's deepest contact reached
-    half the clearance). Terminates on success if ``terminate_on_success``; the 400-step
+    half the clearance, or ``-press_penalty`` there). Terminates on success if ``terminate_on_success``; the 400-step
     limit is the registered TimeLimit.
     """
 
@@ -211,7 +211,8 @@ class DualArmPegInHoleEnv(gym.Env):
         info = self._info(obs["achieved_goal"], penetration_m=penetration, disturbance_active=disturbed, success=inserted)
         success = info["is_success"]
         # compute_reward's value for this step's goals and info, without the goal distance once more:
-        reward = self.task.sparse_reward(success, penetration if self.config.physical_reward else None)
+        reward = self.task.sparse_reward(success, penetration if self.config.physical_reward else None,
+                                         self.config.press_penalty)
         terminated = success and self.episode_config.terminate_on_success
         if self._recorder is not None:
             self._record_frame()
@@ -231,10 +232,10 @@ class DualArmPegInHoleEnv(gym.Env):
     def compute_reward(self, achieved_goal, desired_goal, info=None) -> np.ndarray | float:
         """The task's sparse reward (stateless, vectorised: HER relabels with it); with ``physical_reward``, also
         0.0 where the transition's deepest contact (``info["penetration_mm"]``, one info per goal) reached the
-        physical bound. Without ``physical_reward`` the infos are ignored."""
+        physical bound (``-press_penalty`` there with that option). Without ``physical_reward`` the infos are ignored."""
         success = self.task.is_success(achieved_goal, desired_goal)
         depth_m = _penetrations_m(info, np.shape(success)) if self.config.physical_reward else None
-        return self.task.sparse_reward(success, depth_m)
+        return self.task.sparse_reward(success, depth_m, self.config.press_penalty)
 
     def joint_state(self) -> dict[str, np.ndarray]:
         """Both arms' joint positions and velocities now (``{"q": (2, 7), "qd": (2, 7)}``, peg arm first): what

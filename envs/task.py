@@ -65,12 +65,14 @@ class PegInHoleTask:
         inputs (6,) give a float, inputs (n, 6) give an array (n,). ``info`` is ignored."""
         return self.sparse_reward(self.is_success(achieved_goal, desired_goal))
 
-    def sparse_reward(self, success, depth_m=None) -> np.ndarray | float:
+    def sparse_reward(self, success, depth_m=None, press_penalty: float = 0.0) -> np.ndarray | float:
         """The reward of given successes: 1.0 where inserted, else 0.0; where the contact depths (m, shaped like
-        ``success``) are given, also 0.0 where they reached the physical bound. A float for one, else float32."""
+        ``success``) are given, ``-press_penalty`` (0.0 by default) where an inserted one reached the physical
+        bound. A float for one, else float32."""
         reward = np.asarray(success, dtype=np.float32)
         if depth_m is not None:
-            reward = reward * (np.asarray(depth_m) < self.max_physical_penetration_m)
+            pressed = np.asarray(depth_m) >= self.max_physical_penetration_m
+            reward = reward * (1.0 - pressed * (1.0 + press_penalty))
         return float(reward) if reward.ndim == 0 else reward.astype(np.float32)
 
     # --- evaluation knobs ------------------------------------------------------------------------

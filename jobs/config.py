@@ -281,6 +281,12 @@ class TrainConfig(_Strict):
                     "reaches the physical bound (the step that makes the evaluation's physical success impossible), "
                     "so that a press earns nothing after it either; evaluations and demonstrations run to the end",
     )
+    press_penalty: float = Field(
+        default=0.0, ge=0.0, le=10.0,
+        description="needs physical_reward: the reward of an inserted step whose deepest contact reached the physical "
+                    "bound is -press_penalty instead of 0 (HER's relabelled rewards too), so that a press costs more "
+                    "than the one step it did not earn; 0: none",
+    )
     clearance_mm_start: float | None = Field(
         default=None, gt=0.0, le=CLEARANCE_MM_MAX,
         description="a clearance curriculum: train in this wider hole until an evaluation (at clearance_mm, as always) "
@@ -573,6 +579,7 @@ _NAME_MARKS = {
     "q_filter": lambda v: "noqfilter",
     "physical_reward": lambda v: "physrew",
     "terminate_on_press": lambda v: "endpress",
+    "press_penalty": lambda v: f"presspen{v:g}",
     "clearance_mm_start": lambda v: f"from{v:g}mm",
     "clearance_switch_at": lambda v: f"at{v:g}",
     "init_from_run": lambda v: f"init{v}",

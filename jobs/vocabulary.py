@@ -79,7 +79,7 @@ RunSort = Literal[tuple(RUN_SORT_COLUMNS) + tuple(f"-{c}" for c in RUN_SORT_COLU
 GridKey = Literal["action_space", "clearance_mm", "seed", "preset", "initial_offset", "disturbance_n", "peg_offset_mm",
                   "cartesian_orientation", "joint_target", "demonstrations", "curriculum", "demo_batch_share",
                   "bc_weight", "bc_on_samples", "bc_pretrain_steps", "dagger_rounds", "dagger_episodes", "demo_starts", "critic_layer_norm", "normalize_observations", "joint_residual", "q_filter", "physical_reward",
-                  "terminate_on_press",
+                  "terminate_on_press", "press_penalty",
                   "clearance_mm_start", "clearance_switch_at", "init_from_run", "init_from_model",
                   "init_optimizers", "actor_freeze_steps", "anchor_weight"]
 GRID_KEYS = get_args(GridKey)

@@ -109,7 +109,7 @@ def fmt(v, spec: str = ".2f", none: str = "-") -> str:
 # The options recipe() describes in its own words (or that are the run's identity, budget or overrides).
 _DESCRIBED = {*RUN_IDENTITY, "total_timesteps", "epochs", "overrides", "demonstrations", "curriculum", "demo_batch_share",
               "bc_weight", "q_filter", "bc_on_samples", "bc_pretrain_steps", "dagger_rounds", "dagger_episodes",
-              "demo_starts", "critic_layer_norm", "normalize_observations", "joint_residual", "physical_reward", "terminate_on_press",
+              "demo_starts", "critic_layer_norm", "normalize_observations", "joint_residual", "physical_reward", "terminate_on_press", "press_penalty",
               "init_from_run", "init_from_model", "init_optimizers", "actor_freeze_steps", "anchor_weight", "clearance_mm_start",
               "clearance_switch_at"}
 
@@ -141,6 +141,8 @@ def recipe(cfg: dict) -> str:
         parts.append("physical reward")
     if cfg.get("terminate_on_press"):
         parts.append("episodes end at a press")
+    if cfg.get("press_penalty"):
+        parts.append(f"press penalty {cfg['press_penalty']:g}")
     if cfg.get("init_from_run") is not None:
         parts.append(f"fine-tune of run {cfg['init_from_run']} ({cfg.get('init_from_model', 'best')} model"
                      + (", its optimisers' state)" if cfg.get("init_optimizers") else ")"))

@@ -63,7 +63,7 @@ def test_every_field_is_an_option_and_each_value_comes_through():
                "demo_batch_share": 0.3, "bc_weight": 2.0, "q_filter": False, "bc_on_samples": True, "bc_pretrain_steps": 5,
                "dagger_rounds": 2, "dagger_episodes": 4, "demo_starts": 0.1,
                "critic_layer_norm": True, "normalize_observations": True, "joint_residual": True,
-               "physical_reward": True, "terminate_on_press": True, "clearance_mm_start": 2.0, "clearance_switch_at": 0.8,
+               "physical_reward": True, "terminate_on_press": True, "press_penalty": 2.0, "clearance_mm_start": 2.0, "clearance_switch_at": 0.8,
                "init_from_run": 3, "init_from_model": "final", "init_optimizers": True,
                "actor_freeze_steps": 5, "anchor_weight": 2.0}
     assert set(changed) == FIELDS - {"overrides", "epochs"}, "give the new field a value here"

@@ -383,21 +383,30 @@ def test_physical_reward_needs_the_contact_to_stay_under_half_the_clearance(make
     assert physical.unwrapped.compute_reward(achieved, desired, infos).tolist() == [1.0, 0.0, 0.0, 0.0]
     assert plain.unwrapped.compute_reward(achieved, desired, infos).tolist() == [1.0, 1.0, 1.0, 0.0]
     assert physical.unwrapped.compute_reward(desired[0], desired[0], {"penetration_mm": 0.2}) == 1.0
+    penalised = make_env(clearance_mm=0.5, physical_reward=True, press_penalty=2.0)
+    assert penalised.unwrapped.compute_reward(achieved, desired, infos).tolist() == [1.0, -2.0, -2.0, 0.0]
+    assert penalised.unwrapped.compute_reward(desired[0], desired[0], {"penetration_mm": 0.3}) == -2.0
     for bad in (None, [{}] * 4, [{"penetration_mm": 0.0}] * 3):
         with pytest.raises(ValueError, match="physical_reward=True: compute_reward needs each transition's info"):
             physical.unwrapped.compute_reward(achieved, desired, bad)
     with pytest.raises(ValueError, match="physical_reward must be true or false"):
         make_env(physical_reward=1)
+    with pytest.raises(ValueError, match=r"press_penalty=1 needs physical_reward=True"):
+        make_env(press_penalty=1.0)
+    with pytest.raises(ValueError, match=r"press_penalty must be a number >= 0 and <= 10"):
+        make_env(physical_reward=True, press_penalty=11.0)
 
 
-def test_physical_reward_is_zero_while_a_pushed_peg_sinks_into_the_wall(make_env):
+@pytest.mark.parametrize("press_penalty", [0.0, 3.0])
+def test_physical_reward_is_zero_while_a_pushed_peg_sinks_into_the_wall(make_env, press_penalty):
     """Real contacts: the oracle inserts at 0.3 mm (bound 0.15 mm), then the peg arm's shoulder target is led 0.1
     rad past the oracle's, pressing the peg into the wall; the inserted steps with a contact at or past the bound
-    earn 0.0 with ``physical_reward`` (each step's reward is ``compute_reward`` of its own goals and info), the
-    gentle inserted steps 1.0."""
+    earn 0.0 with ``physical_reward`` (-3.0 with ``press_penalty`` 3; each step's reward is ``compute_reward`` of
+    its own goals and info), the gentle inserted steps 1.0."""
     from envs.oracle import InsertionOracle
 
-    env = make_env(action_space="joint_position", clearance_mm=0.3, terminate_on_success=False, physical_reward=True)
+    env = make_env(action_space="joint_position", clearance_mm=0.3, terminate_on_success=False, physical_reward=True,
+                   press_penalty=press_penalty)
     env.reset(seed=1)
     oracle = InsertionOracle(env)
     oracle.reset()
@@ -412,4 +421,4 @@ def test_physical_reward_is_zero_while_a_pushed_peg_sinks_into_the_wall(make_env
             inserted_at = step if inserted_at is None else inserted_at
             rewards["deep" if info["penetration_mm"] >= 0.15 else "gentle"].append(reward)
     assert len(rewards["gentle"]) > 20 and set(rewards["gentle"]) == {1.0}
-    assert len(rewards["deep"]) > 20 and set(rewards["deep"]) == {0.0}
+    assert len(rewards["deep"]) > 20 and set(rewards["deep"]) == {-press_penalty}

@@ -642,6 +642,14 @@ def test_a_contact_buffer_relabels_with_the_depth_each_transition_had_and_checkp
         _inserted_episode(plain, env, [0.1] * 20)
         with pytest.raises(ValueError, match="needs each transition's info with 'penetration_mm'"):
             plain.sample(64)
+        penalised = gym_env(clearance_mm=0.5, physical_reward=True, press_penalty=2.0)
+        try:  # press_penalty: the relabelled pressed rows are -2.0, the gentle ones still 1.0
+            for depth, expected in ((0.1, 1.0), (0.3, -2.0)):
+                buf = _contact_buffer(penalised)
+                _inserted_episode(buf, penalised, [depth] * 20)
+                assert set(buf.sample(64).rewards.flatten().tolist()) == {expected}
+        finally:
+            penalised.close()
         replay_buffer.save_filled(plain, tmp_path / "plain.npz")
         with pytest.raises(ValueError, match="holds no penetration_mm per transition"):
             replay_buffer.load_filled(_contact_buffer(env), tmp_path / "plain.npz")
@@ -840,6 +848,9 @@ def test_a_clearance_curriculum_trains_wide_until_an_evaluation_inserts_enough(t
         ({"clearance_switch_at": 0.5}, "clearance_switch_at=0.5 needs clearance_mm_start"),
         ({"clearance_mm_start": 2.0, "clearance_switch_at": 0.0}, "greater than 0"),
         ({"physical_reward": "yes"}, "physical_reward"),
+        ({"press_penalty": 1.0}, "press_penalty=1 needs physical_reward=True"),
+        ({"physical_reward": True, "press_penalty": 11.0}, "less than or equal to 10"),
+        ({"physical_reward": True, "press_penalty": -1.0}, "greater than or equal to 0"),
     ],
 )
 def test_clearance_curriculum_and_physical_reward_errors_name_the_field(changes, message):
@@ -855,6 +866,7 @@ def test_a_clearance_curriculum_is_in_the_run_name():
     assert run_name(TrainConfig(**base, clearance_mm_start=2.0).model_dump()).endswith("-from2mm")
     assert run_name(TrainConfig(**base, clearance_mm_start=2.0, clearance_switch_at=0.8).model_dump()).endswith("-from2mm-at0.8")
     assert "from" not in run_name(TrainConfig(**base).model_dump())
+    assert run_name(TrainConfig(**base, physical_reward=True, press_penalty=2.0).model_dump()).endswith("-physrew-presspen2")
 
 
 # --- init_from_run: a fine-tune ----------------------------------------------------------------------------------

@@ -36,6 +36,7 @@ export async function render(root, { query: p }) {
       <label>joint residual (joint position) <input name="joint_residual" type="checkbox"></label>
       <label>physical reward (contact under half the clearance) <input name="physical_reward" type="checkbox"></label>
       <label>... training episodes end at a press (needs the physical reward) <input name="terminate_on_press" type="checkbox"></label>
+      <label>... reward of a pressed step, negated (0-10, needs the physical reward) <input name="press_penalty" type="number" step="any" min="0" max="10"></label>
       <label>clearance curriculum: start at (mm, blank: none) <input name="clearance_mm_start" type="number" step="any"></label>
       <label>... switch at evaluation inserted share <input name="clearance_switch_at" type="number" step="any" min="0" max="1"></label>
       <label>fine-tune: start from run (id, blank: from scratch) <input name="init_from_run" type="number" min="1"></label>
