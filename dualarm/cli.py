@@ -152,7 +152,7 @@ def _train(args: argparse.Namespace) -> int:
         return 0
     print(
         f"done: {result.env_steps} env steps, {result.epochs} epochs, {result.gradient_steps} gradient steps, "
-        f"{result.wall_time_s / 60:.1f} min; best eval success {result.best_success_rate:.2f}, "
+        f"{result.wall_time_s / 60:.1f} min; best eval physical success {result.best_success_rate:.2f}, "
         f"final {result.final_success_rate}; model: {result.model_path}"
     )
     return 0

@@ -151,7 +151,7 @@ def cmd_submit(args) -> int:
         return 0
     run = _wait(client, f"/api/runs/{run['id']}", f"run {run['id']}")
     result = run.get("result") or {}
-    print(f"run {run['id']} {run['status']}: final eval success {result.get('final_success_rate')}, "
+    print(f"run {run['id']} {run['status']}: final eval physical success {result.get('final_success_rate')}, "
           f"best {result.get('best_success_rate')}, {result.get('env_steps')} env steps"
           + (f"\n{run['error']}" if run.get("error") else ""))
     return 0 if run["status"] == JobStatus.SUCCEEDED else 1

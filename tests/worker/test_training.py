@@ -807,13 +807,15 @@ def test_a_clearance_curriculum_trains_wide_until_an_evaluation_inserts_enough(t
     from worker.training import train as train_module
     from worker.training.callbacks import EvalOutcome
 
-    rates = iter([0.0, 0.8, 0.0, 0.0, 0.0])  # evaluations at epochs 2, 4, 6, 8 and 10 (the end)
+    rates = iter([0.0, 0.8, 0.0, 0.0, 0.6])  # evaluations at epochs 2, 4, 6, 8 and 10 (the end)
     monkeypatch.setattr(train_module, "evaluate_policy_success", lambda *a: EvalOutcome(
-        success_rate=(r := next(rates)), mean_episode_length=30.0, physical_success_rate=0.0, max_penetration_mm=0.0))
+        success_rate=(r := next(rates)), mean_episode_length=30.0, physical_success_rate=r / 2, max_penetration_mm=0.0))
     config = TrainConfig(**{**SMOKE, "clearance_mm": 0.5}, clearance_mm_start=2.0, clearance_switch_at=0.75)
     sink = ListSink()
-    train(config, tmp_path / "run", sink=sink)
-    # switched by the second evaluation (inserted 0.8 >= 0.75; its physical 0.0 does not matter): the episode then
+    result = train(config, tmp_path / "run", sink=sink)
+    # the run's best and final successes are both the physical ones (not the inserted 0.8 and 0.6)
+    assert (result.best_success_rate, result.final_success_rate) == (0.4, 0.3)
+    # switched by the second evaluation (inserted 0.8 >= 0.75; its physical 0.4 does not matter): the episode then
     # under way (epoch 5) was already reset into 2 mm, so the third evaluation (epoch 6) logs the first at 0.5 mm
     assert [p.value for p in sink.points if p.name == "train/clearance_mm"] == [2.0, 2.0, 0.5, 0.5, 0.5]
     counters = Counters.load(tmp_path / "run" / "checkpoints" / "latest" / "counters.json")

@@ -52,7 +52,10 @@ class RunState:
         self.sink, self.counters = sink, counters
         self._start, self._wall_offset = time.monotonic(), counters.wall_time_s
         self.stopped_by_request = False
+        # The last evaluation's: inserted (what the clearance curriculum switches on), and physical (the success
+        # that counts: the best model's choice, and the run's final success).
         self.last_success_rate: float | None = None
+        self.last_physical_success_rate: float | None = None
 
     def wall_time(self) -> float:
         return self._wall_offset + time.monotonic() - self._start
@@ -166,6 +169,7 @@ class PeriodicEvaluation(_EveryEpochs):
         state, c = self.state, self.state.counters
         outcome: EvalOutcome = self.evaluate(self.model)
         state.last_success_rate = outcome.success_rate
+        state.last_physical_success_rate = outcome.physical_success_rate
         c.last_eval_epoch = c.epoch
         state.sync(self.model)
         extra = self.extra_metrics() if self.extra_metrics else {}

@@ -383,7 +383,8 @@ def _finish(run_dir: Path, model: SAC, counters: Counters, hooks: TrainingCallba
     stopped = hooks.state.stopped_by_request
     if not stopped and counters.epoch > counters.last_eval_epoch:
         hooks.evaluation.run()
-    final_rate = None if stopped else hooks.state.last_success_rate
+    # physical, as best_success_rate is (inserted and never past the contact bound): one measure for both
+    final_rate = None if stopped else hooks.state.last_physical_success_rate
     hooks.checkpoints.run()  # the end (or the stop) is a checkpoint too: resume continues from here
     model_path = None
     if not stopped:

@@ -66,7 +66,7 @@ export async function render(root, { id }) {
         <dt>latest eval success</dt><dd id="latest-success">${fmt(r.latest_success_rate)}</dd>
         <dt>attempts</dt><dd>${r.attempts} of ${r.max_attempts}</dd>
         <dt>started / finished</dt><dd>${when(r.started_at)} / ${when(r.finished_at)} (${duration(r.duration_s)})</dd>
-        ${result.best_success_rate !== undefined ? html`<dt>best / final success</dt><dd>${fmt(result.best_success_rate)} / ${fmt(result.final_success_rate)}</dd>` : ""}
+        ${result.best_success_rate !== undefined ? html`<dt>best / final physical success</dt><dd>${fmt(result.best_success_rate)} / ${fmt(result.final_success_rate)}</dd>` : ""}
         <dt>ran with</dt><dd id="run-provenance">${r.provenance ? html`<code>${r.provenance.code}</code> · Python ${r.provenance.python} · torch ${r.provenance.torch} · SB3 ${r.provenance["stable-baselines3"]} · gymnasium ${r.provenance.gymnasium} · pybullet ${r.provenance.pybullet} · ${r.provenance.host} (${r.provenance.device}, ${r.provenance.torch_threads ?? "all"} torch threads)` : "not recorded (before it ran, or before provenance was recorded)"}</dd>
       </dl>
       ${r.error ? html`<pre class="error-box" id="run-error">${r.error}</pre>` : ""}
