@@ -130,7 +130,7 @@ def _wait(client: Client, path: str, label: str, poll_s: float = 2.0) -> dict:
         while True:
             bar.n = int(1000 * job["progress"])
             rate = job.get("latest_success_rate")
-            bar.set_postfix_str(f"{job['status']}" + (f", eval success {rate:.2f}" if rate is not None else ""))
+            bar.set_postfix_str(f"{job['status']}" + (f", eval physical success {rate:.2f}" if rate is not None else ""))
             bar.refresh()
             if job["status"] in FINISHED:
                 return job

@@ -18,7 +18,8 @@ from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError,
 
 from envs import EnvConfig
 from envs.config import (
-    CLEARANCE_MM_MAX, DISTURBANCE_N_MAX, INITIAL_OFFSET_MAX, PEG_OFFSET_MM_MAX, ActionSpace, CartesianOrientation, JointTarget,
+    CLEARANCE_MM_MAX, DISTURBANCE_N_MAX, INITIAL_OFFSET_MAX, PEG_OFFSET_MM_MAX, PRESS_PENALTY_MAX, ActionSpace,
+    CartesianOrientation, JointTarget,
 )
 from jobs.seeds import SEED_STRIDE
 from jobs.vocabulary import PRESET_NAMES, Curriculum, InitModel, PresetName
@@ -282,7 +283,7 @@ class TrainConfig(_Strict):
                     "so that a press earns nothing after it either; evaluations and demonstrations run to the end",
     )
     press_penalty: float = Field(
-        default=0.0, ge=0.0, le=10.0,
+        default=0.0, ge=0.0, le=PRESS_PENALTY_MAX,
         description="needs physical_reward: the reward of an inserted step whose deepest contact reached the physical "
                     "bound is -press_penalty instead of 0 (HER's relabelled rewards too), so that a press costs more "
                     "than the one step it did not earn; 0: none",

@@ -21,7 +21,9 @@ from storage import results
 from storage.db import OUTAGE_S, Database, retry_transient
 from worker.training.sinks import MetricPoint
 
-EVAL_SUCCESS = "eval/success_rate"
+# a run's latest success, as its best and final: the physical share (inserted, no contact deeper than the task
+# allows); at 0.5 mm the inserted share (``eval/success_rate``) overstates a policy that presses
+EVAL_SUCCESS = "eval/physical_success_rate"
 
 
 class DatabaseMetricSink:

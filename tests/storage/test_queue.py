@@ -248,9 +248,11 @@ def test_metric_sink_batches_and_never_stores_a_point_twice(db):
     sink.discard_after(4000)  # a resume from a checkpoint at 4000 env steps
     with db.read() as s:
         assert s.scalar(select(func.max(MetricPoint.env_steps)).where(MetricPoint.job_id == job_id)) == 4000
-    sink.write([Point("train/episode_length", 30.0, 4001, 4001, 1.0), Point("eval/success_rate", 0.7, 4001, 4001, 1.0)])
+    # an evaluation whose inserted share (0.7) is above its physical share (0.4): a run's latest success is physical
+    sink.write([Point("train/episode_length", 30.0, 4001, 4001, 1.0), Point("eval/success_rate", 0.7, 4001, 4001, 1.0),
+                Point("eval/physical_success_rate", 0.4, 4001, 4001, 1.0)])
     sink.flush()
-    assert queue.get_job(db, job_id).latest_success_rate == 0.7
+    assert queue.get_job(db, job_id).latest_success_rate == 0.4
     sink.write([Point("train/episode_length", 30.0, 4001, 4001, 1.0)])
     with pytest.raises(IntegrityError):
         sink.flush()  # the same point again is a bug, not silently dropped

@@ -63,7 +63,7 @@ export async function render(root, { id }) {
       <dl class="kv">
         <dt>status</dt><dd>${statusBadge(r.status)} ${r.cancel_requested && r.status === "running" ? "(stopping)" : ""}</dd>
         <dt>progress</dt><dd>${progressBar(r.progress)} ${r.timesteps_done} / ${r.total_timesteps ?? "?"} env steps</dd>
-        <dt>latest eval success</dt><dd id="latest-success">${fmt(r.latest_success_rate)}</dd>
+        <dt>latest eval physical success</dt><dd id="latest-success">${fmt(r.latest_success_rate)}</dd>
         <dt>attempts</dt><dd>${r.attempts} of ${r.max_attempts}</dd>
         <dt>started / finished</dt><dd>${when(r.started_at)} / ${when(r.finished_at)} (${duration(r.duration_s)})</dd>
         ${result.best_success_rate !== undefined ? html`<dt>best / final physical success</dt><dd>${fmt(result.best_success_rate)} / ${fmt(result.final_success_rate)}</dd>` : ""}

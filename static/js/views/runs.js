@@ -25,7 +25,7 @@ export async function render(root) {
     <table id="runs-table"><thead><tr>
       <th></th><th data-sort="id">id</th><th>name</th><th data-sort="action_space">action space</th><th data-sort="clearance_mm">clearance</th>
       <th data-sort="seed">seed</th><th data-sort="preset">preset</th><th data-sort="status">status</th><th data-sort="timesteps_done">progress</th>
-      <th data-sort="latest_success_rate">success</th><th data-sort="started_at">started</th><th>duration</th>
+      <th data-sort="latest_success_rate" title="the latest evaluation's physical success">success</th><th data-sort="started_at">started</th><th>duration</th>
     </tr></thead><tbody></tbody></table>`;
   root.querySelectorAll(".filters select, .filters input").forEach((el) =>
     el.addEventListener("change", () => { s[el.name] = el.value; s.offset = 0; load(); }));

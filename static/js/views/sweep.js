@@ -16,7 +16,7 @@ export async function render(root, { id }) {
       <dt>runs</dt><dd id="sweep-counts"></dd></dl></div>
     <div class="filters"><label>x-axis <select id="sw-x">${axisOptions(m)}</select></label></div>
     <div class="card"><h3>evaluation success rate, mean ± std over seeds</h3><div id="sweep-chart"></div></div>
-    <table id="sweep-runs"><thead><tr><th>id</th><th>name</th><th>status</th><th>progress</th><th>success</th></tr></thead><tbody></tbody></table>`;
+    <table id="sweep-runs"><thead><tr><th>id</th><th>name</th><th>status</th><th>progress</th><th title="the latest evaluation's physical success">success</th></tr></thead><tbody></tbody></table>`;
   root.querySelector("#sw-x").onchange = () => draw();
   async function draw() {
     const [s, runs, curves] = await Promise.all([
