@@ -220,3 +220,74 @@ def test_press_timing_counts_the_presses_while_inserted_and_runs_on_a_real_run(t
     assert out.returncode == 0, out.stderr
     assert "bound 0.25 mm" in out.stdout and "'clearance_mm': 0.5" in out.stdout
     assert "2 episodes: physical 0, inserted at the end but not physical 0" in out.stdout
+
+
+def test_press_location_places_contacts_in_the_hole_frame_and_runs_on_a_real_run(tmp_path):
+    """A contact is placed by its normal (along the axis: the bottom) and its height (near the opening: the rim);
+    the hole frame's origin is the inner bottom's centre; a failed episode is told by its deepest press. Then the
+    script on a smoke run's model in the 0.5 mm hole."""
+    press_location = _script("press_location")
+    quarter = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # the hole turned 90 deg about z
+    hole_pos = np.array([0.5, 0.0, 0.3])
+    # 11 mm off the axis, 2 mm above the inner bottom (10 mm above the hole link's origin + 10 mm bottom)
+    point = hole_pos + quarter @ np.array([0.0, 0.011, 0.012])
+    height, radius, axial = press_location.contact_in_hole_frame(point, quarter @ np.array([0.0, 0.0, 1.0]), hole_pos,
+                                                                 quarter, 0.010)
+    assert (round(height, 6), round(radius, 6), round(axial, 6)) == (2.0, 11.0, 1.0)
+    assert press_location.contact_in_hole_frame(point, quarter @ np.array([0.6, 0.8, 0.0]), hole_pos, quarter, 0.010)[2] < 1e-9
+    assert press_location.place(0.0, 1.0, 40.0) == "bottom"
+    assert press_location.place(39.0, 0.02, 40.0) == "rim"
+    assert press_location.place(1.4, 0.0, 40.0) == "wall"
+    assert press_location.place(34.0, 0.6, 40.0) == "bottom"  # an axial normal is the bottom's wherever it is read
+
+    row = press_location.summarize_episode([(70, "bottom", 0.30), (200, "wall", 0.41), (201, "wall", 0.26)],
+                                           physical=False, inserted_at_end=True)
+    assert row["pressed_steps"] == 3 and row["per_place"] == {"bottom": 1, "wall": 2}
+    assert row["first_press"] == {"step": 70, "place": "bottom", "depth_mm": 0.3}
+    assert row["deepest_press"] == {"step": 200, "place": "wall", "depth_mm": 0.41}
+    assert press_location.failure_kind(row) == "pressed: wall"
+    missed = press_location.summarize_episode([], physical=False, inserted_at_end=False)
+    assert press_location.failure_kind(missed) == "not inserted" and missed["first_press"] is None
+    assert press_location.failure_kind(press_location.summarize_episode([], True, True)) is None
+
+    run = tmp_path / "run"
+    train(TrainConfig(action_space="joint_position", clearance_mm=2.0, seed=0, preset="smoke", epochs=2), run)
+    command = [sys.executable, str(ROOT / "scripts" / "press_location.py"), str(run), "--checkpoint", "final",
+               "--episodes", "2", "--clearance-mm", "0.5"]
+    out = subprocess.run(command, capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    assert "bound 0.25 mm" in out.stdout and "'clearance_mm': 0.5" in out.stdout
+    assert "2 episodes: physical 0; failed 2: not inserted 2" in out.stdout
+
+
+def test_press_location_places_the_pushed_oracle_s_presses_on_the_bore_and_leaves_the_env_s_measure(make_env):
+    """The oracle's joint-position insertion at 0.5 mm with its hardest sideways push (tests/envs/test_oracle.py:
+    it sinks the peg into the wall past the bound): through ``DeepestContact`` every step's penetration is the
+    unwrapped episode's, and each pressed step's deepest contact is on the bore (a radial normal, about the bore's
+    12.25 mm from the axis, inside the hole's 40 mm), not the bottom."""
+    from envs.oracle import InsertionOracle
+
+    press_location = _script("press_location")
+
+    def episode(watch: bool):
+        env = make_env(action_space="joint_position", clearance_mm=0.5, terminate_on_success=False)
+        contact = press_location.DeepestContact(env) if watch else None
+        env.reset(seed=1)
+        oracle = InsertionOracle(env, side_push_steps=30)
+        oracle.reset()
+        steps = []
+        for _ in range(160):
+            if contact:
+                contact.reset()
+            _, _, _, _, info = env.step(oracle.act())
+            where = (contact.height_mm, contact.radius_mm, contact.axial) if contact else None
+            steps.append((info["is_success"], info["penetration_mm"], where))
+        return steps
+
+    watched, plain = episode(True), episode(False)
+    assert [p for _, p, _ in watched] == [p for _, p, _ in plain]
+    pressed = [where for inserted, depth, where in watched if inserted and depth >= 0.25]
+    assert len(pressed) >= 3, "the hardest push must press past the bound"
+    for height, radius, axial in pressed:
+        assert axial < 0.5 and 0.0 <= height <= 40.0 and abs(radius - 12.25) < 1.0
+        assert press_location.place(height, axial, 40.0) in ("wall", "rim")
