@@ -16,9 +16,9 @@ evaluation's bound) is then one of
 
 The bound exists for the wall (a peg pushed into the wall instead of the hole, docs/ENVIRONMENT.md "Physical
 success"); a bottom press is a hard push along the axis, which the same bound judges (session 30, docs/RESULTS.md).
-Per episode one JSON line (its first pressed step and where; how many of its steps pressed, per place); then the
-count of failed episodes per kind: not inserted at the end, or inserted and pressed, by the place of its
-deepest press. ``--clearance-mm`` runs in another hole than the run's (a 2 mm model at 0.5 mm).
+Per episode one JSON line (its first inserted step, its first and deepest pressed steps and where, how many
+of its steps pressed per place); then the count of failed episodes per kind: not inserted at the end, or
+inserted and pressed, by the place of its deepest press. ``--clearance-mm`` runs in another hole than the run's (a 2 mm model at 0.5 mm).
 """
 
 from __future__ import annotations
@@ -81,14 +81,16 @@ class DeepestContact:
         return depth
 
 
-def summarize_episode(pressed_places: list[tuple[int, str, float]], physical: bool, inserted_at_end: bool) -> dict:
-    """One episode from its pressed steps, each (step, place, depth mm)."""
+def summarize_episode(pressed_places: list[tuple[int, str, float]], physical: bool, inserted_at_end: bool,
+                      first_inserted: int | None = None) -> dict:
+    """One episode from its pressed steps, each (step, place, depth mm), and its first inserted step."""
     first = pressed_places[0] if pressed_places else None
     deepest = max(pressed_places, key=lambda p: p[2]) if pressed_places else None
     per_place = Counter(p for _, p, _ in pressed_places)
     return {
         "physical": bool(physical),
         "inserted_at_end": bool(inserted_at_end),
+        "first_inserted": first_inserted,
         "pressed_steps": len(pressed_places),
         "per_place": {k: per_place[k] for k in PLACES if per_place[k]},
         "first_press": None if first is None else {"step": first[0], "place": first[1], "depth_mm": round(first[2], 3)},
@@ -123,17 +125,19 @@ def main() -> None:
     try:
         for i in range(args.episodes):
             obs, info = env.reset(seed=args.seed + i)
-            pressed, step, done = [], 0, False
+            pressed, step, done, first_inserted = [], 0, False, None
             while not done:
                 contact.reset()
                 action, _ = run.model.predict(obs, deterministic=True)
                 obs, _, terminated, truncated, info = env.step(action)
                 done = terminated or truncated
+                if info["is_success"] and first_inserted is None:
+                    first_inserted = step
                 if info["is_success"] and info["penetration_mm"] >= bound_mm:
                     pressed.append((step, place(contact.height_mm, contact.axial, hole_depth_mm), info["penetration_mm"]))
                 step += 1
             rows.append({"episode": i, "seed": args.seed + i,
-                         **summarize_episode(pressed, info["is_physical_success"], info["is_success"])})
+                         **summarize_episode(pressed, info["is_physical_success"], info["is_success"], first_inserted)})
     finally:
         env.close()
     print(f"model {run.model_path} ({run.model.num_timesteps} env steps), env {options}, bound {bound_mm:g} mm")

@@ -241,8 +241,8 @@ def test_press_location_places_contacts_in_the_hole_frame_and_runs_on_a_real_run
     assert press_location.place(34.0, 0.6, 40.0) == "bottom"  # an axial normal is the bottom's wherever it is read
 
     row = press_location.summarize_episode([(70, "bottom", 0.30), (200, "wall", 0.41), (201, "wall", 0.26)],
-                                           physical=False, inserted_at_end=True)
-    assert row["pressed_steps"] == 3 and row["per_place"] == {"bottom": 1, "wall": 2}
+                                           physical=False, inserted_at_end=True, first_inserted=70)
+    assert row["first_inserted"] == 70 and row["pressed_steps"] == 3 and row["per_place"] == {"bottom": 1, "wall": 2}
     assert row["first_press"] == {"step": 70, "place": "bottom", "depth_mm": 0.3}
     assert row["deepest_press"] == {"step": 200, "place": "wall", "depth_mm": 0.41}
     assert press_location.failure_kind(row) == "pressed: wall"
