@@ -135,6 +135,24 @@ def test_paper_reduced_runs_the_recipe_preset_the_options_its_2mm_half_ran_with(
         assert now[(then["action_space"], then["seed"])] == expected
 
 
+def test_paper_reduced_trains_joint_position_at_half_a_millimetre_as_its_measured_runs_did():
+    """Joint position's 0.5 mm runs are the clearance-curriculum run that reached the goal at seed 1 (session 30,
+    its bundle docs/results/session30/bundles/session30-run1.tar.gz; session 28's seed-0 twin), option for option;
+    the Cartesian spaces' 0.5 mm runs keep the preset's options."""
+    import tarfile
+
+    bundle = Path(__file__).parents[2] / "docs" / "results" / "session30" / "bundles" / "session30-run1.tar.gz"
+    with tarfile.open(bundle) as tar:
+        ran = json.load(tar.extractfile("files/runs/1/config.json"))["config"]
+    runs = {(r.action_space, r.clearance_mm, r.seed): r for r in plan("paper-reduced", max_runs=100).runs}
+    assert runs[("joint_position", 0.5, 1)].model_dump(mode="json") == TrainConfig.model_validate(ran).model_dump(mode="json")
+    seed0 = runs[("joint_position", 0.5, 0)]
+    assert (seed0.clearance_mm_start, seed0.clearance_switch_at, seed0.physical_reward, seed0.total_timesteps) == (2.0, 0.6, True, 140_000)
+    for space in ("cartesian_impedance", "variable_impedance"):
+        assert runs[(space, 0.5, 0)].clearance_mm_start is None and not runs[(space, 0.5, 0)].physical_reward
+    assert runs[("joint_position", 2.0, 0)].clearance_mm_start is None and not runs[("joint_position", 2.0, 0)].physical_reward
+
+
 def test_unknown_definition():
     with pytest.raises(StudyError, match="must be one of"):
         plan("papers", max_runs=100)
