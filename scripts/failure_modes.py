@@ -9,6 +9,8 @@ hole frame (lateral distance from the axis, height above the bottom), the peg's 
 the peg-hole contacts say which of these it is:
 
 - ``inserted``: a success at the last step;
+- ``short``: the tip inside the bore, more than 20 mm below the opening, but not deep enough for a success
+  (stuck or stopped short of the bottom);
 - ``mouth``: the tip within 20 mm of the opening's plane and at most an outer radius off the axis (jammed on the
   rim or hovering in front of it);
 - ``beside``: the tip below the opening's plane, outside the bore and within three outer radii of the axis (it
@@ -34,7 +36,7 @@ from worker.training.demonstrations import STATE_ONLY_ORACLE
 from worker.training.probe import add_run_arguments, load_run
 
 MOUTH_BAND_M = 0.020
-KINDS = ("inserted", "mouth", "beside", "away")
+KINDS = ("inserted", "short", "mouth", "beside", "away")
 
 
 def classify(achieved_goal: np.ndarray, success: bool, geometry) -> tuple[str, float, float, float]:
@@ -47,6 +49,8 @@ def classify(achieved_goal: np.ndarray, success: bool, geometry) -> tuple[str, f
     outer = geometry.hole_inner_radius_m + geometry.wall_thickness_m
     if success:
         kind = "inserted"
+    elif 0.0 <= height < geometry.hole_depth_m - MOUTH_BAND_M and lateral <= geometry.hole_inner_radius_m:
+        kind = "short"
     elif abs(height - geometry.hole_depth_m) <= MOUTH_BAND_M and lateral <= outer:
         kind = "mouth"
     elif height < geometry.hole_depth_m and geometry.hole_inner_radius_m < lateral <= 3 * outer:

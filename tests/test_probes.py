@@ -96,6 +96,8 @@ def test_failure_modes_tells_the_end_states_apart_and_runs_on_a_real_run(tmp_pat
     assert failure_modes.classify(goal(3.0, 41.0), False, g)[0] == "mouth"      # on the rim, just off the bore
     assert failure_modes.classify(goal(20.0, 55.0), False, g)[0] == "mouth"     # in front of the opening, within a wall
     assert failure_modes.classify(goal(35.0, 17.0), False, g)[0] == "beside"    # past the opening, outside the bore
+    assert failure_modes.classify(goal(0.3, 10.6), False, g)[0] == "short"     # in the bore, short of the bottom
+    assert failure_modes.classify(goal(14.0, 10.6), False, g)[0] == "beside"   # as deep, but outside the bore
     assert failure_modes.classify(goal(5.0, 200.0), False, g)[0] == "away"
     assert failure_modes.classify(goal(60.0, 20.0), False, g)[0] == "beside"
     assert failure_modes.classify(goal(200.0, 20.0), False, g)[0] == "away"     # below the opening, but far off
