@@ -26,10 +26,8 @@ from __future__ import annotations
 
 import argparse
 
-import gymnasium as gym
 import numpy as np
 
-import envs
 from app.services.study_report import wilson
 from envs.oracle import InsertionOracle
 from worker.training.demonstrations import STATE_ONLY_ORACLE
@@ -67,10 +65,9 @@ def main() -> None:
     args = parser.parse_args()
     run = load_run(args)
     model, path, preset = run.model, run.model_path, run.preset
-    options = run.env_options(("action_space", "clearance_mm", "initial_offset", "cartesian_orientation", "joint_target"))
-    options["terminate_on_success"] = False
+    options = run.episode_options()
     steps = preset["env"]["max_episode_steps"]
-    env = gym.make(envs.ENV_ID, max_episode_steps=steps + args.handover, **options)
+    env = run.episode_env(extra_steps=args.handover)
     env_u = env.unwrapped
     peg, hole = env_u.arms
     counts = dict.fromkeys(KINDS, 0)

@@ -30,7 +30,6 @@ from collections import Counter
 import gymnasium as gym
 import numpy as np
 
-import envs
 from envs.assets import TOOL_LINK
 from worker.training.probe import add_run_arguments, load_run
 
@@ -113,11 +112,7 @@ def main() -> None:
     parser.add_argument("--clearance-mm", type=float, default=None, help="the hole to run in (default: the run's)")
     args = parser.parse_args()
     run = load_run(args)
-    options = run.env_options(("action_space", "clearance_mm", "initial_offset", "cartesian_orientation", "joint_target"))
-    options["terminate_on_success"] = False  # to the episode limit, as the evaluations run
-    if args.clearance_mm is not None:
-        options["clearance_mm"] = args.clearance_mm
-    env = gym.make(envs.ENV_ID, max_episode_steps=run.preset["env"]["max_episode_steps"], **options)
+    env = run.episode_env(args.clearance_mm)  # to the episode limit, as the evaluations run
     contact = DeepestContact(env)
     bound_mm = 1000.0 * env.unwrapped.task.max_physical_penetration_m
     hole_depth_mm = 1000.0 * env.unwrapped.task.geometry.hole_depth_m
@@ -140,7 +135,7 @@ def main() -> None:
                          **summarize_episode(pressed, info["is_physical_success"], info["is_success"], first_inserted)})
     finally:
         env.close()
-    print(f"model {run.model_path} ({run.model.num_timesteps} env steps), env {options}, bound {bound_mm:g} mm")
+    print(f"model {run.model_path} ({run.model.num_timesteps} env steps), env {run.episode_options(args.clearance_mm)}, bound {bound_mm:g} mm")
     for row in rows:
         print(json.dumps(row))
     kinds = Counter(failure_kind(r) for r in rows)

@@ -19,10 +19,8 @@ from __future__ import annotations
 import argparse
 import json
 
-import gymnasium as gym
 import numpy as np
 
-import envs
 from worker.training.probe import add_run_arguments, load_run
 
 
@@ -56,12 +54,8 @@ def main() -> None:
     parser.add_argument("--clearance-mm", type=float, default=None, help="the hole to evaluate in (default: the run's)")
     args = parser.parse_args()
     run = load_run(args)
-    model, path, preset = run.model, run.model_path, run.preset
-    options = run.env_options(("action_space", "clearance_mm", "initial_offset", "cartesian_orientation", "joint_target"))
-    options["terminate_on_success"] = False  # to the episode limit: a press after the first insertion shows
-    if args.clearance_mm is not None:
-        options["clearance_mm"] = args.clearance_mm
-    env = gym.make(envs.ENV_ID, max_episode_steps=preset["env"]["max_episode_steps"], **options)
+    model, path = run.model, run.model_path
+    env = run.episode_env(args.clearance_mm)  # to the episode limit: a press after the first insertion shows
     bound_mm = 1000.0 * env.unwrapped.task.max_physical_penetration_m
     rows = []
     try:
@@ -78,7 +72,7 @@ def main() -> None:
             rows.append({"episode": i, **summarize_episode(inserted, depth, bound_mm, info["is_physical_success"])})
     finally:
         env.close()
-    print(f"model {path} ({model.num_timesteps} env steps), env {options}, bound {bound_mm:g} mm")
+    print(f"model {path} ({model.num_timesteps} env steps), env {run.episode_options(args.clearance_mm)}, bound {bound_mm:g} mm")
     for row in rows:
         print(json.dumps(row))
     failed = [r for r in rows if r["inserted_at_end"] and not r["physical"]]

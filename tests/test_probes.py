@@ -293,3 +293,26 @@ def test_press_location_places_the_pushed_oracle_s_presses_on_the_bore_and_leave
     for height, radius, axial in pressed:
         assert axial < 0.5 and 0.0 <= height <= 40.0 and abs(radius - 12.25) < 1.0
         assert press_location.place(height, axial, 40.0) in ("wall", "rim")
+
+
+def test_a_probed_runs_episode_env_is_the_runs_task_to_its_limit_in_the_hole_asked_for():
+    """``ProbedRun.episode_env``: the run's action space and start spread, its episode limit plus the extra steps,
+    no end at the first insertion, and the run's own hole unless another is named."""
+    from worker.training.probe import ProbedRun
+
+    config = TrainConfig(action_space="variable_impedance", clearance_mm=2.0, seed=0, preset="smoke", initial_offset=0.05)
+    preset = config.resolved_preset()
+    run = ProbedRun(layout=None, config=config.model_dump(mode="json"), preset=preset.model_dump(mode="json"),
+                    model_path=None, model=None)
+    own, other = run.episode_env(), run.episode_env(clearance_mm=0.5, extra_steps=7)
+    try:
+        assert own.spec.max_episode_steps == preset.env.max_episode_steps
+        assert other.spec.max_episode_steps == preset.env.max_episode_steps + 7
+        for env, clearance in ((own, 2.0), (other, 0.5)):
+            task = env.unwrapped.task
+            assert task.geometry.clearance_mm == clearance
+            assert env.unwrapped.config.action_space == "variable_impedance"
+            assert env.unwrapped.config.initial_offset == 0.05 and env.unwrapped.config.terminate_on_success is False
+    finally:
+        own.close()
+        other.close()

@@ -12,13 +12,18 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+import gymnasium as gym
 import torch
 from stable_baselines3 import SAC
 
+import envs
 from jobs.artifacts import RunLayout
 from worker.training.train import load_policy
 
 FRESH_SEED = 5_000_000  # the first of the fresh episodes docs/RESULTS.md reads (training and evaluation seeds differ)
+# The env options a probe's episode takes from the run: its task, not its disturbance or peg offset (a probe of
+# where a policy fails runs it undisturbed).
+EPISODE_ENV_KEYS = ("action_space", "clearance_mm", "initial_offset", "cartesian_orientation", "joint_target")
 
 
 def add_run_arguments(parser: argparse.ArgumentParser, episodes: int) -> argparse.ArgumentParser:
@@ -44,6 +49,20 @@ class ProbedRun:
     def env_options(self, keys: tuple[str, ...]) -> dict:
         """The env options among ``keys`` that the run's config sets."""
         return {key: self.config[key] for key in keys if key in self.config}
+
+    def episode_options(self, clearance_mm: float | None = None) -> dict:
+        """The options of ``episode_env``'s env: the run's task (``EPISODE_ENV_KEYS``), in the hole of
+        ``clearance_mm`` where given, run to the episode limit (no end at the first insertion, as evaluations)."""
+        options = {**self.env_options(EPISODE_ENV_KEYS), "terminate_on_success": False}
+        if clearance_mm is not None:
+            options["clearance_mm"] = clearance_mm
+        return options
+
+    def episode_env(self, clearance_mm: float | None = None, extra_steps: int = 0) -> gym.Env:
+        """The run's env for a probe's episodes: ``episode_options``, limited to the run's episode length plus
+        ``extra_steps`` (steps a probe takes after the policy's, e.g. an oracle's hand-over)."""
+        steps = self.preset["env"]["max_episode_steps"] + extra_steps
+        return gym.make(envs.ENV_ID, max_episode_steps=steps, **self.episode_options(clearance_mm))
 
 
 def load_run(args: argparse.Namespace) -> ProbedRun:
