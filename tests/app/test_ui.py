@@ -132,6 +132,10 @@ def test_submit_a_run_through_the_form_then_table_and_live_curve(server, browser
                    timeout=30, what="the success-rate chart's points")
     assert data[0] == [60, 120, 180, 240, 300]  # env steps of the smoke preset's evaluations
     assert all(0.0 <= v <= 1.0 for v in data[1])
+    # the service's success, physical, has its own chart at the same evaluations, never above the inserted share
+    physical = wait_js(browser, "const c = window.dualarmCharts['run-eval/physical_success_rate']; return c && c.data[0].length >= 5 && c.data;",
+                       timeout=30, what="the physical-success chart's points")
+    assert physical[0][:5] == data[0] and all(p <= v for p, v in zip(physical[1], data[1], strict=False))
     lengths = chart_data(browser, "run-train/episode_length")
     assert lengths[0] == [30 * k for k in range(1, 11)] and set(lengths[1]) == {30}
     # the page refreshes itself every few seconds: it shows the end without a reload
@@ -274,6 +278,12 @@ def test_sweep_view_lists_its_runs_and_grouped_curves(server, browser, tmp_path)
     meta = wait_js(browser, "const c = window.dualarmCharts['sweep']; return c && c.dualarm;", what="the sweep chart")
     assert meta["bands"] == 1
     assert "2 succeeded" in browser.execute_script("return document.querySelector('#sweep-counts').textContent")
+    # it plots the service's success (physical) unless asked for the inserted share
+    title = "return document.querySelector('#sweep-chart-title').textContent"
+    assert browser.execute_script(title).startswith("evaluation physical success")
+    browser.execute_script("const s = document.querySelector('#sw-metric'); s.value = 'eval/success_rate'; s.dispatchEvent(new Event('change'));")
+    wait_js(browser, f"return ({title.removeprefix('return ')}).startsWith('evaluation: inserted at the end');", what="the inserted-share chart")
+    assert wait_js(browser, "const c = window.dualarmCharts['sweep']; return c && c.dualarm;", what="the redrawn chart")["bands"] == 1
     shot(browser, tmp_path, "sweep")
 
 

@@ -7,7 +7,8 @@ import { axisOptions, loadMeta } from "/js/meta.js";
 import { REFRESH_MS, every, showError, stop } from "/js/view.js";
 
 const RUN_CURVES = [
-  ["eval/success_rate", "evaluation success rate", [0, 1]],
+  ["eval/physical_success_rate", "evaluation physical success (the service's success)", [0, 1]],
+  ["eval/success_rate", "evaluation: inserted at the end", [0, 1]],
   ["train/episode_success", "training episode success", [0, 1]],
   ["train/episode_length", "training episode length (steps)", null],
   ["train/final_goal_distance_mm", "training episode final goal distance (mm)", null],
