@@ -201,6 +201,31 @@ def test_report_sweep_csv_holds_the_per_episode_series(tmp_path):
                     ("train/policy_entropy", 4): -13.5, ("train/source_action_gap", 4): 0.03}
 
 
+def test_plot_series_reads_report_sweeps_csvs_back_into_one_table_and_figure(tmp_path):
+    """Curves of different sessions from their CSVs alone: each row says where its physical success first reached
+    the target and whether it held (the inserted share only where a CSV has no physical series); a curve that
+    names no file is refused with its label."""
+    report_sweep = _script("report_sweep")
+    physical = [(10000, 0.0, 60.0), (20000, 0.93, 120.0), (30000, 0.8, 180.0), (40000, 1.0, 240.0)]
+    inserted = [(s, min(1.0, v + 0.1), t) for s, v, t in physical]
+    report_sweep.write_csv(tmp_path / "a.csv", {"eval/physical_success_rate": physical, "eval/success_rate": inserted,
+                                                "train/episode_success": [(100, 0.0, 1.0), (200, 1.0, 2.0)]})
+    report_sweep.write_csv(tmp_path / "b.csv", {"eval/success_rate": [(10000, 0.5, 60.0), (20000, 0.95, 120.0)]})
+    out = tmp_path / "fig" / "curves.png"
+    command = [sys.executable, str(ROOT / "scripts" / "plot_series.py"), "--out", str(out),
+               "--panel", "seed 0", f"the recipe=a=b={tmp_path / 'a.csv'}", "--panel", "seed 1", f"old run={tmp_path / 'b.csv'}"]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert done.returncode == 0, done.stderr
+    rows = [line for line in done.stdout.splitlines() if line.startswith("| seed")]
+    # a label may hold "=": the path is what follows the last one
+    assert rows == ["| seed 0 | the recipe=a=b | 4 (to 40000) | 20000 | 0.67 | 1.00 (40000) | 1.00 | 1/2 |",
+                    "| seed 1 | old run | 2 (to 20000) | 20000 | 1.00 | 0.95 (20000) | 0.95 | 0/0 |"]
+    assert out.stat().st_size > 10_000
+    missing = subprocess.run([*command[:4], "--panel", "seed 0", f"gone={tmp_path / 'none.csv'}"], capture_output=True,
+                             text=True, timeout=120, cwd=ROOT)
+    assert missing.returncode == 2 and f"--panel 'seed 0': '{tmp_path / 'none.csv'}' (gone) is not a file" in missing.stderr
+
+
 def test_press_timing_counts_the_presses_while_inserted_and_runs_on_a_real_run(tmp_path):
     """A press counts only while inserted and at or past the bound; the reward is the inserted steps below it; the
     press's times are from the first insertion. Then the script on a smoke run's model in the 0.5 mm hole."""
