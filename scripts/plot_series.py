@@ -5,7 +5,8 @@ different sessions (an ablation whose cells and references were run apart), each
         --panel "seed 0" "the recipe=docs/results/session21/run1_....csv" "no LayerNorm=docs/results/...csv" \\
         --panel "seed 1" "the recipe=..." ...
 
-Each ``--panel`` is a title and its curves, ``LABEL=CSV``. A curve is the evaluations' physical success (the
+Each ``--panel`` is a title and its curves, ``LABEL=CSV``; a label's text before `` (`` names its cell, which has
+one colour in every panel (``"no LayerNorm (run 3)"`` and ``"no LayerNorm (run 4)"``). A curve is the evaluations' physical success (the
 inserted share where a CSV has no physical series) against env steps, with a line at ``--target``. Per curve one
 markdown row: the panel, the label, the first env steps at >= target, the share of evaluations at >= target from
 there on ("held"), the best and the last evaluation, the training episodes that inserted. No service needed: the
@@ -74,10 +75,14 @@ def plot(panels: list[tuple[str, list[tuple[str, dict]]]], out: Path, target: fl
         print("(no matplotlib: no figure; pip install -e '.[plot]')")
         return
     fig, axes = plt.subplots(1, len(panels), figsize=(6.5 * len(panels), 4.2), squeeze=False)
+    # one colour per cell in every panel: a label's text before " (" names the cell, what follows the run
+    cells = list(dict.fromkeys(label.split(" (")[0] for _, curves in panels for label, _ in curves))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for ax, (title, curves) in zip(axes[0], panels, strict=True):
         for label, series in curves:
             evals = series.get("eval/physical_success_rate") or series.get("eval/success_rate") or []
-            ax.plot([s / 1000.0 for s, _, _ in evals], [v for _, v, _ in evals], marker=".", label=label)
+            colour = colours[cells.index(label.split(" (")[0]) % len(colours)]
+            ax.plot([s / 1000.0 for s, _, _ in evals], [v for _, v, _ in evals], marker=".", label=label, color=colour)
         ax.axhline(target, color="grey", lw=0.8, ls="--")
         ax.set(title=title, xlabel="env steps (thousands)", ylabel="eval physical success rate", ylim=(-0.03, 1.03))
         ax.legend(loc="upper left", fontsize=8)
