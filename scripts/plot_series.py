@@ -1,7 +1,7 @@
 """Learning curves that ``report_sweep.py`` saved as CSV, side by side in one figure and one table: runs of
 different sessions (an ablation whose cells and references were run apart), each under a label of its own.
 
-    .venv/bin/python scripts/plot_series.py --out docs/results/session31/ablation_jp.png \\
+    .venv/bin/python scripts/plot_series.py --out docs/results/session31/ablation_jp_all.png \\
         --panel "seed 0" "the recipe=docs/results/session21/run1_....csv" "no LayerNorm=docs/results/...csv" \\
         --panel "seed 1" "the recipe=..." ...
 
@@ -84,7 +84,10 @@ def plot(panels: list[tuple[str, list[tuple[str, dict]]]], out: Path, target: fl
             colour = colours[cells.index(label.split(" (")[0]) % len(colours)]
             ax.plot([s / 1000.0 for s, _, _ in evals], [v for _, v, _ in evals], marker=".", label=label, color=colour)
         ax.axhline(target, color="grey", lw=0.8, ls="--")
-        ax.set(title=title, xlabel="env steps (thousands)", ylabel="eval physical success rate", ylim=(-0.03, 1.03))
+        # a CSV without the physical series plots its inserted share (say so where any curve does)
+        inserted_only = any(not series.get("eval/physical_success_rate") for _, series in curves)
+        ylabel = "eval physical success rate" + (" (inserted where not recorded)" if inserted_only else "")
+        ax.set(title=title, xlabel="env steps (thousands)", ylabel=ylabel, ylim=(-0.03, 1.03))
         ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -325,7 +325,7 @@ def test_a_probed_runs_episode_env_is_the_runs_task_to_its_limit_in_the_hole_ask
     no end at the first insertion, and the run's own hole unless another is named."""
     from worker.training.probe import ProbedRun
 
-    config = TrainConfig(action_space="variable_impedance", clearance_mm=2.0, seed=0, preset="smoke", initial_offset=0.05)
+    config = TrainConfig(action_space="variable_impedance", clearance_mm=3.0, seed=0, preset="smoke", initial_offset=0.05)
     preset = config.resolved_preset()
     run = ProbedRun(layout=None, config=config.model_dump(mode="json"), preset=preset.model_dump(mode="json"),
                     model_path=None, model=None)
@@ -333,7 +333,7 @@ def test_a_probed_runs_episode_env_is_the_runs_task_to_its_limit_in_the_hole_ask
     try:
         assert own.spec.max_episode_steps == preset.env.max_episode_steps
         assert other.spec.max_episode_steps == preset.env.max_episode_steps + 7
-        for env, clearance in ((own, 2.0), (other, 0.5)):
+        for env, clearance in ((own, 3.0), (other, 0.5)):  # 3 mm: not the env's default (2 mm)
             task = env.unwrapped.task
             assert task.geometry.clearance_mm == clearance
             assert env.unwrapped.config.action_space == "variable_impedance"

@@ -135,7 +135,7 @@ def test_submit_a_run_through_the_form_then_table_and_live_curve(server, browser
     # the service's success, physical, has its own chart at the same evaluations, never above the inserted share
     physical = wait_js(browser, "const c = window.dualarmCharts['run-eval/physical_success_rate']; return c && c.data[0].length >= 5 && c.data;",
                        timeout=30, what="the physical-success chart's points")
-    assert physical[0][:5] == data[0] and all(p <= v for p, v in zip(physical[1], data[1], strict=False))
+    assert physical[0] == data[0] and all(p <= v for p, v in zip(physical[1], data[1], strict=True))
     lengths = chart_data(browser, "run-train/episode_length")
     assert lengths[0] == [30 * k for k in range(1, 11)] and set(lengths[1]) == {30}
     # the page refreshes itself every few seconds: it shows the end without a reload
@@ -281,9 +281,13 @@ def test_sweep_view_lists_its_runs_and_grouped_curves(server, browser, tmp_path)
     # it plots the service's success (physical) unless asked for the inserted share
     title = "return document.querySelector('#sweep-chart-title').textContent"
     assert browser.execute_script(title).startswith("evaluation physical success")
-    browser.execute_script("const s = document.querySelector('#sw-metric'); s.value = 'eval/success_rate'; s.dispatchEvent(new Event('change'));")
-    wait_js(browser, f"return ({title.removeprefix('return ')}).startsWith('evaluation: inserted at the end');", what="the inserted-share chart")
-    assert wait_js(browser, "const c = window.dualarmCharts['sweep']; return c && c.dualarm;", what="the redrawn chart")["bands"] == 1
+    browser.execute_script("window.shownSweep = window.dualarmCharts['sweep']; const s = document.querySelector('#sw-metric');"
+                           " s.value = 'eval/success_rate'; s.dispatchEvent(new Event('change'));")
+    data = wait_js(browser, f"const c = window.dualarmCharts['sweep']; return c !== window.shownSweep && "
+                   f"({title.removeprefix('return ')}).startsWith('evaluation: inserted at the end') && c.data;",
+                   what="the chart redrawn with the inserted share")
+    inserted = server.call("GET", f"/api/sweeps/{sweep['id']}/curves?name=eval/success_rate&points=100")["groups"]
+    assert len(inserted) == 1 and data[0] == inserted[0]["x"] and data[2] == pytest.approx(inserted[0]["mean"])  # x, +std, mean, -std
     shot(browser, tmp_path, "sweep")
 
 

@@ -27,13 +27,15 @@ export async function render(root, { id }) {
     <table id="sweep-runs"><thead><tr><th>id</th><th>name</th><th>status</th><th>progress</th><th title="the latest evaluation's physical success">success</th></tr></thead><tbody></tbody></table>`;
   root.querySelector("#sw-x").onchange = () => draw();
   root.querySelector("#sw-metric").onchange = () => draw();
+  let drawn = 0; // a draw's number: one that a newer draw overtook while it fetched shows nothing
   async function draw() {
+    const mine = ++drawn;
     const metric = root.querySelector("#sw-metric").value;
     const [s, runs, curves] = await Promise.all([
       api.get(`/api/sweeps/${id}`), api.get(`/api/runs${query({ sweep: id, limit: 500, sort: "id" })}`),
       api.get(`/api/sweeps/${id}/curves${query({ name: metric, x: root.querySelector("#sw-x").value, points: 100 })}`),
     ]);
-    if (!root.querySelector("#sweep-runs")) return;
+    if (!root.querySelector("#sweep-runs") || mine !== drawn) return;
     const title = SWEEP_SERIES.find(([name]) => name === metric)[1];
     root.querySelector("#sweep-chart-title").textContent = `${title}, mean ± std over seeds`;
     root.querySelector("#sweep-counts").textContent = Object.entries(s.status_counts).map(([k, v]) => `${v} ${k}`).join(", ");
