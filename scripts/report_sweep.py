@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from app.services.study_report import wilson
 from jobs.config import RUN_IDENTITY, TrainConfig
 
 SERIES = ("eval/success_rate", "eval/physical_success_rate", "eval/max_penetration_mm", "eval/mean_episode_length")
@@ -164,22 +165,14 @@ def recipe(cfg: dict) -> str:
     return " + ".join(parts) or "plain"
 
 
-def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """The Wilson score interval of a success rate (95% with z = 1.96)."""
-    if n == 0:
-        return 0.0, 1.0
-    p = successes / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * ((p * (1 - p) / n + z * z / (4 * n * n)) ** 0.5) / (1 + z * z / n)
-    return max(0.0, centre - half), min(1.0, centre + half)
-
-
 def rate_with_interval(row: dict) -> str:
     """``physical k/n (lo-hi)`` of a 50-episode evaluation summary row."""
     n = int(row.get("episodes") or 0)
     k = int(round(float(row.get("physical_success_rate") or 0.0) * n))
-    lo, hi = wilson(k, n)
-    return f"{k}/{n} ({lo:.2f}-{hi:.2f})"
+    ci = wilson(k, n)
+    if ci is None:
+        return "no episodes"
+    return f"{k}/{n} ({ci[0]:.2f}-{ci[1]:.2f})"
 
 
 def run_count(seeds: list[int]) -> str:

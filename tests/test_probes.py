@@ -341,3 +341,11 @@ def test_a_probed_runs_episode_env_is_the_runs_task_to_its_limit_in_the_hole_ask
     finally:
         own.close()
         other.close()
+
+
+def test_report_sweep_states_a_fresh_evaluation_with_the_services_wilson_interval():
+    """The 50-episode cell is k/n with the interval the study report uses; an evaluation of no episodes says so."""
+    report_sweep = _script("report_sweep")
+    assert report_sweep.rate_with_interval({"episodes": 50, "physical_success_rate": 0.9}) == "45/50 (0.79-0.96)"
+    assert report_sweep.rate_with_interval({"episodes": 50, "physical_success_rate": 0.0}) == "0/50 (0.00-0.07)"
+    assert report_sweep.rate_with_interval({"episodes": 0, "physical_success_rate": None}) == "no episodes"
