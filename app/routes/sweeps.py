@@ -25,7 +25,8 @@ def get_sweep(sweep_id: JobId, svc: Svc):
 @router.get("/{sweep_id}/curves", dependencies=READ, responses=responses(401, 404))
 def sweep_curves(
     sweep_id: JobId, svc: Svc,
-    name: Annotated[str, Query(min_length=1, max_length=64)] = "eval/success_rate",
+    name: Annotated[str, Query(min_length=1, max_length=64,
+                               description="the series; default the evaluations' physical success, the service's success")] = "eval/physical_success_rate",
     x: Annotated[XAxis, Query()] = "env_steps",
     points: Annotated[int, Query(ge=2, le=2000)] = 200,
 ):

@@ -38,6 +38,8 @@ def test_sweeps_grid_limits_and_grouped_curves(fresh):
         for job_id, vals in ((a, [0.0, 0.2, 0.4]), (b, [0.0, 0.4, 0.8])):
             s.execute(insert(MetricPoint), [{"job_id": job_id, "name": "eval/success_rate", "env_steps": 1000 * (i + 1), "epoch": i + 1,
                                              "wall_time_s": 0.0, "value": v} for i, v in enumerate(vals)])
+        s.execute(insert(MetricPoint), [{"job_id": a, "name": "eval/physical_success_rate", "env_steps": 1000 * (i + 1), "epoch": i + 1,
+                                         "wall_time_s": 0.0, "value": v} for i, v in enumerate([0.0, 0.1, 0.2])])
     db.dispose()
     curves = fresh.get(f"/api/sweeps/{sweep['id']}/curves", params={"name": "success_rate", "points": 3}).json()
     assert curves["group_keys"] == ["action_space"]
@@ -47,3 +49,8 @@ def test_sweeps_grid_limits_and_grouped_curves(fresh):
     # at 1500 env steps the seeds are at 0.1 and 0.2 (halfway between their points); nothing before 1000
     assert jp["n"] == [0, 2, 2] and jp["mean"][1] == pytest.approx(0.15) and jp["std"][1] == pytest.approx(0.05)
     assert jp["mean"][2] == pytest.approx(0.6) and jp["std"][2] == pytest.approx(0.2)
+    # Without a name the curves are the physical success (the service's success; run a's alone), not the inserted share.
+    default = fresh.get(f"/api/sweeps/{sweep['id']}/curves", params={"points": 3}).json()
+    assert default["name"] == "eval/physical_success_rate"
+    jp = next(g for g in default["groups"] if g["group"] == {"action_space": "joint_position"})
+    assert jp["n"] == [0, 1, 1] and jp["mean"][2] == pytest.approx(0.2)  # run a alone has the series

@@ -224,6 +224,8 @@ def test_compare_draws_a_band_for_a_group_of_seeds(server, browser, tmp_path):
     shot(browser, tmp_path, "compare")
     browser.get(server.base + f"/#/compare?ids={ids[0]},{ids[1]}&mode=overlay")
     wait_js(browser, "const c = window.dualarmCharts['compare']; return c && c.dualarm.nSeries === 2;", what="an overlay of two runs")
+    # with no series named it overlays the service's success (physical), not the inserted share
+    assert browser.execute_script("return document.getElementById('cmp-name').value") == "eval/physical_success_rate"
     shot(browser, tmp_path, "compare-overlay")
 
 

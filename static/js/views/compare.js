@@ -10,7 +10,7 @@ export async function render(root, { query: p }) {
   const ids = (p.get("ids") || "").split(",").filter(Boolean).map(Number);
   const mode = p.get("mode") || "overlay";
   const x = p.get("x") || "env_steps";
-  const name = p.get("name") || "eval/success_rate";
+  const name = p.get("name") || "eval/physical_success_rate";
   root.innerHTML = html`
     <h1>Compare</h1>
     <div class="filters">
