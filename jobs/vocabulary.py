@@ -62,6 +62,10 @@ CHECKPOINTS = get_args(Checkpoint)
 ModelChoice = Literal["auto", "final", "latest", "best"]  # what an evaluation may use; auto: final, else latest
 MODEL_CHOICES = get_args(ModelChoice)
 
+# the series of a run that is its success: its evaluations' physical share (inserted, no contact deeper than the task
+# allows); what its best and final, the runs table, the sweep curves and the study report read by default
+SUCCESS_METRIC = "eval/physical_success_rate"
+
 XAxis = Literal["env_steps", "epoch"]
 X_AXES = get_args(XAxis)
 

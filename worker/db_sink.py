@@ -17,13 +17,10 @@ import time
 
 from sqlalchemy.exc import IntegrityError
 
+from jobs.vocabulary import SUCCESS_METRIC
 from storage import results
 from storage.db import OUTAGE_S, Database, retry_transient
 from worker.training.sinks import MetricPoint
-
-# a run's latest success, as its best and final: the physical share (inserted, no contact deeper than the task
-# allows); at 0.5 mm the inserted share (``eval/success_rate``) overstates a policy that presses
-EVAL_SUCCESS = "eval/physical_success_rate"
 
 
 class DatabaseMetricSink:
@@ -55,7 +52,9 @@ class DatabaseMetricSink:
         self._last_flush = time.monotonic()
         if not points and progress is None:
             return
-        success = [p.value for p in points if p.name == EVAL_SUCCESS]
+        # a run's latest success, as its best and final: the physical share (at 0.5 mm the inserted share,
+        # ``eval/success_rate``, overstates a policy that presses)
+        success = [p.value for p in points if p.name == SUCCESS_METRIC]
         tries = 0
 
         def write() -> None:

@@ -7,7 +7,7 @@ from fastapi import APIRouter, Query
 from app.deps import READ, WRITE, Create, JobId, Svc
 from app.errors import responses
 from app.schemas import SweepCreate, SweepOut
-from jobs.vocabulary import XAxis
+from jobs.vocabulary import SUCCESS_METRIC, XAxis
 
 router = APIRouter(prefix="/api/sweeps", tags=["sweeps"])
 
@@ -26,7 +26,7 @@ def get_sweep(sweep_id: JobId, svc: Svc):
 def sweep_curves(
     sweep_id: JobId, svc: Svc,
     name: Annotated[str, Query(min_length=1, max_length=64,
-                               description="the series; default the evaluations' physical success, the service's success")] = "eval/physical_success_rate",
+                               description="the series; default the evaluations' physical success, the service's success")] = SUCCESS_METRIC,
     x: Annotated[XAxis, Query()] = "env_steps",
     points: Annotated[int, Query(ge=2, le=2000)] = 200,
 ):

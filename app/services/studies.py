@@ -24,7 +24,7 @@ from envs.recording import EpisodeRecording
 from jobs.validation import InvalidInput, validate_train_config
 from jobs.artifacts import reference_key
 from jobs.study import ReportSettings, StudyError, applies, plan
-from jobs.vocabulary import FINISHED, STUDY_PANELS, JobStatus, StudyStatus
+from jobs.vocabulary import FINISHED, STUDY_PANELS, SUCCESS_METRIC, JobStatus, StudyStatus
 from storage import queue
 from storage.artifacts import LocalArtifactStore
 from storage.db import Database
@@ -33,7 +33,6 @@ from storage.idempotency import record as record_key
 from storage.models import EvaluationEpisode, Job, RecordedEpisode, Study, utcnow
 from storage.studies import create_study, lock_study
 
-LEARNING_METRIC = "eval/physical_success_rate"
 PANEL_OF_KIND = {"disturbance_recovery": "disturbance", "peg_offset": "peg_offset", "transfer": "transfer"}
 
 
@@ -229,7 +228,7 @@ class StudyService:
 
     def _series(self, run: Job, x: str) -> tuple[np.ndarray, np.ndarray]:
         try:
-            metric = self.metrics.resolve(run.id, LEARNING_METRIC, run)
+            metric = self.metrics.resolve(run.id, SUCCESS_METRIC, run)
         except InvalidInput:  # no evaluation yet
             return np.zeros(0), np.zeros(0)
         return self.metrics.curve(run, metric, x)

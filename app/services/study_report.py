@@ -42,7 +42,7 @@ import numpy as np
 
 from app.services.curves import mean_std_on_grid
 from jobs.oracle_steps import cap_note
-from jobs.vocabulary import UNFINISHED, VERDICTS, JobStatus
+from jobs.vocabulary import SUCCESS_METRIC, UNFINISHED, VERDICTS, JobStatus
 
 SPACES = ("joint_position", "cartesian_impedance", "variable_impedance")
 SHORT = {"joint_position": "JP", "cartesian_impedance": "CI", "variable_impedance": "VCI"}
@@ -355,7 +355,7 @@ def learning_panel(runs: list[RunInfo], series: dict[int, dict[str, tuple[np.nda
         if notes:
             claim["why"] += "; " + "; ".join(notes)
     return _panel("learning", "Success rate during training (Fig. 5)", claims,
-                  {"metric": "eval/physical_success_rate", "converged_at": converged, "converge_k": converge_k,
+                  {"metric": SUCCESS_METRIC, "converged_at": converged, "converge_k": converge_k,
                    "budget_env_steps": budget_env_steps, "groups": out_groups, "capped": cap_notes(runs)},
                   _missing_runs(runs))
 
